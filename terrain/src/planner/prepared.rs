@@ -1,0 +1,385 @@
+//! `PreparedGrid`: the per-map-change half of planning (scores, inflation, move masks).
+
+use super::{PlannerConfig, PrepareError, TraversabilityGrid};
+use crate::grid_map::Index;
+
+/// Cell ids are `u32` so that a heap entry packs a key and an id into one `u64`; one id value is
+/// kept free as the "no parent" marker.
+pub(crate) const MAX_CELLS: usize = u32::MAX as usize - 1;
+
+/// The squared distance of a cell with no impassable cell anywhere in the grid.
+const NO_OBSTACLE: u32 = u32::MAX;
+
+/// Squared distances that do not fit in a `u32` are stored as this; such cells are never
+/// inflated (see `inflated_limit_sq`), so the escape rule never compares two of them.
+const SATURATED: u32 = u32::MAX - 1;
+
+/// The eight moves as `(dx, dy)` in cells: the four orthogonal ones first, then the diagonals.
+pub(super) const MOVES: [(isize, isize); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (-1, 1),
+    (1, -1),
+    (-1, -1),
+];
+
+/// `MOVES[d]` is a diagonal move for `d >= FIRST_DIAGONAL`.
+pub(super) const FIRST_DIAGONAL: usize = 4;
+
+/// What a cell is to the planner; see the `planner` module documentation for the rules.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CellClass {
+    /// Passable, and farther than the footprint radius from every impassable cell.
+    Free,
+    /// Passable, but within the footprint radius of an impassable cell: a path may only leave it.
+    Inflated,
+    /// Score `<= impassable_threshold`: never entered.
+    Impassable,
+}
+
+/// A traversability grid scored and inflated for one [`PlannerConfig`], ready for any number of
+/// plans. Build one per map change; it owns its data, so the map may change under it.
+#[derive(Clone, Debug)]
+pub struct PreparedGrid {
+    pub(super) width: usize,
+    pub(super) height: usize,
+    pub(super) resolution_m: f64,
+    pub(super) config: PlannerConfig,
+    /// Per cell, `1 + k * (1 - score)`: the cost of entering it per metre moved. Rounded to `f32`
+    /// (relative error below 6e-8) to halve the memory traffic of the search's inner loop.
+    pub(super) step_factor: Vec<f32>,
+    /// Per cell, the squared distance in cells² from its centre to the nearest impassable cell's
+    /// centre: 0 on impassable cells, `NO_OBSTACLE` if there is none, saturated at `SATURATED`.
+    pub(super) clearance_sq: Vec<u32>,
+    /// Passable cells with `clearance_sq <= inflated_limit_sq` are inflated.
+    pub(super) inflated_limit_sq: u32,
+    /// Per cell, bit `d` is set if the move `MOVES[d]` leads to a free cell and, for a diagonal,
+    /// both cells beside it are free. The search's inner loop reads only this and `step_factor`.
+    pub(super) free_moves: Vec<u8>,
+    /// The smallest `step_factor` of any passable cell: every move costs at least its length
+    /// times this, which makes the scaled octile heuristic consistent.
+    pub(super) min_step_factor: f64,
+}
+
+impl PreparedGrid {
+    /// Scores, inflates and indexes `grid` for planning with `config`. O(cells).
+    pub fn new(
+        grid: &TraversabilityGrid<'_>,
+        config: &PlannerConfig,
+    ) -> Result<Self, PrepareError> {
+        config.validate()?;
+        let TraversabilityGrid {
+            width,
+            height,
+            resolution_m,
+            values,
+        } = *grid;
+        if !(resolution_m.is_finite() && resolution_m > 0.0) {
+            return Err(PrepareError::InvalidResolution { resolution_m });
+        }
+        if width == 0 || height == 0 {
+            return Err(PrepareError::Empty { width, height });
+        }
+        let cells = width
+            .checked_mul(height)
+            .filter(|&cells| cells <= MAX_CELLS)
+            .ok_or(PrepareError::TooLarge { width, height })?;
+        if values.len() != cells {
+            return Err(PrepareError::ValueCount {
+                width,
+                height,
+                actual: values.len(),
+            });
+        }
+
+        let k = config.cost_weight_k;
+        let mut impassable = Vec::with_capacity(cells);
+        let mut step_factor = Vec::with_capacity(cells);
+        let mut min_step_factor = f64::INFINITY;
+        for &value in values {
+            let score = if value.is_nan() {
+                config.unknown_score
+            } else {
+                f64::from(value).clamp(0.0, 1.0)
+            };
+            let blocked = score <= config.impassable_threshold;
+            let factor = (1.0 + k * (1.0 - score)) as f32;
+            if !blocked {
+                min_step_factor = min_step_factor.min(f64::from(factor));
+            }
+            impassable.push(blocked);
+            step_factor.push(factor);
+        }
+
+        let clearance_sq = squared_distance_transform(width, height, &impassable);
+        let inflated_limit_sq = inflated_limit_sq(config.inflation_radius_m / resolution_m);
+        let mut prepared = Self {
+            width,
+            height,
+            resolution_m,
+            config: *config,
+            step_factor,
+            clearance_sq,
+            inflated_limit_sq,
+            free_moves: Vec::new(),
+            min_step_factor: if min_step_factor.is_finite() {
+                min_step_factor
+            } else {
+                1.0
+            },
+        };
+        prepared.free_moves = prepared.compute_free_moves();
+        Ok(prepared)
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    pub fn resolution_m(&self) -> f64 {
+        self.resolution_m
+    }
+
+    pub fn config(&self) -> &PlannerConfig {
+        &self.config
+    }
+
+    pub fn contains(&self, cell: Index) -> bool {
+        cell.x < self.width && cell.y < self.height
+    }
+
+    /// The cell's class, or `None` outside the grid.
+    pub fn class(&self, cell: Index) -> Option<CellClass> {
+        self.id(cell).map(|id| self.class_of(id))
+    }
+
+    /// The distance from the cell's centre to the nearest impassable cell's centre: 0 on an
+    /// impassable cell, infinite if the grid has none; `None` outside the grid.
+    pub fn clearance_m(&self, cell: Index) -> Option<f64> {
+        self.id(cell).map(|id| match self.clearance_sq[id] {
+            NO_OBSTACLE => f64::INFINITY,
+            sq => f64::from(sq).sqrt() * self.resolution_m,
+        })
+    }
+
+    /// The cost per metre of entering the cell, `1 + k * (1 - score)`, as the planner charges it;
+    /// `None` outside the grid.
+    pub fn step_factor(&self, cell: Index) -> Option<f64> {
+        self.id(cell).map(|id| f64::from(self.step_factor[id]))
+    }
+
+    /// The cost of moving from `from` to `to`, or `None` if the move is not allowed (not an
+    /// 8-neighbour move, outside the grid, or forbidden by the rules in the module documentation).
+    pub fn edge_cost(&self, from: Index, to: Index) -> Option<f64> {
+        let a = self.id(from)?;
+        let b = self.id(to)?;
+        let dx = to.x as isize - from.x as isize;
+        let dy = to.y as isize - from.y as isize;
+        let d = MOVES.iter().position(|&step| step == (dx, dy))?;
+        let free_move = self.free_moves[a] & (1 << d) != 0;
+        let allowed = free_move || self.escape_allowed(from.x, from.y, a, d).is_some();
+        allowed.then(|| self.step_length_m(d) * f64::from(self.step_factor[b]))
+    }
+
+    pub(super) fn id(&self, cell: Index) -> Option<usize> {
+        self.contains(cell).then_some(cell.y * self.width + cell.x)
+    }
+
+    pub(super) fn class_of(&self, id: usize) -> CellClass {
+        match self.clearance_sq[id] {
+            0 => CellClass::Impassable,
+            sq if sq <= self.inflated_limit_sq => CellClass::Inflated,
+            _ => CellClass::Free,
+        }
+    }
+
+    pub(super) fn step_length_m(&self, d: usize) -> f64 {
+        if d >= FIRST_DIAGONAL {
+            self.resolution_m * std::f64::consts::SQRT_2
+        } else {
+            self.resolution_m
+        }
+    }
+
+    /// The neighbour id if the move `MOVES[d]` from cell `a` at `(x, y)` is an escape move: into
+    /// an inflated cell farther from impassable terrain than `a`, and for a diagonal, with neither
+    /// cell beside it impassable. Only cells inside the inflated zone have escape moves.
+    pub(super) fn escape_allowed(&self, x: usize, y: usize, a: usize, d: usize) -> Option<usize> {
+        let (dx, dy) = MOVES[d];
+        let bx = x.checked_add_signed(dx).filter(|&bx| bx < self.width)?;
+        let by = y.checked_add_signed(dy).filter(|&by| by < self.height)?;
+        let b = by * self.width + bx;
+        let clearance_b = self.clearance_sq[b];
+        if self.class_of(b) != CellClass::Inflated || clearance_b <= self.clearance_sq[a] {
+            return None;
+        }
+        if d >= FIRST_DIAGONAL {
+            let beside_x = y * self.width + bx;
+            let beside_y = by * self.width + x;
+            if self.clearance_sq[beside_x] == 0 || self.clearance_sq[beside_y] == 0 {
+                return None;
+            }
+        }
+        Some(b)
+    }
+
+    fn compute_free_moves(&self) -> Vec<u8> {
+        let (width, height) = (self.width, self.height);
+        let free: Vec<bool> = (0..width * height)
+            .map(|id| self.class_of(id) == CellClass::Free)
+            .collect();
+        let is_free = |x: usize, y: usize, dx: isize, dy: isize| match (
+            x.checked_add_signed(dx),
+            y.checked_add_signed(dy),
+        ) {
+            (Some(nx), Some(ny)) if nx < width && ny < height => free[ny * width + nx],
+            _ => false,
+        };
+        let mut masks = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
+                let mut mask = 0u8;
+                for (d, &(dx, dy)) in MOVES.iter().enumerate() {
+                    let allowed = is_free(x, y, dx, dy)
+                        && (d < FIRST_DIAGONAL || (is_free(x, y, dx, 0) && is_free(x, y, 0, dy)));
+                    if allowed {
+                        mask |= 1 << d;
+                    }
+                }
+                masks.push(mask);
+            }
+        }
+        masks
+    }
+}
+
+/// The largest squared distance, in cells², that counts as "within the radius". The relative
+/// tolerance of 1e-9 makes a radius that is a whole number of cells in decimal count its boundary
+/// cell as the user expects: `0.35 / 0.05` is `6.999999999999999` in binary floating point.
+pub(crate) fn inflated_limit_sq(radius_cells: f64) -> u32 {
+    let limit = (radius_cells * radius_cells * (1.0 + 1e-9)).floor();
+    // Clamped below `SATURATED` so that no cell whose distance was saturated counts as inflated.
+    limit.min(f64::from(SATURATED - 1)) as u32
+}
+
+/// The exact squared Euclidean distance, in cells², from every cell centre to the nearest
+/// `obstacle` cell centre (`NO_OBSTACLE` if there is none), in O(cells).
+///
+/// Felzenszwalb and Huttenlocher, "Distance Transforms of Sampled Functions" (2012): the 2-D
+/// transform is a 1-D pass along y and then, on its output, the lower envelope of parabolas along
+/// x. The y pass runs row by row over all columns at once so that it reads memory in order.
+pub(crate) fn squared_distance_transform(
+    width: usize,
+    height: usize,
+    obstacle: &[bool],
+) -> Vec<u32> {
+    // Pass 1: the distance along y to the nearest obstacle in the same column, in cells.
+    let mut column = vec![NO_OBSTACLE; width * height];
+    for y in 0..height {
+        for x in 0..width {
+            let id = y * width + x;
+            column[id] = if obstacle[id] {
+                0
+            } else if y == 0 {
+                NO_OBSTACLE
+            } else {
+                column[id - width].saturating_add(1)
+            };
+        }
+    }
+    for y in (0..height.saturating_sub(1)).rev() {
+        for x in 0..width {
+            let id = y * width + x;
+            column[id] = column[id].min(column[id + width].saturating_add(1));
+        }
+    }
+
+    // Pass 2: along x. A column without obstacle gets a sentinel larger than any real squared
+    // distance in the grid; all values stay integers below 2^53, so the arithmetic is exact.
+    let sentinel = 2.0 * (width as f64 + height as f64).powi(2) + 1.0;
+    let mut out = vec![NO_OBSTACLE; width * height];
+    let mut f = vec![0.0; width];
+    let mut d = vec![0.0; width];
+    let mut envelope = Envelope::with_capacity(width);
+    for y in 0..height {
+        let row = y * width..(y + 1) * width;
+        for (fx, &c) in f.iter_mut().zip(&column[row.clone()]) {
+            *fx = if c == NO_OBSTACLE {
+                sentinel
+            } else {
+                f64::from(c).powi(2)
+            };
+        }
+        envelope.transform(&f, &mut d);
+        for (o, &dx) in out[row].iter_mut().zip(&d) {
+            *o = if dx >= sentinel {
+                NO_OBSTACLE
+            } else {
+                dx.min(f64::from(SATURATED)) as u32
+            };
+        }
+    }
+    out
+}
+
+/// Scratch space for the 1-D lower envelope of parabolas `(q - p)^2 + f(p)`.
+struct Envelope {
+    /// The apexes `p` of the parabolas in the envelope, left to right.
+    apex: Vec<usize>,
+    /// `bound[i]..bound[i + 1]` is where parabola `apex[i]` is the lowest.
+    bound: Vec<f64>,
+}
+
+impl Envelope {
+    fn with_capacity(n: usize) -> Self {
+        Self {
+            apex: vec![0; n],
+            bound: vec![0.0; n + 1],
+        }
+    }
+
+    /// `d[q] = min over p of (q - p)^2 + f[p]`.
+    fn transform(&mut self, f: &[f64], d: &mut [f64]) {
+        let n = f.len();
+        let (apex, bound) = (&mut self.apex, &mut self.bound);
+        let mut k = 0;
+        apex[0] = 0;
+        bound[0] = f64::NEG_INFINITY;
+        bound[1] = f64::INFINITY;
+        for q in 1..n {
+            let qf = q as f64;
+            let lifted_q = f[q] + qf * qf;
+            loop {
+                let p = apex[k];
+                let pf = p as f64;
+                // Where the parabola from q overtakes the one from p.
+                let s = (lifted_q - (f[p] + pf * pf)) / (2.0 * (qf - pf));
+                if k > 0 && s <= bound[k] {
+                    k -= 1;
+                } else {
+                    k += 1;
+                    apex[k] = q;
+                    bound[k] = s;
+                    bound[k + 1] = f64::INFINITY;
+                    break;
+                }
+            }
+        }
+        k = 0;
+        for (q, dq) in d.iter_mut().enumerate().take(n) {
+            let qf = q as f64;
+            while bound[k + 1] < qf {
+                k += 1;
+            }
+            let p = apex[k];
+            *dq = (qf - p as f64).powi(2) + f[p];
+        }
+    }
+}
