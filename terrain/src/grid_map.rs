@@ -516,6 +516,28 @@ impl GridMap {
         }
     }
 
+    /// Two layers at once, both mutable (for filters that keep a value and its variance).
+    pub fn storage_two_mut(&mut self, a: LayerId, b: LayerId) -> (&mut [f32], &mut [f32]) {
+        assert_ne!(a.0, b.0, "storage_two_mut needs two distinct layers");
+        if a.0 < b.0 {
+            let (lo, hi) = self.layers.split_at_mut(b.0);
+            (&mut lo[a.0].data, &mut hi[0].data)
+        } else {
+            let (lo, hi) = self.layers.split_at_mut(a.0);
+            (&mut hi[0].data, &mut lo[b.0].data)
+        }
+    }
+
+    /// Storage row base (`storage_y * width`) of each logical row and storage column of each
+    /// logical column: with these two tables a hot loop addresses the circular buffer with two
+    /// look-ups and no modulo.
+    pub fn storage_tables(&self) -> (Vec<usize>, Vec<usize>) {
+        let (w, h) = (self.geometry.width, self.geometry.height);
+        let rows = (0..h).map(|y| ((y + self.start[1]) % h) * w).collect();
+        let cols = (0..w).map(|x| (x + self.start[0]) % w).collect();
+        (rows, cols)
+    }
+
     /// Is the storage in logical order (no wrap-around since creation or the last `reset`)?
     pub fn is_contiguous(&self) -> bool {
         self.start == [0, 0]

@@ -4,4 +4,11 @@
 //! Invariant: this crate does no I/O, knows nothing of Zenoh, tokio or the simulator, and never
 //! reads a clock; where time matters it is passed in as an argument.
 
+pub mod collapsibility;
+pub mod elevation;
 pub mod grid_map;
+pub mod planner;
+pub mod registration;
+pub mod semantics;
+pub mod slope;
+pub mod traversability;

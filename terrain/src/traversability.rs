@@ -1,0 +1,414 @@
+//! The hierarchical traversability of the paper's Algorithm 1 (method.md 3), per cell.
+//!
+//! ```text
+//! if collapsibility C known:   T = 1 - C, and T = 0 if C > C_max
+//! elif semantic class known:   T = fixed score of the class
+//! else (geometry):             T = 0 if G1 > c1 or G2 > c2
+//!                              else 1 - (w1 * G1 / c1 + w2 * G2 / c2)
+//! ```
+//!
+//! Each cell also gets the variance of its value by the source that decided it (a probe, the
+//! semantics, or the geometry), which the base station's Kalman registration weighs by
+//! (method.md 4): a probe outranks vision.
+
+use serde::{Deserialize, Serialize};
+
+use crate::elevation::ELEVATION_VARIANCE;
+use crate::grid_map::{GridMap, GridMapError};
+use crate::semantics::{PLANTS, SemanticClass, WATER, known_class};
+use crate::slope::{ROUGHNESS, SLOPE};
+
+pub const TRAVERSABILITY: &str = "traversability";
+pub const TRAVERSABILITY_VARIANCE: &str = "traversability_variance";
+/// Which branch of Algorithm 1 decided a cell, as [`Source`] codes (NaN: unknown).
+pub const TRAVERSABILITY_SOURCE: &str = "traversability_source";
+/// Collapsibility from probes, written by the probing planner (NaN: not probed).
+pub const COLLAPSIBILITY: &str = "collapsibility";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TraversabilityConfig {
+    /// `c1`: roughness at and above which a cell is untraversable.
+    pub critical_roughness_m: f64,
+    /// `c2`: slope at and above which a cell is untraversable (degrees in the file).
+    pub critical_slope_deg: f64,
+    /// `w1`, the weight of roughness; `w1 + w2 = 1`.
+    pub roughness_weight: f64,
+    /// `w2`, the weight of slope.
+    pub slope_weight: f64,
+    /// `C_max`: the robot's capability; ground more collapsible than this is untraversable.
+    pub max_collapsibility: f64,
+    pub plants_score: f64,
+    pub water_score: f64,
+    /// Measurement variance of a probed cell's traversability.
+    pub probe_variance: f64,
+    /// Measurement variance of a semantically scored cell's traversability.
+    pub semantic_variance: f64,
+    /// Geometry: the variance is the elevation variance scaled by `1 / c1^2` (the value moves by
+    /// about `dz / c1` when a height moves by `dz`), never below this floor.
+    pub geometry_min_variance: f64,
+}
+
+impl Default for TraversabilityConfig {
+    fn default() -> Self {
+        Self {
+            critical_roughness_m: 0.05,
+            critical_slope_deg: 30.0,
+            roughness_weight: 0.5,
+            slope_weight: 0.5,
+            max_collapsibility: 0.5,
+            plants_score: 0.8,
+            water_score: 0.3,
+            probe_variance: 1e-4,
+            semantic_variance: 0.05,
+            geometry_min_variance: 1e-3,
+        }
+    }
+}
+
+/// Which branch of Algorithm 1 decided a cell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    Geometry = 0,
+    Semantic = 1,
+    Probe = 2,
+}
+
+impl Source {
+    pub fn code(self) -> f32 {
+        self as u8 as f32
+    }
+
+    pub fn from_code(code: f32) -> Option<Source> {
+        match code {
+            c if c == 0.0 => Some(Source::Geometry),
+            c if c == 1.0 => Some(Source::Semantic),
+            c if c == 2.0 => Some(Source::Probe),
+            _ => None,
+        }
+    }
+}
+
+/// The paper's colour bands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Band {
+    /// `T = 1`, green.
+    Traversable,
+    /// `0.5 < T < 1`, dark green.
+    SemiTraversable,
+    /// `0 < T <= 0.5`, brown.
+    SemiUntraversable,
+    /// `T = 0`, red.
+    Untraversable,
+}
+
+impl Band {
+    pub fn of(t: f64) -> Option<Band> {
+        if t.is_nan() {
+            None
+        } else if t >= 1.0 {
+            Some(Band::Traversable)
+        } else if t > 0.5 {
+            Some(Band::SemiTraversable)
+        } else if t > 0.0 {
+            Some(Band::SemiUntraversable)
+        } else {
+            Some(Band::Untraversable)
+        }
+    }
+}
+
+/// One cell's inputs. NaN means unknown for every field.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellInputs {
+    pub collapsibility: f64,
+    pub semantic: Option<SemanticClass>,
+    pub roughness_m: f64,
+    pub slope_rad: f64,
+    pub elevation_variance_m2: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellTraversability {
+    pub value: f64,
+    pub variance: f64,
+    pub source: Source,
+}
+
+impl TraversabilityConfig {
+    /// Algorithm 1 for one cell; `None` when nothing is known of it.
+    pub fn cell(&self, input: &CellInputs) -> Option<CellTraversability> {
+        if input.collapsibility.is_finite() {
+            let c = input.collapsibility.clamp(0.0, 1.0);
+            let value = if c > self.max_collapsibility {
+                0.0
+            } else {
+                1.0 - c
+            };
+            return Some(CellTraversability {
+                value,
+                variance: self.probe_variance,
+                source: Source::Probe,
+            });
+        }
+        if let Some(class) = input.semantic {
+            let value = match class {
+                SemanticClass::Plants => self.plants_score,
+                SemanticClass::Water => self.water_score,
+            };
+            return Some(CellTraversability {
+                value,
+                variance: self.semantic_variance,
+                source: Source::Semantic,
+            });
+        }
+        if !(input.roughness_m.is_finite() && input.slope_rad.is_finite()) {
+            return None;
+        }
+        let g1 = input.roughness_m / self.critical_roughness_m;
+        let g2 = input.slope_rad / self.critical_slope_deg.to_radians();
+        let value = if g1 > 1.0 || g2 > 1.0 {
+            0.0
+        } else {
+            (1.0 - (self.roughness_weight * g1 + self.slope_weight * g2)).clamp(0.0, 1.0)
+        };
+        let c1 = self.critical_roughness_m;
+        let variance = if input.elevation_variance_m2.is_finite() {
+            (input.elevation_variance_m2 / (c1 * c1)).max(self.geometry_min_variance)
+        } else {
+            self.geometry_min_variance
+        };
+        Some(CellTraversability {
+            value,
+            variance,
+            source: Source::Geometry,
+        })
+    }
+
+    /// Checks every constant; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be a positive number, got {v}"))
+            }
+        };
+        let unit = |name: &str, v: f64| {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} must lie in [0, 1], got {v}"))
+            }
+        };
+        positive("critical_roughness_m", self.critical_roughness_m)?;
+        positive("critical_slope_deg", self.critical_slope_deg)?;
+        unit("roughness_weight", self.roughness_weight)?;
+        unit("slope_weight", self.slope_weight)?;
+        if (self.roughness_weight + self.slope_weight - 1.0).abs() > 1e-6 {
+            return Err(format!(
+                "roughness_weight + slope_weight must be 1, got {} + {}",
+                self.roughness_weight, self.slope_weight
+            ));
+        }
+        unit("max_collapsibility", self.max_collapsibility)?;
+        unit("plants_score", self.plants_score)?;
+        unit("water_score", self.water_score)?;
+        positive("probe_variance", self.probe_variance)?;
+        positive("semantic_variance", self.semantic_variance)?;
+        positive("geometry_min_variance", self.geometry_min_variance)?;
+        Ok(())
+    }
+
+    /// Writes the `traversability`, `traversability_variance` and `traversability_source`
+    /// layers of `map` from whichever of `collapsibility`, `plants`, `water`, `roughness`,
+    /// `slope` and `elevation_variance` it has (a missing layer reads as unknown).
+    pub fn update_map(
+        &self,
+        map: &mut GridMap,
+        known_probability: f32,
+    ) -> Result<(), GridMapError> {
+        let t_id = map.ensure_layer(TRAVERSABILITY);
+        let v_id = map.ensure_layer(TRAVERSABILITY_VARIANCE);
+        let s_id = map.ensure_layer(TRAVERSABILITY_SOURCE);
+        let n = map.geometry().len();
+        let layer = |name: &str| map.layer_id(name).map(|id| map.storage(id).to_vec());
+        // Copies keep the borrow checker simple; at 160 x 160 they cost microseconds.
+        let collapsibility = layer(COLLAPSIBILITY);
+        let plants = layer(PLANTS);
+        let water = layer(WATER);
+        let roughness = layer(ROUGHNESS);
+        let slope = layer(SLOPE);
+        let elevation_variance = layer(ELEVATION_VARIANCE);
+        let read = |l: &Option<Vec<f32>>, i: usize| l.as_ref().map_or(f32::NAN, |v| v[i]);
+        let mut t = vec![f32::NAN; n];
+        let mut var = vec![f32::NAN; n];
+        let mut src = vec![f32::NAN; n];
+        for i in 0..n {
+            let input = CellInputs {
+                collapsibility: read(&collapsibility, i) as f64,
+                semantic: known_class(read(&plants, i), read(&water, i), known_probability),
+                roughness_m: read(&roughness, i) as f64,
+                slope_rad: read(&slope, i) as f64,
+                elevation_variance_m2: read(&elevation_variance, i) as f64,
+            };
+            if let Some(cell) = self.cell(&input) {
+                t[i] = cell.value as f32;
+                var[i] = cell.variance as f32;
+                src[i] = cell.source.code();
+            }
+        }
+        // The vectors are in storage order already: write them back as storage.
+        map.storage_mut(t_id).copy_from_slice(&t);
+        map.storage_mut(v_id).copy_from_slice(&var);
+        map.storage_mut(s_id).copy_from_slice(&src);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn inputs() -> CellInputs {
+        CellInputs {
+            collapsibility: f64::NAN,
+            semantic: None,
+            roughness_m: f64::NAN,
+            slope_rad: f64::NAN,
+            elevation_variance_m2: f64::NAN,
+        }
+    }
+
+    fn value(input: CellInputs) -> Option<(f64, Source)> {
+        TraversabilityConfig::default()
+            .cell(&input)
+            .map(|c| (c.value, c.source))
+    }
+
+    fn close(got: Option<(f64, Source)>, expected: f64, source: Source) {
+        let (v, s) = got.expect("a value");
+        assert!((v - expected).abs() < 1e-9, "{v} != {expected}");
+        assert_eq!(s, source);
+    }
+
+    #[test]
+    fn branch_collapsibility_known() {
+        // Soft but within capability: T = 1 - C.
+        close(value(CellInputs { collapsibility: 0.3, ..inputs() }), 0.7, Source::Probe);
+        close(value(CellInputs { collapsibility: 0.5, ..inputs() }), 0.5, Source::Probe);
+        // Beyond C_max = 0.5: untraversable.
+        close(value(CellInputs { collapsibility: 0.84, ..inputs() }), 0.0, Source::Probe);
+        // Hard ground under plants on a rough patch: the probe wins over semantics and geometry.
+        close(
+            value(CellInputs {
+                collapsibility: 0.0,
+                semantic: Some(SemanticClass::Plants),
+                roughness_m: 0.2,
+                slope_rad: 1.0,
+                ..inputs()
+            }),
+            1.0,
+            Source::Probe,
+        );
+    }
+
+    #[test]
+    fn branch_semantic_known() {
+        close(
+            value(CellInputs { semantic: Some(SemanticClass::Plants), ..inputs() }),
+            0.8,
+            Source::Semantic,
+        );
+        close(
+            value(CellInputs {
+                semantic: Some(SemanticClass::Water),
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                ..inputs()
+            }),
+            0.3,
+            Source::Semantic,
+        );
+    }
+
+    #[test]
+    fn branch_geometry() {
+        let deg = |d: f64| d.to_radians();
+        // Flat and smooth: 1.
+        close(
+            value(CellInputs { roughness_m: 0.0, slope_rad: 0.0, ..inputs() }),
+            1.0,
+            Source::Geometry,
+        );
+        // 1 - (0.5 * 0.02 / 0.05 + 0.5 * 15 / 30) = 1 - (0.2 + 0.25) = 0.55.
+        close(
+            value(CellInputs { roughness_m: 0.02, slope_rad: deg(15.0), ..inputs() }),
+            0.55,
+            Source::Geometry,
+        );
+        // Exactly at the critical values: not above, so the weighted formula gives 0.
+        close(
+            value(CellInputs { roughness_m: 0.05, slope_rad: deg(30.0) - 1e-12, ..inputs() }),
+            0.0,
+            Source::Geometry,
+        );
+        // Too rough, or too steep, alone is enough.
+        close(
+            value(CellInputs { roughness_m: 0.051, slope_rad: 0.0, ..inputs() }),
+            0.0,
+            Source::Geometry,
+        );
+        close(
+            value(CellInputs { roughness_m: 0.0, slope_rad: deg(31.0), ..inputs() }),
+            0.0,
+            Source::Geometry,
+        );
+        // Nothing known: nothing said.
+        assert_eq!(value(inputs()), None);
+        assert_eq!(value(CellInputs { roughness_m: 0.01, ..inputs() }), None);
+    }
+
+    #[test]
+    fn variances_rank_probe_over_geometry_over_semantics() {
+        let cfg = TraversabilityConfig::default();
+        let probe = cfg.cell(&CellInputs { collapsibility: 0.1, ..inputs() }).unwrap();
+        let sem = cfg
+            .cell(&CellInputs { semantic: Some(SemanticClass::Plants), ..inputs() })
+            .unwrap();
+        let geo = cfg
+            .cell(&CellInputs {
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                elevation_variance_m2: 1e-4,
+                ..inputs()
+            })
+            .unwrap();
+        assert!((geo.variance - 0.04).abs() < 1e-12);
+        assert!(probe.variance < geo.variance && geo.variance < sem.variance);
+    }
+
+    #[test]
+    fn bands_follow_the_paper() {
+        assert_eq!(Band::of(1.0), Some(Band::Traversable));
+        assert_eq!(Band::of(0.8), Some(Band::SemiTraversable));
+        assert_eq!(Band::of(0.5), Some(Band::SemiUntraversable));
+        assert_eq!(Band::of(0.01), Some(Band::SemiUntraversable));
+        assert_eq!(Band::of(0.0), Some(Band::Untraversable));
+        assert_eq!(Band::of(f64::NAN), None);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let ok = TraversabilityConfig::default();
+        assert!(ok.validate().is_ok());
+        let bad = TraversabilityConfig { roughness_weight: 0.7, ..ok.clone() };
+        assert!(bad.validate().unwrap_err().contains("roughness_weight + slope_weight"));
+        let bad = TraversabilityConfig { max_collapsibility: 1.5, ..ok.clone() };
+        assert!(bad.validate().unwrap_err().contains("max_collapsibility"));
+        let bad = TraversabilityConfig { critical_slope_deg: -1.0, ..ok };
+        assert!(bad.validate().unwrap_err().contains("critical_slope_deg"));
+    }
+}
