@@ -5,9 +5,11 @@
 //! reads a clock; where time matters it is passed in as an argument.
 
 pub mod collapsibility;
+pub mod config;
 pub mod elevation;
 pub mod grid_map;
 pub mod planner;
+pub mod regions;
 pub mod registration;
 pub mod semantics;
 pub mod slope;
