@@ -1,0 +1,162 @@
+//! Messages that the base station (on its own or for the operator) sends to a robot.
+
+use serde::{Deserialize, Serialize};
+
+use crate::ids::{GoalId, ProbeId, RegionId};
+use crate::robot_to_base::Verdict;
+use crate::validate::{self, MAX_COORD_M, MAX_WAYPOINTS, Validate, ValidationError};
+
+/// The path that the robot should follow now, or the news that there is none.
+///
+/// A new `PathUpdate` replaces the previous one entirely.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PathUpdate {
+    /// Increases by one per update; a robot ignores an update older than the one it follows.
+    pub seq: u64,
+    pub stamp_s: f64,
+    /// The `seq` of the newest local map that the global map held when the plan was made, so
+    /// the robot can tell how stale the plan's view of the ground is.
+    pub map_seq: u64,
+    /// The goal the plan leads to.
+    #[serde(default)]
+    pub goal_id: Option<GoalId>,
+    pub plan: Plan,
+}
+
+/// A plan, or the reason that there is none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum Plan {
+    /// Walk through `waypoints` in order.
+    Planned {
+        /// World `[x, y]` in metres, from near the robot to the goal.
+        waypoints: Vec<[f64; 2]>,
+        /// The planner's cost of the whole path (dimensionless, comparable between plans).
+        cost: f64,
+        length_m: f64,
+    },
+    /// No safe path exists on the current map: the robot must stop where it is rather than keep
+    /// following an old path or walk anywhere else.
+    NoPath { reason: String },
+}
+
+impl Validate for PathUpdate {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::stamp("stamp_s", self.stamp_s)?;
+        match &self.plan {
+            Plan::Planned {
+                waypoints,
+                cost,
+                length_m,
+            } => {
+                if waypoints.is_empty() {
+                    return Err(ValidationError::invalid(
+                        "plan.waypoints",
+                        "is empty (send no_path instead)",
+                    ));
+                }
+                validate::max_len("plan.waypoints", waypoints.len(), MAX_WAYPOINTS)?;
+                for (i, &[x, y]) in waypoints.iter().enumerate() {
+                    validate::coord("plan.waypoints", x).map_err(|e| e.at_index(i))?;
+                    validate::coord("plan.waypoints", y).map_err(|e| e.at_index(i))?;
+                }
+                validate::in_range("plan.cost", *cost, 0.0, f64::MAX)?;
+                validate::in_range("plan.length_m", *length_m, 0.0, f64::MAX)
+            }
+            Plan::NoPath { reason } => validate::text("plan.reason", reason),
+        }
+    }
+}
+
+/// Where the operator wants the robot to go.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Goal {
+    pub goal_id: GoalId,
+    pub x_m: f64,
+    pub y_m: f64,
+    /// The goal is reached when the robot's x-y position is within this distance.
+    pub tolerance_m: f64,
+}
+
+impl Validate for Goal {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::coord("x_m", self.x_m)?;
+        validate::coord("y_m", self.y_m)?;
+        validate::positive("tolerance_m", self.tolerance_m, MAX_COORD_M)
+    }
+}
+
+/// Stop the robot where it stands, or let it resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StopCommand {
+    /// `true`: stop and stay stopped. `false`: resume.
+    pub stop: bool,
+    #[serde(default)]
+    pub reason: String,
+}
+
+impl Validate for StopCommand {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::text("reason", &self.reason)
+    }
+}
+
+/// Who decided on a probe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum DecidedBy {
+    /// A person at the console.
+    Operator,
+    /// The base station's configured policy (for example "always approve").
+    Policy,
+    /// No operator answered in time, and the base applied its default.
+    Timeout,
+}
+
+/// The answer to a [`crate::robot_to_base::ProbeRequest`] with the same `probe_id`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProbeDecision {
+    pub probe_id: ProbeId,
+    /// `true`: probe. `false`: do not, and treat the region as impassable.
+    pub approved: bool,
+    pub decided_by: DecidedBy,
+}
+
+impl Validate for ProbeDecision {
+    fn validate(&self) -> Result<(), ValidationError> {
+        Ok(())
+    }
+}
+
+/// An operator's verdict on a region, which replaces whatever the probe or vision said.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OperatorOverride {
+    pub region_id: RegionId,
+    pub verdict: Verdict,
+    pub stamp_s: f64,
+    /// Who overrode, for the record.
+    pub operator: String,
+}
+
+impl Validate for OperatorOverride {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::stamp("stamp_s", self.stamp_s)?;
+        validate::name("operator", &self.operator)
+    }
+}
+
+/// Published by the base at a fixed rate, so a robot that stops hearing it knows that the link
+/// (and so operator control) is lost, and stops.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BaseHeartbeat {
+    pub seq: u64,
+    pub stamp_s: f64,
+}
+
+impl Validate for BaseHeartbeat {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::stamp("stamp_s", self.stamp_s)
+    }
+}
