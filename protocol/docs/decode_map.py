@@ -61,7 +61,9 @@ def _values(raw, code, kind, storage, offset, scale, cells, width, height):
         elif kind == 1:
             v = offset + q * scale
         else:
-            v = np.where(q == 0, 0.0, np.exp(offset + (q - 1) * scale))
+            # The sentinel overflows exp(); it is replaced by NaN just below.
+            with np.errstate(over="ignore"):
+                v = np.where(q == 0, 0.0, np.exp(offset + (q - 1) * scale))
         if storage != 0:
             v[q == SENTINEL[storage]] = np.nan
         return v.astype(np.float32).reshape(height, width)

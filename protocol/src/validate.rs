@@ -135,8 +135,19 @@ pub(crate) fn in_range(
 }
 
 /// `value` is finite and strictly positive, and at most `max`.
-pub(crate) fn positive(field: &'static str, value: f64, max: f64) -> Result<(), ValidationError> {
-    in_range(field, value, f64::MIN_POSITIVE, max)
+pub(crate) fn positive(
+    field: impl Into<Cow<'static, str>>,
+    value: f64,
+    max: f64,
+) -> Result<(), ValidationError> {
+    let field = field.into();
+    if value.is_finite() && value <= 0.0 {
+        return Err(ValidationError::Invalid {
+            field,
+            reason: format!("{value} is not positive").into(),
+        });
+    }
+    in_range(field, value, 0.0, max)
 }
 
 /// A time stamp: seconds since the run's epoch (simulated time starts at 0, wall time at the
