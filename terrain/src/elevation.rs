@@ -47,7 +47,7 @@ impl Default for ElevationConfig {
     }
 }
 
-/// What one `integrate` call did, for logs and tests.
+/// What one `integrate` call did, for logs and tests (counts of points).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct IntegrationStats {
     pub fused: usize,
@@ -58,14 +58,30 @@ pub struct IntegrationStats {
 }
 
 /// Fuses point clouds into the `elevation` and `elevation_variance` layers of a map.
+///
+/// One frame's points are first combined per cell into their information-weighted mean (weight
+/// `1 / sigma^2`), which is exactly what fusing them one by one with the Kalman step gives; the
+/// cell then takes one Kalman step with that mean and variance `1 / sum(w)`. Besides being the
+/// same estimate, this breaks the dependency of each point on the previous point of the same
+/// cell (dozens of points share a cell near the camera), which made the per-point loop
+/// latency-bound. The gate compares the frame's mean in the cell with the estimate before the
+/// frame.
 #[derive(Clone, Debug)]
 pub struct ElevationMapper {
     config: ElevationConfig,
+    /// Per-cell accumulators of the current frame, in storage order: sum of weights, sum of
+    /// weighted heights, point count.
+    scratch: Vec<[f32; 3]>,
+    touched: Vec<u32>,
 }
 
 impl ElevationMapper {
     pub fn new(config: ElevationConfig) -> Self {
-        Self { config }
+        Self {
+            config,
+            scratch: Vec::new(),
+            touched: Vec::new(),
+        }
     }
 
     pub fn config(&self) -> &ElevationConfig {
@@ -93,9 +109,10 @@ impl ElevationMapper {
         }
     }
 
-    /// Fuses `points` (world frame, metres) seen from `sensor_origin` (world frame) into `map`.
+    /// Fuses one frame's `points` (world frame, metres) seen from `sensor_origin` (world frame)
+    /// into `map`.
     pub fn integrate(
-        &self,
+        &mut self,
         map: &mut GridMap,
         sensor_origin: [f64; 3],
         points: &[[f32; 3]],
@@ -116,65 +133,78 @@ impl ElevationMapper {
             sensor_origin[1] as f32,
             sensor_origin[2] as f32,
         );
-        let k2 = (self.config.sensor_noise_per_m2 * self.config.sensor_noise_per_m2) as f32;
+        let inv_k2 = (1.0 / (self.config.sensor_noise_per_m2 * self.config.sensor_noise_per_m2))
+            as f32;
+        let max_weight = (1.0 / self.config.min_variance_m2) as f32;
         let min_var = self.config.min_variance_m2 as f32;
         let gate2 = (self.config.mahalanobis_gate * self.config.mahalanobis_gate) as f32;
         let min_r2 = (self.config.min_range_m * self.config.min_range_m) as f32;
         let max_r2 = (self.config.max_range_m * self.config.max_range_m) as f32;
 
         let (row_base, col) = map.storage_tables();
+        self.scratch.clear();
+        self.scratch.resize(geometry.len(), [0.0; 3]);
+        self.touched.clear();
 
-        let (heights, variances) = map.storage_two_mut(elevation, variance);
         for p in points {
             let (px, py, pz) = (p[0], p[1], p[2]);
-            if !(px.is_finite() && py.is_finite() && pz.is_finite()) {
-                stats.invalid += 1;
-                continue;
-            }
             let (dx, dy, dz) = (px - sx, py - sy, pz - sz);
             let r2 = dx * dx + dy * dy + dz * dz;
+            // NaN fails both comparisons, so this also drops non-finite points.
             if !(r2 >= min_r2 && r2 <= max_r2) {
                 stats.invalid += 1;
                 continue;
             }
-            let fx = (px - ox) * inv_res;
-            let fy = (py - oy) * inv_res;
-            // `as usize` saturates negatives to 0, so test the float first.
-            if !(fx >= 0.0 && fy >= 0.0) {
+            // Shifted by one cell, so that everything left of or below the map truncates to 0
+            // (`as` saturates) and one unsigned comparison per axis rejects it.
+            let ix = ((px - ox) * inv_res + 1.0) as usize;
+            let iy = ((py - oy) * inv_res + 1.0) as usize;
+            if ix.wrapping_sub(1) >= w || iy.wrapping_sub(1) >= h {
                 stats.outside_map += 1;
                 continue;
             }
-            let (ix, iy) = (fx as usize, fy as usize);
-            if ix >= w || iy >= h {
-                stats.outside_map += 1;
-                continue;
+            let offset = row_base[iy - 1] + col[ix - 1];
+            // sigma = k r^2, so the variance is k^2 r^4 and the weight its inverse.
+            let weight = (inv_k2 / (r2 * r2)).min(max_weight);
+            let acc = &mut self.scratch[offset];
+            if acc[2] == 0.0 {
+                self.touched.push(offset as u32);
             }
-            let offset = row_base[iy] + col[ix];
-            // sigma = k r^2, so the variance is k^2 r^4.
-            let meas_var = (k2 * r2 * r2).max(min_var);
+            acc[0] += weight;
+            acc[1] += weight * pz;
+            acc[2] += 1.0;
+        }
+
+        let (heights, variances) = map.storage_two_mut(elevation, variance);
+        for &offset in &self.touched {
+            let offset = offset as usize;
+            let [sum_w, sum_wz, count] = self.scratch[offset];
+            let n = count as usize;
+            let z = sum_wz / sum_w;
+            let meas_var = (1.0 / sum_w).max(min_var);
             let prior_h = heights[offset];
             let prior_v = variances[offset];
             if prior_h.is_nan() || prior_v.is_nan() {
-                heights[offset] = pz;
+                heights[offset] = z;
                 variances[offset] = meas_var;
-                stats.fused += 1;
+                stats.fused += n;
                 continue;
             }
-            let innovation = pz - prior_h;
+            let innovation = z - prior_h;
             let total = prior_v + meas_var;
             if innovation * innovation > gate2 * total {
                 if innovation > 0.0 {
-                    heights[offset] = pz;
+                    heights[offset] = z;
                     variances[offset] = meas_var;
-                    stats.replaced += 1;
+                    stats.replaced += n;
                 } else {
-                    stats.dropped_below += 1;
+                    stats.dropped_below += n;
                 }
                 continue;
             }
             heights[offset] = prior_h + prior_v / total * innovation;
             variances[offset] = (prior_v * meas_var / total).max(min_var);
-            stats.fused += 1;
+            stats.fused += n;
         }
         stats
     }
@@ -195,7 +225,7 @@ mod tests {
 
     #[test]
     fn kalman_fusion_matches_the_closed_form() {
-        let mapper = ElevationMapper::new(ElevationConfig {
+        let mut mapper = ElevationMapper::new(ElevationConfig {
             process_noise_m2_per_s: 0.0,
             ..ElevationConfig::default()
         });
@@ -231,7 +261,7 @@ mod tests {
 
     #[test]
     fn variance_grows_with_range() {
-        let mapper = ElevationMapper::new(ElevationConfig::default());
+        let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         mapper.integrate(&mut m, [0.0, 0.0, 1.0], &[[0.51, 0.01, 0.0]]);
         mapper.integrate(&mut m, [-3.0, 0.0, 1.0], &[[-0.51, 0.01, 0.0]]);
@@ -244,23 +274,40 @@ mod tests {
 
     #[test]
     fn gate_keeps_the_top_surface() {
-        let mapper = ElevationMapper::new(ElevationConfig::default());
+        let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         let o = [0.0, 0.0, 1.0];
-        let stats = mapper.integrate(
-            &mut m,
-            o,
-            &[[0.1, 0.1, 0.0], [0.1, 0.1, 0.3], [0.1, 0.1, 0.0]],
-        );
-        assert_eq!(stats.replaced, 1);
-        assert_eq!(stats.dropped_below, 1);
+        mapper.integrate(&mut m, o, &[[0.1, 0.1, 0.0]]);
+        // Something 0.3 m tall appears: far above the estimate, it replaces it.
+        let up = mapper.integrate(&mut m, o, &[[0.1, 0.1, 0.3]]);
+        assert_eq!(up.replaced, 1);
+        // A lone point far below is a grazing ray: dropped.
+        let down = mapper.integrate(&mut m, o, &[[0.1, 0.1, 0.0]]);
+        assert_eq!(down.dropped_below, 1);
         let h = m.at_position(ELEVATION, Position::new(0.1, 0.1)).unwrap();
         assert!((h - 0.3).abs() < 1e-6);
     }
 
     #[test]
+    fn one_frame_is_the_information_weighted_mean_of_its_points() {
+        // Two points in one cell, at slightly different ranges from one sensor origin.
+        let mut batch = ElevationMapper::new(ElevationConfig::default());
+        let mut m2 = map();
+        let s2 = batch.integrate(&mut m2, [0.015, 0.015, 1.0], &[[0.01, 0.01, 0.01], [0.02, 0.02, 0.03]]);
+        assert_eq!(s2.fused, 2);
+        let h = m2.at_position(ELEVATION, Position::new(0.01, 0.01)).unwrap();
+        let r2a = 0.005_f64.powi(2) * 2.0 + 0.99_f64.powi(2);
+        let r2b = 0.005_f64.powi(2) * 2.0 + 0.97_f64.powi(2);
+        let (wa, wb) = (1.0 / (1e-4 * r2a * r2a), 1.0 / (1e-4 * r2b * r2b));
+        let expected = (wa * 0.01 + wb * 0.03) / (wa + wb);
+        assert!((h as f64 - expected).abs() < 1e-6, "{h} vs {expected}");
+        let v = m2.at_position(ELEVATION_VARIANCE, Position::new(0.01, 0.01)).unwrap();
+        assert!((v as f64 - 1.0 / (wa + wb)).abs() < 1e-9);
+    }
+
+    #[test]
     fn invalid_and_outside_points_are_counted_not_fused() {
-        let mapper = ElevationMapper::new(ElevationConfig::default());
+        let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         let stats = mapper.integrate(
             &mut m,
@@ -280,7 +327,7 @@ mod tests {
 
     #[test]
     fn integration_follows_the_circular_buffer() {
-        let mapper = ElevationMapper::new(ElevationConfig::default());
+        let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         m.move_to(Position::new(0.37, -0.61));
         let p = Position::new(1.1, -1.4);
@@ -293,7 +340,7 @@ mod tests {
 
     #[test]
     fn predict_grows_known_variances_only() {
-        let mapper = ElevationMapper::new(ElevationConfig::default());
+        let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         mapper.integrate(&mut m, [0.0, 0.0, 1.0], &[[0.1, 0.1, 0.0]]);
         let before = m.at_position(ELEVATION_VARIANCE, Position::new(0.1, 0.1)).unwrap();

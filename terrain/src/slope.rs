@@ -148,7 +148,7 @@ impl SlopeEstimator {
                     Some((gx, gy)) => {
                         // Gradients are per cell; divide by the resolution for metres per metre.
                         let grad = (gx * gx + gy * gy).sqrt() / resolution_m;
-                        slope_rad[out] = grad.atan() as f32;
+                        slope_rad[out] = atan_non_negative(grad) as f32;
                         roughness_m[out] = (rss.max(0.0) / (n - 3.0)).sqrt() as f32;
                     }
                     None => {
@@ -196,6 +196,24 @@ impl SlopeEstimator {
                 }
             }
         }
+    }
+}
+
+/// `atan(x)` for `x >= 0` within 5e-6 rad: an odd degree-11 least-squares polynomial on
+/// [0, 1] and `pi/2 - atan(1/x)` beyond. Several times cheaper than the library call.
+#[inline]
+fn atan_non_negative(x: f64) -> f64 {
+    let (t, flip) = if x > 1.0 { (1.0 / x, true) } else { (x, false) };
+    let t2 = t * t;
+    let a = t
+        * (0.999_980_048_6
+            + t2 * (-0.332_693_990_5
+                + t2 * (0.194_016_960_0
+                    + t2 * (-0.117_687_304_6 + t2 * (0.054_073_543_9 - t2 * 0.012_295_905_2)))));
+    if flip {
+        std::f64::consts::FRAC_PI_2 - a
+    } else {
+        a
     }
 }
 
@@ -325,6 +343,15 @@ mod tests {
         est.update(&mut lonely).unwrap();
         assert!(lonely.at(SLOPE, Index::new(5, 5)).unwrap().is_nan());
         assert!(lonely.at(ROUGHNESS, Index::new(5, 5)).unwrap().is_nan());
+    }
+
+    #[test]
+    fn fast_atan_is_within_5e6_rad() {
+        for i in 0..=10_000 {
+            let x = i as f64 / 500.0;
+            assert!((atan_non_negative(x) - x.atan()).abs() < 5e-6, "x = {x}");
+        }
+        assert!((atan_non_negative(1e9) - std::f64::consts::FRAC_PI_2).abs() < 1e-5);
     }
 
     #[test]

@@ -234,33 +234,37 @@ impl TraversabilityConfig {
         let v_id = map.ensure_layer(TRAVERSABILITY_VARIANCE);
         let s_id = map.ensure_layer(TRAVERSABILITY_SOURCE);
         let n = map.geometry().len();
-        let layer = |name: &str| map.layer_id(name).map(|id| map.storage(id).to_vec());
-        // Copies keep the borrow checker simple; at 160 x 160 they cost microseconds.
-        let collapsibility = layer(COLLAPSIBILITY);
-        let plants = layer(PLANTS);
-        let water = layer(WATER);
-        let roughness = layer(ROUGHNESS);
-        let slope = layer(SLOPE);
-        let elevation_variance = layer(ELEVATION_VARIANCE);
-        let read = |l: &Option<Vec<f32>>, i: usize| l.as_ref().map_or(f32::NAN, |v| v[i]);
         let mut t = vec![f32::NAN; n];
         let mut var = vec![f32::NAN; n];
         let mut src = vec![f32::NAN; n];
-        for i in 0..n {
-            let input = CellInputs {
-                collapsibility: read(&collapsibility, i) as f64,
-                semantic: known_class(read(&plants, i), read(&water, i), known_probability),
-                roughness_m: read(&roughness, i) as f64,
-                slope_rad: read(&slope, i) as f64,
-                elevation_variance_m2: read(&elevation_variance, i) as f64,
-            };
-            if let Some(cell) = self.cell(&input) {
-                t[i] = cell.value as f32;
-                var[i] = cell.variance as f32;
-                src[i] = cell.source.code();
+        {
+            // Every layer is read in storage order; the outputs are in storage order too.
+            let layer = |name: &str| map.layer_id(name).map(|id| map.storage(id));
+            let collapsibility = layer(COLLAPSIBILITY);
+            let plants = layer(PLANTS);
+            let water = layer(WATER);
+            let roughness = layer(ROUGHNESS);
+            let slope = layer(SLOPE);
+            let elevation_variance = layer(ELEVATION_VARIANCE);
+            let read = |l: Option<&[f32]>, i: usize| l.map_or(f32::NAN, |v| v[i]);
+            for i in 0..n {
+                let input = CellInputs {
+                    collapsibility: read(collapsibility, i) as f64,
+                    semantic: known_class(read(plants, i), read(water, i), known_probability),
+                    roughness_m: read(roughness, i) as f64,
+                    slope_rad: read(slope, i) as f64,
+                    elevation_variance_m2: read(elevation_variance, i) as f64,
+                };
+                match self.cell(&input) {
+                    Some(cell) => {
+                        t[i] = cell.value as f32;
+                        var[i] = cell.variance as f32;
+                        src[i] = cell.source.code();
+                    }
+                    None => {}
+                }
             }
         }
-        // The vectors are in storage order already: write them back as storage.
         map.storage_mut(t_id).copy_from_slice(&t);
         map.storage_mut(v_id).copy_from_slice(&var);
         map.storage_mut(s_id).copy_from_slice(&src);
