@@ -26,6 +26,7 @@
 //!   a robot that finds itself too close to an obstacle back away from it, and never lets a path
 //!   enter the inflated zone from outside.
 
+mod bucket_queue;
 mod prepared;
 mod search;
 #[cfg(test)]

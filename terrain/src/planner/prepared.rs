@@ -3,8 +3,8 @@
 use super::{PlannerConfig, PrepareError, TraversabilityGrid};
 use crate::grid_map::Index;
 
-/// Cell ids are `u32` so that a heap entry packs a key and an id into one `u64`; one id value is
-/// kept free as the "no parent" marker.
+/// Cell ids are stored as `u32` (parents, queue entries) to halve the search's memory traffic;
+/// one id value is kept free as the "no parent" marker.
 pub(crate) const MAX_CELLS: usize = u32::MAX as usize - 1;
 
 /// The squared distance of a cell with no impassable cell anywhere in the grid.
@@ -62,6 +62,8 @@ pub struct PreparedGrid {
     /// The smallest `step_factor` of any passable cell: every move costs at least its length
     /// times this, which makes the scaled octile heuristic consistent.
     pub(super) min_step_factor: f64,
+    /// The largest `step_factor` of any passable cell.
+    pub(super) max_step_factor: f64,
 }
 
 impl PreparedGrid {
@@ -99,6 +101,7 @@ impl PreparedGrid {
         let mut impassable = Vec::with_capacity(cells);
         let mut step_factor = Vec::with_capacity(cells);
         let mut min_step_factor = f64::INFINITY;
+        let mut max_step_factor: f64 = 1.0;
         for &value in values {
             let score = if value.is_nan() {
                 config.unknown_score
@@ -109,6 +112,7 @@ impl PreparedGrid {
             let factor = (1.0 + k * (1.0 - score)) as f32;
             if !blocked {
                 min_step_factor = min_step_factor.min(f64::from(factor));
+                max_step_factor = max_step_factor.max(f64::from(factor));
             }
             impassable.push(blocked);
             step_factor.push(factor);
@@ -130,6 +134,7 @@ impl PreparedGrid {
             } else {
                 1.0
             },
+            max_step_factor,
         };
         prepared.free_moves = prepared.compute_free_moves();
         Ok(prepared)

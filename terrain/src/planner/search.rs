@@ -1,11 +1,12 @@
 //! `Planner`: the per-plan half of planning (Dijkstra and A* over a `PreparedGrid`).
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
+use super::bucket_queue::BucketQueue;
 use super::prepared::{FIRST_DIAGONAL, MOVES};
 use super::{Algorithm, Blocked, CellClass, Path, PlanError, PreparedGrid};
 use crate::grid_map::Index;
+
+/// A* buckets are this many times narrower than the cheapest edge (see `Planner::search`).
+const A_STAR_BUCKETS_PER_EDGE: f64 = 16.0;
 
 /// The parent of the start cell.
 const NO_PARENT: u32 = u32::MAX;
@@ -21,15 +22,14 @@ struct Node {
     stamp: u32,
 }
 
-/// A reusable path planner. It keeps its scratch buffers (per-cell costs and parents, the heap)
+/// A reusable path planner. It keeps its scratch buffers (per-cell costs and parents, the queue)
 /// between calls, so replanning at 5 Hz allocates nothing once the buffers have grown to the
 /// largest grid seen. One `Planner` serves grids of any size, one plan at a time.
 #[derive(Clone, Debug, Default)]
 pub struct Planner {
     nodes: Vec<Node>,
-    /// Min-heap of packed entries: the priority's `f32` bits (monotonic as a `u32` for positive
-    /// floats) in the high half, the cell id in the low half. One `u64` compare per heap step.
-    heap: BinaryHeap<Reverse<u64>>,
+    /// The open cells, by priority (cost so far, plus the heuristic for A*).
+    queue: BucketQueue,
     epoch: u32,
 }
 
@@ -42,7 +42,7 @@ impl Planner {
     pub fn with_capacity(cells: usize) -> Self {
         Self {
             nodes: vec![Node::default(); cells],
-            heap: BinaryHeap::with_capacity(cells.isqrt() * 8),
+            queue: BucketQueue::default(),
             epoch: 0,
         }
     }
@@ -100,7 +100,14 @@ impl Planner {
 
         let heuristic = Heuristic::new(grid, goal, algorithm);
         let (open, closed) = self.begin(width * height);
-        let expanded = self.search(grid, start_id, goal_id, &heuristic, open, closed);
+        let expanded = match algorithm {
+            Algorithm::Dijkstra => {
+                self.search::<false>(grid, start_id, goal_id, &heuristic, open, closed)
+            }
+            Algorithm::AStar => {
+                self.search::<true>(grid, start_id, goal_id, &heuristic, open, closed)
+            }
+        };
         if self.nodes[goal_id].stamp >> 1 != self.epoch {
             return Err(PlanError::Unreachable { start, goal });
         }
@@ -113,9 +120,8 @@ impl Planner {
         if self.nodes.len() < cells {
             self.nodes.resize(cells, Node::default());
         }
-        self.heap.clear();
         if self.epoch >= u32::MAX / 2 - 1 {
-            // Once in four billion plans: the stamps would wrap, so clear them for real.
+            // Once in two billion plans: the stamps would wrap, so clear them for real.
             self.nodes.fill(Node::default());
             self.epoch = 0;
         }
@@ -123,14 +129,14 @@ impl Planner {
         (self.epoch << 1, (self.epoch << 1) | 1)
     }
 
-    /// Runs the search; returns the number of expansions.
+    /// Runs the search, A* if `A_STAR` else Dijkstra; returns the number of expansions.
     ///
-    /// The heap keys are the priorities rounded *down* to `f32`, while costs are kept in `f64`.
-    /// Rounding down keeps the result exact: the search stops only once the smallest key is at
-    /// least the goal's cost, and then every path still open costs at least as much. Because
-    /// rounding can pop two nearly equal cells out of order, a cell whose cost improves after its
-    /// expansion is simply reopened (rare; it needs edges shorter than an `f32` ulp of the cost).
-    fn search(
+    /// The queue pops cells by buckets as wide as the cheapest edge, and reports each bucket's
+    /// lower bound. The search stops once that bound is at least the goal's cost: every path
+    /// still open then costs at least as much, so the result is exact. For Dijkstra no cell can
+    /// improve another of its own bucket (every edge is at least a bucket wide); for A* one can,
+    /// as can rounding at a bucket's edge, and such a cell is simply reopened.
+    fn search<const A_STAR: bool>(
         &mut self,
         grid: &PreparedGrid,
         start_id: usize,
@@ -146,15 +152,32 @@ impl Planner {
         // moves need looking at only then.
         let escaping = grid.class_of(start_id) == CellClass::Inflated;
 
+        // Every edge costs at least `cheapest_edge`, at most `dearest_edge`; the heuristic changes
+        // by at most a diagonal times its scale along an edge.
+        let cheapest_edge = grid.resolution_m * grid.min_step_factor;
+        let dearest_edge = step_m[FIRST_DIAGONAL] * grid.max_step_factor;
+        let heuristic_step = if A_STAR {
+            step_m[FIRST_DIAGONAL] * grid.min_step_factor
+        } else {
+            0.0
+        };
         let nodes = &mut self.nodes;
-        let heap = &mut self.heap;
+        let queue = &mut self.queue;
+        // A* can improve a cell from its own bucket, and would then expand it twice; narrower
+        // buckets make that rare, for the price of more empty buckets to step over.
+        let bucket_width = if A_STAR {
+            cheapest_edge / A_STAR_BUCKETS_PER_EDGE
+        } else {
+            cheapest_edge
+        };
+        queue.reset(bucket_width, dearest_edge + heuristic_step);
         nodes[start_id] = Node {
             cost: 0.0,
             parent: NO_PARENT,
             stamp: open,
         };
         let (start_x, start_y) = (start_id % width, start_id / width);
-        heap.push(Reverse(entry(heuristic.at(start_x, start_y), start_id)));
+        queue.push(heuristic.at(start_x, start_y), start_id as u32);
         let mut goal_cost = if start_id == goal_id {
             0.0
         } else {
@@ -162,11 +185,11 @@ impl Planner {
         };
         let mut expanded = 0;
 
-        while let Some(Reverse(top)) = heap.pop() {
-            if f64::from(f32::from_bits((top >> 32) as u32)) >= goal_cost {
+        while let Some((bound, a)) = queue.pop() {
+            if bound >= goal_cost {
                 break;
             }
-            let a = (top & u64::from(u32::MAX)) as usize;
+            let a = a as usize;
             let node = &mut nodes[a];
             if node.stamp == closed {
                 continue;
@@ -174,7 +197,13 @@ impl Planner {
             node.stamp = closed;
             let cost_a = node.cost;
             expanded += 1;
-            let (x, y) = (a % width, a / width);
+            // The coordinates cost a division, so Dijkstra computes them only to escape.
+            let inflated = escaping && grid.class_of(a) == CellClass::Inflated;
+            let (x, y) = if A_STAR || inflated {
+                (a % width, a / width)
+            } else {
+                (0, 0)
+            };
 
             let mut relax = |b: usize, d: usize, goal_cost: &mut f64| {
                 let cost_b = cost_a + step_m[d] * f64::from(grid.step_factor[b]);
@@ -188,9 +217,13 @@ impl Planner {
                     if b == goal_id {
                         *goal_cost = cost_b;
                     }
-                    let (dx, dy) = MOVES[d];
-                    let h = heuristic.at(x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
-                    heap.push(Reverse(entry(cost_b + h, b)));
+                    let priority = if A_STAR {
+                        let (dx, dy) = MOVES[d];
+                        cost_b + heuristic.at(x.wrapping_add_signed(dx), y.wrapping_add_signed(dy))
+                    } else {
+                        cost_b
+                    };
+                    queue.push(priority, b as u32);
                 }
             };
 
@@ -200,7 +233,7 @@ impl Planner {
                 mask &= mask - 1;
                 relax(a.wrapping_add_signed(offsets[d]), d, &mut goal_cost);
             }
-            if escaping && grid.class_of(a) == CellClass::Inflated {
+            if inflated {
                 for d in 0..MOVES.len() {
                     if let Some(b) = grid.escape_allowed(x, y, a, d) {
                         relax(b, d, &mut goal_cost);
@@ -242,16 +275,6 @@ impl Planner {
             resolution_m: grid.resolution_m,
         }
     }
-}
-
-/// A heap entry: the priority rounded down to `f32`, then the cell id.
-fn entry(priority: f64, id: usize) -> u64 {
-    let mut key = priority as f32;
-    if f64::from(key) > priority {
-        key = key.next_down();
-    }
-    // Priorities are >= 0, so the bits of `key` order as the floats do.
-    (u64::from(key.to_bits()) << 32) | id as u64
 }
 
 /// The octile distance to the goal times the grid's cheapest step factor, or zero for Dijkstra.

@@ -1,0 +1,320 @@
+//! Planner benchmarks on a 1000 x 1000 grid (50 x 50 m at 0.05 m), corner to corner.
+//!
+//! The maps: a seeded smooth traversability field (flat ground with rough patches), an unexplored
+//! (NaN) area, impassable blobs of 0.5 to 2 m, and two walls (see `Walls`) that force a detour.
+//! We compare our Dijkstra and A* with the `pathfinding` crate's on the same graph and the same
+//! costs. `pathfinding` needs `Ord` costs, so its edge costs are our `f64` costs in micro-units,
+//! rounded up to `u64` (rounding up keeps its A* heuristic, rounded down, admissible).
+//!
+//! Run: `cargo bench -p terrain --bench planner`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use pathfinding::prelude::{astar, dijkstra};
+use terrain::grid_map::Index;
+use terrain::planner::{
+    Algorithm, CellClass, Planner, PlannerConfig, PreparedGrid, TraversabilityGrid,
+};
+
+const SIDE: usize = 1000;
+const RESOLUTION_M: f64 = 0.05;
+const MICRO: f64 = 1e6;
+
+/// SplitMix64: a seeded generator, so that every run benchmarks the same map.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Value noise in [0, 1]: random values on a lattice of `spacing` cells, smoothly interpolated.
+fn value_noise(rng: &mut Rng, spacing: usize) -> Vec<f64> {
+    let lattice = SIDE / spacing + 2;
+    let knots: Vec<f64> = (0..lattice * lattice).map(|_| rng.unit()).collect();
+    let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+    let mut field = Vec::with_capacity(SIDE * SIDE);
+    for y in 0..SIDE {
+        for x in 0..SIDE {
+            let (gx, gy) = (x / spacing, y / spacing);
+            let tx = smooth((x % spacing) as f64 / spacing as f64);
+            let ty = smooth((y % spacing) as f64 / spacing as f64);
+            let knot = |i: usize, j: usize| knots[(gy + j) * lattice + gx + i];
+            let bottom = knot(0, 0) + (knot(1, 0) - knot(0, 0)) * tx;
+            let top = knot(0, 1) + (knot(1, 1) - knot(0, 1)) * tx;
+            field.push(bottom + (top - bottom) * ty);
+        }
+    }
+    field
+}
+
+/// The obstacles that force the path off the straight line.
+#[derive(Clone, Copy, Debug)]
+enum Walls {
+    /// Two walls of 30 m that the diagonal crosses: a detour around the end of each.
+    Detour,
+    /// Two walls of 40 m from opposite sides: an S-shaped path almost three times the straight
+    /// line. The worst case for A*, whose octile heuristic then says little.
+    Maze,
+}
+
+fn make_map(walls: Walls) -> Vec<f32> {
+    let mut rng = Rng(0x7e77_a9b0);
+    let coarse = value_noise(&mut rng, 80);
+    let fine = value_noise(&mut rng, 16);
+    // Flat ground (T = 1) where the noise is low, rough patches down to T = 0.1 where it is high.
+    let mut values: Vec<f32> = coarse
+        .iter()
+        .zip(&fine)
+        .map(|(c, f)| (1.3 - 1.2 * (0.7 * c + 0.3 * f)).clamp(0.1, 1.0) as f32)
+        .collect();
+    let mut set = |x: usize, y: usize, value: f32| values[y * SIDE + x] = value;
+
+    // An unexplored area.
+    for y in 50..300 {
+        for x in 700..950 {
+            set(x, y, f32::NAN);
+        }
+    }
+    // Walls 0.3 m thick.
+    let (first, second) = match walls {
+        Walls::Detour => ((300..306, 0..600), (450..SIDE, 650..656)),
+        Walls::Maze => ((300..306, 0..800), (650..656, 200..SIDE)),
+    };
+    for (xs, ys) in [first, second] {
+        for y in ys {
+            for x in xs.clone() {
+                set(x, y, 0.0);
+            }
+        }
+    }
+    // Impassable blobs of 0.5 to 2 m radius, none within 3 m of the start or the goal.
+    let mut blobs = 0;
+    while blobs < 80 {
+        let (cx, cy) = (rng.unit() * SIDE as f64, rng.unit() * SIDE as f64);
+        let radius = 10.0 + rng.unit() * 30.0;
+        let near_corner = |x: f64, y: f64| (cx - x).hypot(cy - y) < radius + 60.0;
+        if near_corner(10.0, 10.0) || near_corner(989.0, 989.0) {
+            continue;
+        }
+        blobs += 1;
+        let (x0, x1) = (
+            (cx - radius).max(0.0) as usize,
+            ((cx + radius) as usize).min(SIDE - 1),
+        );
+        let (y0, y1) = (
+            (cy - radius).max(0.0) as usize,
+            ((cy + radius) as usize).min(SIDE - 1),
+        );
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                if (x as f64 - cx).hypot(y as f64 - cy) <= radius {
+                    set(x, y, 0.0);
+                }
+            }
+        }
+    }
+    values
+}
+
+/// The same graph as `PreparedGrid`'s, in flat arrays, for `pathfinding`'s successor function.
+/// The start is free, so the escape moves of the inflated zone can never be taken and are left
+/// out (setup asserts it).
+struct FlatGraph {
+    free: Vec<bool>,
+    /// Per cell, the cost in micro-units of entering it orthogonally and diagonally.
+    enter_micro: Vec<[u64; 2]>,
+    heuristic_scale_micro: f64,
+}
+
+impl FlatGraph {
+    fn new(prepared: &PreparedGrid) -> Self {
+        let cells = (0..SIDE * SIDE).map(|id| Index::new(id % SIDE, id / SIDE));
+        let mut free = Vec::new();
+        let mut enter_micro = Vec::new();
+        let mut min_factor = f64::INFINITY;
+        for cell in cells {
+            let class = prepared.class(cell).expect("cell in grid");
+            let factor = prepared.step_factor(cell).expect("cell in grid");
+            if class != CellClass::Impassable {
+                min_factor = min_factor.min(factor);
+            }
+            free.push(class == CellClass::Free);
+            enter_micro.push([
+                (RESOLUTION_M * factor * MICRO).ceil() as u64,
+                (RESOLUTION_M * std::f64::consts::SQRT_2 * factor * MICRO).ceil() as u64,
+            ]);
+        }
+        Self {
+            free,
+            enter_micro,
+            heuristic_scale_micro: min_factor * RESOLUTION_M * MICRO,
+        }
+    }
+
+    /// Successors without allocation: a fixed array and a count.
+    fn successors(&self, &id: &usize) -> impl Iterator<Item = (usize, u64)> + use<> {
+        let (x, y) = ((id % SIDE) as isize, (id / SIDE) as isize);
+        let free = |dx: isize, dy: isize| {
+            let (nx, ny) = (x + dx, y + dy);
+            (0..SIDE as isize).contains(&nx)
+                && (0..SIDE as isize).contains(&ny)
+                && self.free[ny as usize * SIDE + nx as usize]
+        };
+        let mut out = [(0usize, 0u64); 8];
+        let mut count = 0;
+        for (dx, dy) in [
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (-1, 1),
+            (1, -1),
+            (-1, -1),
+        ] {
+            let diagonal = dx != 0 && dy != 0;
+            if free(dx, dy) && (!diagonal || (free(dx, 0) && free(0, dy))) {
+                let next = ((y + dy) * SIDE as isize + x + dx) as usize;
+                out[count] = (next, self.enter_micro[next][usize::from(diagonal)]);
+                count += 1;
+            }
+        }
+        out.into_iter().take(count)
+    }
+
+    fn heuristic(&self, &id: &usize, goal: usize) -> u64 {
+        let dx = (id % SIDE).abs_diff(goal % SIDE) as f64;
+        let dy = (id / SIDE).abs_diff(goal / SIDE) as f64;
+        let octile = dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy);
+        (octile * self.heuristic_scale_micro).floor() as u64
+    }
+}
+
+/// Asserts that our two searches and `pathfinding`'s two find the same cost, then benchmarks
+/// all four.
+fn bench_plans(c: &mut Criterion, walls: Walls) {
+    let values = make_map(walls);
+    let grid = TraversabilityGrid {
+        width: SIDE,
+        height: SIDE,
+        resolution_m: RESOLUTION_M,
+        values: &values,
+    };
+    let prepared = PreparedGrid::new(&grid, &PlannerConfig::default()).expect("valid bench grid");
+    let (start, goal) = (Index::new(10, 10), Index::new(989, 989));
+    assert_eq!(prepared.class(start), Some(CellClass::Free));
+    let (start_id, goal_id) = (start.y * SIDE + start.x, goal.y * SIDE + goal.x);
+
+    let mut planner = Planner::with_capacity(SIDE * SIDE);
+    let ours = planner
+        .plan_with(&prepared, start, goal, Algorithm::Dijkstra)
+        .expect("a path exists");
+    let ours_a_star = planner
+        .plan_with(&prepared, start, goal, Algorithm::AStar)
+        .expect("a path exists");
+    assert!((ours.cost - ours_a_star.cost).abs() <= 1e-9 * ours.cost);
+    let graph = FlatGraph::new(&prepared);
+    let pf_dijkstra = dijkstra(&start_id, |n| graph.successors(n), |&n| n == goal_id);
+    let pf_astar = astar(
+        &start_id,
+        |n| graph.successors(n),
+        |n| graph.heuristic(n, goal_id),
+        |&n| n == goal_id,
+    );
+    for (name, found) in [("dijkstra", pf_dijkstra), ("astar", pf_astar)] {
+        let (cells, _micro) = found.expect("pathfinding finds a path");
+        // Its path re-costed with our f64 costs: at least our optimum, and above it by at most
+        // the rounding of both paths' edges (under one micro-unit each).
+        let recosted: f64 = cells
+            .windows(2)
+            .map(|pair| {
+                let cell = |id: usize| Index::new(id % SIDE, id / SIDE);
+                prepared
+                    .edge_cost(cell(pair[0]), cell(pair[1]))
+                    .expect("pathfinding's move is one of ours")
+            })
+            .sum();
+        let slack = (cells.len() + ours.cells.len()) as f64 / MICRO;
+        assert!(
+            recosted >= ours.cost * (1.0 - 1e-12) && recosted <= ours.cost + slack,
+            "pathfinding {name}: {recosted} vs ours {}",
+            ours.cost
+        );
+    }
+    eprintln!(
+        "{walls:?}: cost {:.3}, length {:.2} m over {} cells; expanded by Dijkstra {}, by A* {}",
+        ours.cost,
+        ours.length_m,
+        ours.cells.len(),
+        ours.expanded,
+        ours_a_star.expanded
+    );
+
+    let mut group = c.benchmark_group(format!("plan_{walls:?}_1000x1000"));
+    group.bench_function("ours_dijkstra", |b| {
+        b.iter(|| planner.plan_with(&prepared, black_box(start), goal, Algorithm::Dijkstra))
+    });
+    group.bench_function("ours_a_star", |b| {
+        b.iter(|| planner.plan_with(&prepared, black_box(start), goal, Algorithm::AStar))
+    });
+    group.bench_function("pathfinding_dijkstra", |b| {
+        b.iter(|| {
+            dijkstra(
+                black_box(&start_id),
+                |n| graph.successors(n),
+                |&n| n == goal_id,
+            )
+        })
+    });
+    group.bench_function("pathfinding_astar", |b| {
+        b.iter(|| {
+            astar(
+                black_box(&start_id),
+                |n| graph.successors(n),
+                |n| graph.heuristic(n, goal_id),
+                |&n| n == goal_id,
+            )
+        })
+    });
+    group.finish();
+}
+
+fn benches(c: &mut Criterion) {
+    bench_plans(c, Walls::Detour);
+    bench_plans(c, Walls::Maze);
+
+    let values = make_map(Walls::Detour);
+    let grid = TraversabilityGrid {
+        width: SIDE,
+        height: SIDE,
+        resolution_m: RESOLUTION_M,
+        values: &values,
+    };
+    let config = PlannerConfig::default();
+    c.benchmark_group("prepare_1000x1000")
+        .bench_function("score_inflate_masks", |b| {
+            b.iter(|| PreparedGrid::new(black_box(&grid), &config))
+        });
+}
+
+criterion_group! {
+    name = planner;
+    config = Criterion::default()
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(5));
+    targets = benches
+}
+criterion_main!(planner);
