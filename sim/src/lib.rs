@@ -1,5 +1,524 @@
-//! The simulator: a world loaded from a scenario file and the robot's hardware in it.
+//! The simulator: a world loaded from a scenario file and the robot's hardware in it, so that the
+//! whole system runs on one machine without Gazebo or the real robot. It implements
+//! `../shared/scenario-format.md` to the letter.
+//!
+//! [`Simulator`] owns the [`world::World`] and advances everything with an explicit clock
+//! ([`Simulator::step`]). The robot agent receives only [`SimHardware`] (as `&mut dyn
+//! hardware::DepthCamera`, `&mut dyn hardware::ProbeArm`, `&mut dyn hardware::LeggedBase`): it
+//! holds buffered sensor outputs and commands, never a reference to the world, so perception
+//! cannot take a shortcut to the truth. Frames and probe readings are produced inside `step`,
+//! which has the world. [`GroundTruth`] (outcome, true pose, oracle traversability) is for
+//! evaluation only and is never handed to the agent.
+//!
+//! Invariant: the same scenario and seed give the same frames, probe readings and outcomes bit
+//! for bit (every random draw comes from [`rng`] streams derived from the seed).
+//!
+//! Modules:
+//! - [`scenario`]: the file format, defaults, validation and its errors.
+//! - [`world`]: terrain queries (surface, visible height, support, water depth) and the camera's raster.
+//! - [`camera`]: ray-marched RGB-D frames with the contract's noise model.
+//! - [`probe`]: the probe's contact physics and force profile.
+//! - [`base`]: the kinematic legged base and its odometry.
+//! - [`outcome`]: the contract's outcome checks.
+//! - [`render`]: top-view and camera PNGs for people.
+//! - [`rng`]: seeded, version-independent randomness.
 
+pub mod base;
+pub mod camera;
+pub mod outcome;
+pub mod probe;
+pub mod render;
 pub mod rng;
 pub mod scenario;
 pub mod world;
+
+use hardware::{
+    ArmError, ArmGeometry, ArmJoints, BaseLimits, CameraIntrinsics, CameraMount, DepthCamera,
+    LeggedBase, Odometry, ProbeArm, ProbeReading, ProbeStatus, RgbdFrame, VelocityCommand,
+};
+
+use crate::base::{BaseModel, BaseState};
+use crate::camera::CameraModel;
+use crate::outcome::{Outcome, OutcomeKind};
+use crate::rng::{Rng, stream};
+use crate::scenario::{Scenario, Surface};
+use crate::world::World;
+
+/// Internal tick: the probe's sample period, and short enough that a walking foot (0.4 m/s)
+/// moves 4 mm between outcome checks.
+pub const TICK_S: f64 = 0.01;
+
+/// Options that change what is simulated, not the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    /// Render camera frames (turn off in tests that only need the base and the probe: a frame
+    /// costs ~100x more in an unoptimised build).
+    pub render_camera: bool,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            render_camera: true,
+        }
+    }
+}
+
+/// The probe as the hardware sees it.
+#[derive(Debug, Clone, PartialEq)]
+enum ProbeSlot {
+    Idle,
+    Requested(ArmJoints),
+    /// Samples are computed when the probe starts (the robot stands still throughout) and
+    /// released when it ends.
+    Running {
+        start_s: f64,
+        joints: ArmJoints,
+        samples: Vec<f32>,
+    },
+    Done(ProbeReading),
+}
+
+/// The robot's hardware as the agent sees it: sensor outputs and the last commands, nothing else.
+pub struct SimHardware {
+    intrinsics: CameraIntrinsics,
+    mount: CameraMount,
+    frame: Option<RgbdFrame>,
+    limits: BaseLimits,
+    command: VelocityCommand,
+    odometry: Odometry,
+    feet: [[f64; 3]; 4],
+    arm: ArmGeometry,
+    probe: ProbeSlot,
+    now_s: f64,
+}
+
+impl SimHardware {
+    /// The robot's clock.
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+}
+
+impl DepthCamera for SimHardware {
+    fn intrinsics(&self) -> CameraIntrinsics {
+        self.intrinsics
+    }
+
+    fn mount(&self) -> CameraMount {
+        self.mount
+    }
+
+    fn poll_frame(&mut self) -> Option<RgbdFrame> {
+        self.frame.take()
+    }
+}
+
+impl ProbeArm for SimHardware {
+    fn geometry(&self) -> ArmGeometry {
+        self.arm
+    }
+
+    fn start_probe(&mut self, joints: ArmJoints) -> Result<(), ArmError> {
+        self.arm.check_joints(joints)?;
+        if matches!(
+            self.probe,
+            ProbeSlot::Requested(_) | ProbeSlot::Running { .. }
+        ) {
+            return Err(ArmError::Busy);
+        }
+        if self.command != VelocityCommand::STOP || !self.odometry.is_still() {
+            return Err(ArmError::BaseMoving);
+        }
+        self.probe = ProbeSlot::Requested(joints);
+        Ok(())
+    }
+
+    fn poll(&mut self) -> ProbeStatus {
+        match &self.probe {
+            ProbeSlot::Idle => ProbeStatus::Idle,
+            ProbeSlot::Requested(_) => ProbeStatus::Probing { elapsed_s: 0.0 },
+            ProbeSlot::Running { start_s, .. } => ProbeStatus::Probing {
+                elapsed_s: self.now_s - start_s,
+            },
+            ProbeSlot::Done(_) => match std::mem::replace(&mut self.probe, ProbeSlot::Idle) {
+                ProbeSlot::Done(reading) => ProbeStatus::Done(reading),
+                _ => ProbeStatus::Idle,
+            },
+        }
+    }
+}
+
+impl LeggedBase for SimHardware {
+    fn limits(&self) -> BaseLimits {
+        self.limits
+    }
+
+    fn command_velocity(&mut self, cmd: VelocityCommand) {
+        let probing = matches!(
+            self.probe,
+            ProbeSlot::Requested(_) | ProbeSlot::Running { .. }
+        );
+        // The robot stands still while it probes (contract): commands meanwhile are discarded.
+        self.command = if probing {
+            VelocityCommand::STOP
+        } else {
+            cmd.clamped(&self.limits)
+        };
+    }
+
+    fn odometry(&self) -> Odometry {
+        self.odometry
+    }
+
+    fn feet_in_world(&self) -> [[f64; 3]; 4] {
+        self.feet
+    }
+}
+
+/// One simulated run.
+pub struct Simulator {
+    scenario: Scenario,
+    seed: u64,
+    options: SimOptions,
+    world: World,
+    camera: CameraModel,
+    base: BaseModel,
+    hw: SimHardware,
+    time_s: f64,
+    /// Index of the next camera frame; frame `k` is captured at `k / rate_hz`.
+    next_frame: u64,
+    probes_started: u64,
+    no_path_reported: bool,
+    outcome: Option<Outcome>,
+}
+
+impl Simulator {
+    /// A run of a validated scenario; `seed_override` replaces the file's seed.
+    pub fn new(scenario: Scenario, seed_override: Option<u64>) -> Simulator {
+        Simulator::with_options(scenario, seed_override, SimOptions::default())
+    }
+
+    pub fn with_options(
+        scenario: Scenario,
+        seed_override: Option<u64>,
+        options: SimOptions,
+    ) -> Simulator {
+        let seed = seed_override.unwrap_or(scenario.seed);
+        let world = World::new(&scenario, seed);
+        let robot = &scenario.robot;
+        let limits = BaseLimits {
+            max_forward_mps: robot.max_speed_mps,
+            max_backward_mps: robot.max_speed_mps / 2.0,
+            body_length_m: robot.body_length_m,
+            body_width_m: robot.body_width_m,
+            ..BaseLimits::default()
+        };
+        let camera = CameraModel::new(&scenario.sensors.camera, limits.body_height_m);
+        let base = BaseModel::new(
+            &world,
+            limits,
+            robot.start_m,
+            robot.start_heading_rad,
+            scenario.sensors.odometry.clone(),
+            Rng::derive(seed, stream::ODOMETRY, 0),
+        );
+        let hw = SimHardware {
+            intrinsics: camera.intrinsics,
+            mount: camera.mount,
+            frame: None,
+            limits,
+            command: VelocityCommand::STOP,
+            odometry: base.odometry(),
+            feet: base.feet_in_odometry(),
+            arm: ArmGeometry::default(),
+            probe: ProbeSlot::Idle,
+            now_s: 0.0,
+        };
+        let mut sim = Simulator {
+            scenario,
+            seed,
+            options,
+            world,
+            camera,
+            base,
+            hw,
+            time_s: 0.0,
+            next_frame: 0,
+            probes_started: 0,
+            no_path_reported: false,
+            outcome: None,
+        };
+        sim.capture_frames();
+        sim
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The hardware, for the agent.
+    pub fn hardware(&mut self) -> &mut SimHardware {
+        &mut self.hw
+    }
+
+    /// The truth, for evaluation only.
+    pub fn ground_truth(&self) -> GroundTruth<'_> {
+        GroundTruth { sim: self }
+    }
+
+    /// How the run ended, once it has.
+    pub fn outcome(&self) -> Option<&Outcome> {
+        self.outcome.as_ref()
+    }
+
+    /// The base station found no safe path: the run ends as `no_path` once the robot stands still.
+    pub fn report_no_path(&mut self) {
+        self.no_path_reported = true;
+    }
+
+    /// Advances the simulation by `dt_s` (in ticks of at most [`TICK_S`]) and returns the outcome
+    /// if the run has ended. After the end, nothing moves any more.
+    pub fn step(&mut self, dt_s: f64) -> Option<&Outcome> {
+        let mut remaining = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
+        while remaining > 1e-12 && self.outcome.is_none() {
+            let h = remaining.min(TICK_S);
+            self.tick(h);
+            remaining -= h;
+        }
+        self.outcome.as_ref()
+    }
+
+    fn tick(&mut self, dt_s: f64) {
+        if let ProbeSlot::Requested(joints) = self.hw.probe {
+            self.start_probe(joints);
+        }
+        let probing = matches!(self.hw.probe, ProbeSlot::Running { .. });
+        let cmd = if probing {
+            VelocityCommand::STOP
+        } else {
+            self.hw.command
+        };
+        self.time_s += dt_s;
+        self.base.step(&self.world, cmd, dt_s, self.time_s);
+        self.hw.now_s = self.time_s;
+        self.hw.odometry = self.base.odometry();
+        self.hw.feet = self.base.feet_in_odometry();
+
+        if let ProbeSlot::Running {
+            start_s,
+            joints,
+            samples,
+        } = &self.hw.probe
+            && self.time_s - start_s >= self.scenario.sensors.probe.duration_s - 1e-9
+        {
+            let reading = ProbeReading {
+                stamp_s: *start_s,
+                sample_rate_hz: self.scenario.sensors.probe.sample_rate_hz,
+                force_samples_n: samples.clone(),
+                joints: *joints,
+            };
+            self.hw.probe = ProbeSlot::Done(reading);
+        }
+        self.capture_frames();
+        self.check_outcome();
+    }
+
+    fn start_probe(&mut self, joints: ArmJoints) {
+        let world_from_body = self.base.state.world_from_body();
+        let arm = self.hw.arm;
+        let origin = world_from_body.transform_point(arm.shoulder_in_body_m);
+        let dir = world_from_body.transform_vector(arm.tip_direction_in_body(joints));
+        let spec = &self.scenario.sensors.probe;
+        let contact = probe::find_contact(&self.world, spec, origin, dir, arm.max_tip_travel_m);
+        let mut rng = Rng::derive(self.seed, stream::PROBE, self.probes_started);
+        self.probes_started += 1;
+        let samples = probe::force_profile(&contact, spec, &mut rng);
+        self.hw.probe = ProbeSlot::Running {
+            start_s: self.time_s,
+            joints,
+            samples,
+        };
+    }
+
+    /// Renders the newest due frame (frames that fell due within one long step are dropped, as a
+    /// stream that was not read in time would; `seq` shows the gap).
+    fn capture_frames(&mut self) {
+        let rate = self.scenario.sensors.camera.rate_hz;
+        let due = (self.time_s * rate + 1e-9).floor() as u64;
+        if due < self.next_frame {
+            return;
+        }
+        self.next_frame = due + 1;
+        if !self.options.render_camera {
+            return;
+        }
+        let world_from_camera = self
+            .base
+            .state
+            .world_from_body()
+            .compose(&self.camera.mount.body_from_camera);
+        let frame =
+            self.camera
+                .render(&self.world, &world_from_camera, self.seed, due, self.time_s);
+        self.hw.frame = Some(frame);
+    }
+
+    fn check_outcome(&mut self) {
+        let found = outcome::check_terrain(&self.world, &self.scenario.robot, &self.base.state)
+            .or_else(|| {
+                let still =
+                    self.base.state.forward_mps == 0.0 && self.base.state.yaw_rate_radps == 0.0;
+                (self.no_path_reported && still).then(|| {
+                    (
+                        OutcomeKind::NoPath,
+                        "the base station found no safe path".to_string(),
+                    )
+                })
+            })
+            .or_else(|| {
+                (self.time_s >= self.scenario.time_limit_s - 1e-9).then(|| {
+                    (
+                        OutcomeKind::Timeout,
+                        format!("{} s of simulated time passed", self.scenario.time_limit_s),
+                    )
+                })
+            });
+        if let Some((kind, reason)) = found {
+            self.outcome = Some(Outcome {
+                kind,
+                time_s: self.time_s,
+                reason,
+            });
+        }
+    }
+
+    /// Renders a frame from the current pose now, outside the 6 Hz schedule (for pictures and
+    /// benchmarks); it does not reach the agent.
+    pub fn render_frame_now(&self) -> RgbdFrame {
+        let world_from_camera = self
+            .base
+            .state
+            .world_from_body()
+            .compose(&self.camera.mount.body_from_camera);
+        self.camera.render(
+            &self.world,
+            &world_from_camera,
+            self.seed,
+            u64::MAX,
+            self.time_s,
+        )
+    }
+}
+
+/// The truth about a run, for evaluation only: never give it to the agent.
+pub struct GroundTruth<'a> {
+    sim: &'a Simulator,
+}
+
+impl<'a> GroundTruth<'a> {
+    pub fn outcome(&self) -> Option<&'a Outcome> {
+        self.sim.outcome.as_ref()
+    }
+
+    pub fn base(&self) -> &'a BaseState {
+        &self.sim.base.state
+    }
+
+    pub fn world(&self) -> &'a World {
+        &self.sim.world
+    }
+
+    pub fn distance_walked_m(&self) -> f64 {
+        self.sim.base.state.distance_m
+    }
+
+    /// Whether a foot is safe at a point: not on an obstacle, not in water deeper than the robot
+    /// wades, not on support softer than it needs.
+    pub fn foot_is_safe(&self, x: f64, y: f64) -> bool {
+        let c = self.sim.world.column_at(x, y);
+        let robot = &self.sim.scenario.robot;
+        self.sim.world.contains(x, y)
+            && c.surface != Surface::Obstacle
+            && c.water_depth_m <= robot.max_wade_depth_m
+            && c.stiffness_n_per_m >= robot.min_support_stiffness_n_per_m
+    }
+
+    /// A grid over the world, `(width, height, values)` row-major with row 0 at `y = 0`, cell
+    /// `(col, row)` centred at `((col + 0.5) * res, (row + 0.5) * res)`: 1 where the robot can
+    /// safely stand, 0 where it would fall or collide. A cell is safe when every cell within half
+    /// the body's width is safe for a foot and the slope across the footprint (support heights
+    /// half a body length away) is within `max_slope_deg`. The half-width disk is lenient on
+    /// purpose: it is the narrowest passage the robot can take walking straight through, which is
+    /// what a shortest-path comparison needs.
+    pub fn oracle_traversability(&self, resolution_m: f64) -> (usize, usize, Vec<f32>) {
+        let res = if resolution_m.is_finite() && resolution_m > 0.0 {
+            resolution_m
+        } else {
+            0.1
+        };
+        let [sx, sy] = self.sim.world.size_m();
+        let (w, h) = ((sx / res).ceil() as usize, (sy / res).ceil() as usize);
+        let robot = &self.sim.scenario.robot;
+        let span = robot.body_length_m / 2.0;
+        let world = &self.sim.world;
+        let mut foot_ok = vec![false; w * h];
+        for row in 0..h {
+            for col in 0..w {
+                let (x, y) = ((col as f64 + 0.5) * res, (row as f64 + 0.5) * res);
+                let support = |x: f64, y: f64| world.column_at(x, y).support_m;
+                let gx = (support(x + span, y) - support(x - span, y)) / (2.0 * span);
+                let gy = (support(x, y + span) - support(x, y - span)) / (2.0 * span);
+                let slope_ok = gx.hypot(gy).atan() <= robot.max_slope_rad;
+                foot_ok[row * w + col] = slope_ok && self.foot_is_safe(x, y);
+            }
+        }
+        let radius_m = robot.body_width_m / 2.0;
+        let r_cells = (radius_m / res).ceil() as i64;
+        let mut out = vec![0f32; w * h];
+        for row in 0..h as i64 {
+            for col in 0..w as i64 {
+                let (x, y) = ((col as f64 + 0.5) * res, (row as f64 + 0.5) * res);
+                // The disk must lie in the world, and its rim is checked exactly (the cells may
+                // be coarser than the disk).
+                let mut ok =
+                    x >= radius_m && y >= radius_m && x <= sx - radius_m && y <= sy - radius_m;
+                ok = ok
+                    && (0..8).all(|k| {
+                        let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
+                        self.foot_is_safe(x + radius_m * a.cos(), y + radius_m * a.sin())
+                    });
+                'disk: for dr in -r_cells..=r_cells {
+                    if !ok {
+                        break;
+                    }
+                    for dc in -r_cells..=r_cells {
+                        if (dr * dr + dc * dc) as f64 * res * res > radius_m * radius_m + 1e-12 {
+                            continue;
+                        }
+                        let (rr, cc) = (row + dr, col + dc);
+                        if rr < 0
+                            || cc < 0
+                            || rr >= h as i64
+                            || cc >= w as i64
+                            || !foot_ok[rr as usize * w + cc as usize]
+                        {
+                            ok = false;
+                            break 'disk;
+                        }
+                    }
+                }
+                out[row as usize * w + col as usize] = if ok { 1.0 } else { 0.0 };
+            }
+        }
+        (w, h, out)
+    }
+}

@@ -154,6 +154,8 @@ pub struct Raster {
     pub layer: Vec<u16>,
     /// Coarser max-height levels, finest first.
     pub levels: Vec<MaxLevel>,
+    /// The highest visible point of the world.
+    pub max_visible_m: f32,
 }
 
 /// The world of one scenario.
@@ -218,6 +220,7 @@ impl World {
                 visible_m: vec![],
                 layer: vec![],
                 levels: vec![],
+                max_visible_m: 0.0,
             },
         };
         world.raster = world.build_raster();
@@ -391,8 +394,8 @@ impl World {
             }
         }
         let mut levels: Vec<MaxLevel> = Vec::new();
-        // Blocks of 4, 16 and 64 vertices (8 cm, 32 cm, 1.28 m at 2 cm).
-        for _ in 0..3 {
+        // Blocks of 4, 16, 64 and 256 vertices (8 cm, 32 cm, 1.28 m, 5.12 m at 2 cm).
+        for _ in 0..4 {
             let level = match levels.last() {
                 None => {
                     let block = 4;
@@ -441,6 +444,7 @@ impl World {
             };
             levels.push(level);
         }
+        let max_visible_m = visible_m.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         Raster {
             resolution_m,
             nx,
@@ -448,6 +452,7 @@ impl World {
             visible_m,
             layer,
             levels,
+            max_visible_m,
         }
     }
 }

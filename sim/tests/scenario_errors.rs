@@ -1,6 +1,9 @@
 //! Every error of the contract's "Errors" section, and the validation rules around it: each case
 //! is a file and a substring its message must contain (the message always names the file).
 
+// Test helpers outside `#[test]` functions unwrap too: a failure there is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use sim::scenario::{Scenario, Surface};

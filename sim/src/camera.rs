@@ -1,0 +1,605 @@
+//! The simulated RGB-D camera: one ray per pixel, marched through the world's visible-surface
+//! raster with max-height levels for empty-space skipping, then the contract's sensor model.
+//!
+//! Ray marching: a ray descends the hierarchy (1.28 m, 32 cm, 8 cm blocks, then 2 cm cells) only
+//! where its lowest point inside a block is at or below the block's maximum height, and climbs
+//! back as soon as it leaves the parent block. Inside a 2 cm cell the surface is bilinear in the
+//! vertex heights; the hit is the linear crossing between the cell's entry and exit, which is
+//! exact on planes and ramps.
+//!
+//! Sensor model: depth is the camera-z of the hit with noise of std-dev `0.01 * z^2`, no return
+//! outside `min_depth_m..max_depth_m`, and about 30 % of returns missing on water; colour is the
+//! surface's (or the region's) colour, shaded by the surface normal, with noise of std-dev 8 per
+//! channel. Noise comes from a stream derived from `(seed, frame seq)`, so a frame is bit-for-bit
+//! the same for the same scenario, seed and pose.
+
+use hardware::{CameraIntrinsics, CameraMount, RgbdFrame, RigidTransform};
+
+use crate::rng::{NormalTable, Rng, stream};
+use crate::scenario::{CameraSpec, Surface};
+use crate::world::{Raster, World};
+
+/// Colour of rays that meet nothing.
+pub const SKY_COLOR: [u8; 3] = [176, 202, 228];
+
+/// Safety margin of the column hint (see `render`): 2 cm plus 1 % of the distance.
+const HINT_MARGIN_M: f32 = 0.02;
+const HINT_MARGIN_FRACTION: f32 = 0.01;
+
+/// Rays march this many times the depth range, so that far terrain still shows in colour.
+const COLOR_RANGE_FACTOR: f64 = 2.0;
+
+/// A ray's first meeting with the visible surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// Distance along the (unit) ray, metres.
+    pub t_m: f32,
+    /// Layer of the surface (0 = ground, `i + 1` = region `i`).
+    pub layer: u16,
+    /// Surface gradient `[dz/dx, dz/dy]` at the hit (the normal is `(-gx, -gy, 1)` normalised;
+    /// kept unnormalised because most hits are on flat ground, where shading needs no root).
+    pub gradient: [f32; 2],
+}
+
+/// The camera model of one scenario.
+pub struct CameraModel {
+    pub spec: CameraSpec,
+    pub intrinsics: CameraIntrinsics,
+    pub mount: CameraMount,
+    /// Unit ray per pixel in the optical frame, and its z (to turn range into depth).
+    rays: Vec<[f32; 3]>,
+    normals: NormalTable,
+}
+
+impl CameraModel {
+    /// `body_height_m` is the standing height of the body centre, so that the mount sits
+    /// `mount_height_m` above flat ground.
+    pub fn new(spec: &CameraSpec, body_height_m: f64) -> Self {
+        let intrinsics = CameraIntrinsics::from_fov(
+            spec.width,
+            spec.height,
+            spec.hfov_rad,
+            spec.vfov_rad,
+            spec.min_depth_m,
+            spec.max_depth_m,
+        );
+        let mount = CameraMount::pitched_down(
+            [
+                spec.mount_forward_m,
+                0.0,
+                spec.mount_height_m - body_height_m,
+            ],
+            spec.pitch_down_rad,
+        );
+        let mut rays = Vec::with_capacity(intrinsics.pixel_count());
+        for v in 0..intrinsics.height {
+            for u in 0..intrinsics.width {
+                let d = intrinsics.deproject(f64::from(u), f64::from(v), 1.0);
+                let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                rays.push([(d[0] / n) as f32, (d[1] / n) as f32, (d[2] / n) as f32]);
+            }
+        }
+        CameraModel {
+            spec: spec.clone(),
+            intrinsics,
+            mount,
+            rays,
+            normals: NormalTable::new(),
+        }
+    }
+
+    /// Renders one frame from the camera pose `world_from_camera`.
+    pub fn render(
+        &self,
+        world: &World,
+        world_from_camera: &RigidTransform,
+        seed: u64,
+        seq: u64,
+        stamp_s: f64,
+    ) -> RgbdFrame {
+        let n = self.rays.len();
+        let mut depth_m = vec![f32::NAN; n];
+        let mut rgb = vec![[0u8; 3]; n];
+        let raster = world.raster();
+        let origin = world_from_camera.translation_m.map(|c| c as f32);
+        let r = world_from_camera.rotation.map(|row| row.map(|c| c as f32));
+        let t_max = (self.spec.max_depth_m * COLOR_RANGE_FACTOR) as f32;
+        let mut rng = Rng::derive(seed, stream::CAMERA, seq);
+        let noise_k = self.spec.depth_noise_per_m as f32;
+        let color_noise = self.spec.color_noise as f32;
+        let (min_d, max_d) = (self.spec.min_depth_m as f32, self.spec.max_depth_m as f32);
+        let dropout = self.spec.water_dropout;
+        // Per-layer colour and whether it is water, looked up per pixel.
+        let layer_color: Vec<[f32; 3]> = (0..world.layer_count())
+            .map(|l| world.layer_color(l).map(f32::from))
+            .collect();
+        let layer_water: Vec<bool> = (0..world.layer_count())
+            .map(|l| world.layer_surface(l) == Surface::Water)
+            .collect();
+        // Light from the south-west, high up.
+        let light = normalize([-0.3, -0.4, 0.87]);
+
+        // Columns bottom-up: the ray of the pixel above sees farther than the one below (for any
+        // roll short of 90 degrees), so it cannot meet anything before the horizontal distance
+        // where the lower ray hit, less a margin for the small azimuth difference between the
+        // two rays (a feature thinner than the margin and the 2 cm raster could slip through).
+        // This turns a full march per ray into a few cells from where the hit is expected.
+        let (w, h) = (
+            self.intrinsics.width as usize,
+            self.intrinsics.height as usize,
+        );
+        for u in 0..w {
+            let mut hint_h_m = 0.0f32;
+            for v in (0..h).rev() {
+                let i = v * w + u;
+                let ray = &self.rays[i];
+                let d = [
+                    r[0][0] * ray[0] + r[0][1] * ray[1] + r[0][2] * ray[2],
+                    r[1][0] * ray[0] + r[1][1] * ray[1] + r[1][2] * ray[2],
+                    r[2][0] * ray[0] + r[2][1] * ray[1] + r[2][2] * ray[2],
+                ];
+                let g = self.normals.five(rng.next_u64());
+                let d_h = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                let start_t = if d_h > 1e-6 { hint_h_m / d_h } else { 0.0 };
+                let hit = cast_from(raster, origin, d, t_max, start_t);
+                let base = match hit {
+                    None => {
+                        hint_h_m = 0.0;
+                        SKY_COLOR.map(f32::from)
+                    }
+                    Some(hit) => {
+                        let hit_h = d_h * hit.t_m;
+                        hint_h_m = (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).max(0.0);
+                        let z = hit.t_m * ray[2];
+                        let layer = hit.layer as usize;
+                        let water = layer_water.get(layer).copied().unwrap_or(false);
+                        let dropped = water && rng.uniform() < dropout;
+                        if z >= min_d && z <= max_d && !dropped {
+                            let noisy = z + noise_k * z * z * g[0];
+                            depth_m[i] = noisy.max(0.0);
+                        }
+                        let [gx, gy] = hit.gradient;
+                        let lambert = if gx == 0.0 && gy == 0.0 {
+                            light[2]
+                        } else {
+                            ((light[2] - gx * light[0] - gy * light[1])
+                                / (1.0 + gx * gx + gy * gy).sqrt())
+                            .max(0.0)
+                        };
+                        let shade = 0.55 + 0.5 * lambert;
+                        layer_color
+                            .get(layer)
+                            .copied()
+                            .unwrap_or([0.0; 3])
+                            .map(|c| c * shade)
+                    }
+                };
+                // Round half up by truncation after the clamp (cheaper than `round`, same result
+                // for the non-negative values here).
+                let channel = |c: f32| (c.clamp(0.0, 255.0) + 0.5) as u8;
+                rgb[i] = [
+                    channel(base[0] + color_noise * g[1]),
+                    channel(base[1] + color_noise * g[2]),
+                    channel(base[2] + color_noise * g[3]),
+                ];
+            }
+        }
+        RgbdFrame {
+            seq,
+            stamp_s,
+            intrinsics: self.intrinsics,
+            depth_m,
+            rgb,
+        }
+    }
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn normalize(v: [f32; 3]) -> [f32; 3] {
+    let n = dot(v, v).sqrt();
+    [v[0] / n, v[1] / n, v[2] / n]
+}
+
+/// Height at vertex `(i, j)`.
+#[inline]
+fn h(r: &Raster, i: usize, j: usize) -> f32 {
+    r.visible_m[j * r.nx + i]
+}
+
+/// One level of the hierarchy, flattened for the marcher's inner loop.
+#[derive(Clone, Copy)]
+struct LevelView<'a> {
+    block: f32,
+    /// `block == 1 << shift` (blocks are powers of 4), for integer block indices without division.
+    shift: u32,
+    nx: usize,
+    ny: usize,
+    max_m: &'a [f32],
+}
+
+/// Marches a unit ray (world frame, metres) through the raster up to `t_max_m`.
+pub fn cast(r: &Raster, o: [f32; 3], d: [f32; 3], t_max_m: f32) -> Option<Hit> {
+    cast_from(r, o, d, t_max_m, 0.0)
+}
+
+/// As [`cast`], from `start_t_m` along the ray on: the caller vouches that the ray meets
+/// nothing nearer (see [`CameraModel::render`]). The march then starts at the finest level, right
+/// where the hit is expected, and climbs the hierarchy as soon as it leaves a block.
+pub fn cast_from(
+    r: &Raster,
+    o: [f32; 3],
+    d: [f32; 3],
+    t_max_m: f32,
+    start_t_m: f32,
+) -> Option<Hit> {
+    if r.nx < 2 || r.ny < 2 {
+        return None;
+    }
+    let inv_res = (1.0 / r.resolution_m) as f32;
+    // Horizontal position in grid units (vertex spacing 1), per metre of ray.
+    let (ogx, ogy) = (o[0] * inv_res, o[1] * inv_res);
+    let (dgx, dgy) = (d[0] * inv_res, d[1] * inv_res);
+    let (gx_max, gy_max) = ((r.nx - 1) as f32, (r.ny - 1) as f32);
+
+    // Clip the ray to the raster's extent.
+    let mut t0 = 0.0f32;
+    let mut t1 = t_max_m;
+    for (og, dg, gmax) in [(ogx, dgx, gx_max), (ogy, dgy, gy_max)] {
+        if dg.abs() < 1e-12 {
+            if og < 0.0 || og > gmax {
+                return None;
+            }
+        } else {
+            let (ta, tb) = ((0.0 - og) / dg, (gmax - og) / dg);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    // Nothing can be hit while the ray is above the highest point of the world.
+    let top_m = r.max_visible_m;
+    if o[2] + d[2] * t0 > top_m {
+        if d[2] >= 0.0 {
+            return None;
+        }
+        t0 = t0.max((top_m - o[2]) / d[2]);
+    }
+    let mut start_level_fine = false;
+    if start_t_m > t0 {
+        t0 = start_t_m;
+        start_level_fine = true;
+    }
+    if t0 > t1 {
+        return None;
+    }
+
+    if start_level_fine {
+        match fine_march(r, o, d, t0, t1, FINE_MARCH_CELLS) {
+            FineMarch::Hit(hit) => return Some(hit),
+            FineMarch::Left => return None,
+            FineMarch::Continue(t) => t0 = t,
+        }
+    }
+    let (views, top) = level_views(r);
+    let inv_dgx = if dgx != 0.0 { 1.0 / dgx } else { f32::INFINITY };
+    let inv_dgy = if dgy != 0.0 { 1.0 / dgy } else { f32::INFINITY };
+    let (step_x, step_y) = (usize::from(dgx > 0.0), usize::from(dgy > 0.0));
+    // Nudge past a cell's exit so that the next cell is entered.
+    const NUDGE_M: f32 = 1e-4;
+
+    let mut t = t0;
+    let mut level = if start_level_fine { 0 } else { top };
+    while t <= t1 {
+        let (gx, gy) = ((ogx + dgx * t).max(0.0), (ogy + dgy * t).max(0.0));
+        let v = &views[level];
+        // Truncation is floor for the non-negative grid coordinates (and avoids a libm call).
+        let ix = ((gx as usize) >> v.shift).min(v.nx - 1);
+        let iy = ((gy as usize) >> v.shift).min(v.ny - 1);
+        let tx = if dgx != 0.0 {
+            ((ix + step_x) as f32 * v.block - ogx) * inv_dgx
+        } else {
+            f32::INFINITY
+        };
+        let ty = if dgy != 0.0 {
+            ((iy + step_y) as f32 * v.block - ogy) * inv_dgy
+        } else {
+            f32::INFINITY
+        };
+        let t_exit = tx.min(ty).min(t1).max(t);
+        let z_in = o[2] + d[2] * t;
+        let z_out = o[2] + d[2] * t_exit;
+        let z_low = z_in.min(z_out);
+
+        if level > 0 {
+            if z_low > v.max_m[iy * v.nx + ix] {
+                t = t_exit + NUDGE_M;
+                level = climb(&views, level, top, ix, iy, ogx + dgx * t, ogy + dgy * t);
+            } else {
+                level -= 1;
+            }
+            continue;
+        }
+
+        // A 2 cm cell: bilinear surface between its four vertices.
+        let (h00, h10, h01, h11) = (
+            h(r, ix, iy),
+            h(r, ix + 1, iy),
+            h(r, ix, iy + 1),
+            h(r, ix + 1, iy + 1),
+        );
+        let cell_max = h00.max(h10).max(h01).max(h11);
+        if z_low <= cell_max {
+            let bilinear = |gx: f32, gy: f32| {
+                let (fx, fy) = (
+                    (gx - ix as f32).clamp(0.0, 1.0),
+                    (gy - iy as f32).clamp(0.0, 1.0),
+                );
+                (h00 * (1.0 - fx) + h10 * fx) * (1.0 - fy) + (h01 * (1.0 - fx) + h11 * fx) * fy
+            };
+            let f_in = z_in - bilinear(gx, gy);
+            let f_out = z_out - bilinear(ogx + dgx * t_exit, ogy + dgy * t_exit);
+            if f_in <= 0.0 || f_out <= 0.0 {
+                let t_hit = if f_in <= 0.0 {
+                    t
+                } else {
+                    t + (t_exit - t) * f_in / (f_in - f_out)
+                };
+                let (hx, hy) = (ogx + dgx * t_hit, ogy + dgy * t_hit);
+                let (fx, fy) = (
+                    (hx - ix as f32).clamp(0.0, 1.0),
+                    (hy - iy as f32).clamp(0.0, 1.0),
+                );
+                let res = r.resolution_m as f32;
+                let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) / res;
+                let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) / res;
+                // Colour: on a steep cell (an obstacle's wall, a canopy's edge) take the highest
+                // vertex's layer, so that walls show the obstacle's colour; else the nearest.
+                let (li, lj) = if cell_max - h00.min(h10).min(h01).min(h11) > 0.05 {
+                    let corners = [
+                        (ix, iy, h00),
+                        (ix + 1, iy, h10),
+                        (ix, iy + 1, h01),
+                        (ix + 1, iy + 1, h11),
+                    ];
+                    let (ci, cj, _) =
+                        corners
+                            .into_iter()
+                            .fold((ix, iy, f32::NEG_INFINITY), |best, c| {
+                                if c.2 > best.2 { c } else { best }
+                            });
+                    (ci, cj)
+                } else {
+                    (ix + usize::from(fx > 0.5), iy + usize::from(fy > 0.5))
+                };
+                return Some(Hit {
+                    t_m: t_hit,
+                    layer: r.layer[lj * r.nx + li],
+                    gradient: [dhdx, dhdy],
+                });
+            }
+        }
+        t = t_exit + NUDGE_M;
+        level = climb(&views, 0, top, ix, iy, ogx + dgx * t, ogy + dgy * t);
+    }
+    None
+}
+
+/// How many 2 cm cells the hinted march walks before it falls back to the hierarchy.
+const FINE_MARCH_CELLS: usize = 24;
+
+enum FineMarch {
+    Hit(Hit),
+    /// The ray left the raster or its range.
+    Left,
+    /// No hit within the cells walked; resume the hierarchical march here.
+    Continue(f32),
+}
+
+/// The hit inside cell `(ix, iy)` between `t` (ray height above the surface `f_in > 0`) and
+/// `t_out` (`f_out <= 0`), by linear interpolation of the height difference.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn hit_in_cell(
+    r: &Raster,
+    ix: usize,
+    iy: usize,
+    t: f32,
+    t_out: f32,
+    f_in: f32,
+    f_out: f32,
+    ogx: f32,
+    ogy: f32,
+    dgx: f32,
+    dgy: f32,
+) -> Hit {
+    let t_hit = if f_in <= 0.0 {
+        t
+    } else {
+        t + (t_out - t) * f_in / (f_in - f_out)
+    };
+    let (h00, h10, h01, h11) = (
+        h(r, ix, iy),
+        h(r, ix + 1, iy),
+        h(r, ix, iy + 1),
+        h(r, ix + 1, iy + 1),
+    );
+    let (hx, hy) = (ogx + dgx * t_hit, ogy + dgy * t_hit);
+    let (fx, fy) = (
+        (hx - ix as f32).clamp(0.0, 1.0),
+        (hy - iy as f32).clamp(0.0, 1.0),
+    );
+    let res = r.resolution_m as f32;
+    let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) / res;
+    let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) / res;
+    let cell_max = h00.max(h10).max(h01).max(h11);
+    // Colour: on a steep cell (an obstacle's wall, a canopy's edge) take the highest vertex's
+    // layer, so that walls show the obstacle's colour; else the nearest vertex's.
+    let (li, lj) = if cell_max - h00.min(h10).min(h01).min(h11) > 0.05 {
+        let corners = [
+            (ix, iy, h00),
+            (ix + 1, iy, h10),
+            (ix, iy + 1, h01),
+            (ix + 1, iy + 1, h11),
+        ];
+        let (ci, cj, _) = corners
+            .into_iter()
+            .fold((ix, iy, f32::NEG_INFINITY), |best, c| {
+                if c.2 > best.2 { c } else { best }
+            });
+        (ci, cj)
+    } else {
+        (ix + usize::from(fx > 0.5), iy + usize::from(fy > 0.5))
+    };
+    Hit {
+        t_m: t_hit,
+        layer: r.layer[lj * r.nx + li],
+        gradient: [dhdx, dhdy],
+    }
+}
+
+/// The bilinear surface of cell `(ix, iy)` at grid position `(gx, gy)` (clamped into the cell).
+#[inline(always)]
+fn bilinear_at(r: &Raster, ix: usize, iy: usize, gx: f32, gy: f32) -> f32 {
+    let fx = (gx - ix as f32).clamp(0.0, 1.0);
+    let fy = (gy - iy as f32).clamp(0.0, 1.0);
+    let row0 = iy * r.nx + ix;
+    let row1 = row0 + r.nx;
+    let (h00, h10) = (r.visible_m[row0], r.visible_m[row0 + 1]);
+    let (h01, h11) = (r.visible_m[row1], r.visible_m[row1 + 1]);
+    (h00 + (h10 - h00) * fx) * (1.0 - fy) + (h01 + (h11 - h01) * fx) * fy
+}
+
+/// Walks 2 cm cells one by one (Amanatides–Woo) from `t0`, comparing the ray's height with the
+/// bilinear surface where it crosses the cell edges.
+fn fine_march(
+    r: &Raster,
+    o: [f32; 3],
+    d: [f32; 3],
+    t0: f32,
+    t1: f32,
+    max_cells: usize,
+) -> FineMarch {
+    let inv_res = (1.0 / r.resolution_m) as f32;
+    let (ogx, ogy) = (o[0] * inv_res, o[1] * inv_res);
+    let (dgx, dgy) = (d[0] * inv_res, d[1] * inv_res);
+    let (cnx, cny) = (r.nx - 1, r.ny - 1);
+    let (gx, gy) = ((ogx + dgx * t0).max(0.0), (ogy + dgy * t0).max(0.0));
+    let mut ix = (gx as usize).min(cnx - 1);
+    let mut iy = (gy as usize).min(cny - 1);
+    let inv_dgx = if dgx != 0.0 { 1.0 / dgx } else { f32::INFINITY };
+    let inv_dgy = if dgy != 0.0 { 1.0 / dgy } else { f32::INFINITY };
+    let mut t_max_x = if dgx > 0.0 {
+        ((ix + 1) as f32 - ogx) * inv_dgx
+    } else if dgx < 0.0 {
+        (ix as f32 - ogx) * inv_dgx
+    } else {
+        f32::INFINITY
+    };
+    let mut t_max_y = if dgy > 0.0 {
+        ((iy + 1) as f32 - ogy) * inv_dgy
+    } else if dgy < 0.0 {
+        (iy as f32 - ogy) * inv_dgy
+    } else {
+        f32::INFINITY
+    };
+    let (dtx, dty) = (inv_dgx.abs(), inv_dgy.abs());
+    let surface =
+        |ix: usize, iy: usize, t: f32| bilinear_at(r, ix, iy, ogx + dgx * t, ogy + dgy * t);
+    let mut t = t0;
+    let mut f = o[2] + d[2] * t - surface(ix, iy, t);
+    if f <= 0.0 {
+        return FineMarch::Hit(hit_in_cell(r, ix, iy, t, t, f, f, ogx, ogy, dgx, dgy));
+    }
+    for _ in 0..max_cells {
+        let t_next = t_max_x.min(t_max_y).min(t1).max(t);
+        let f_next = o[2] + d[2] * t_next - surface(ix, iy, t_next);
+        if f_next <= 0.0 {
+            return FineMarch::Hit(hit_in_cell(
+                r, ix, iy, t, t_next, f, f_next, ogx, ogy, dgx, dgy,
+            ));
+        }
+        if t_next >= t1 {
+            return FineMarch::Left;
+        }
+        if t_max_x < t_max_y {
+            if dgx > 0.0 {
+                ix += 1;
+                if ix >= cnx {
+                    return FineMarch::Left;
+                }
+            } else {
+                if ix == 0 {
+                    return FineMarch::Left;
+                }
+                ix -= 1;
+            }
+            t_max_x += dtx;
+        } else {
+            if dgy > 0.0 {
+                iy += 1;
+                if iy >= cny {
+                    return FineMarch::Left;
+                }
+            } else {
+                if iy == 0 {
+                    return FineMarch::Left;
+                }
+                iy -= 1;
+            }
+            t_max_y += dty;
+        }
+        t = t_next;
+        f = f_next;
+    }
+    FineMarch::Continue(t)
+}
+
+fn level_views(r: &Raster) -> ([LevelView<'_>; 8], usize) {
+    let fine = LevelView {
+        block: 1.0,
+        shift: 0,
+        nx: r.nx - 1,
+        ny: r.ny - 1,
+        max_m: &[],
+    };
+    let mut views = [fine; 8];
+    let top = r.levels.len().min(7);
+    for (k, lv) in r.levels.iter().take(top).enumerate() {
+        views[k + 1] = LevelView {
+            block: lv.block as f32,
+            shift: lv.block.trailing_zeros(),
+            nx: lv.nx,
+            ny: lv.ny,
+            max_m: &lv.max_m,
+        };
+    }
+    (views, top)
+}
+
+/// The level to continue at after leaving cell `(ix, iy)` of `from`: climb while the ray has
+/// also left the parent block (inside it, the parent's test already failed to skip).
+#[inline]
+fn climb(
+    views: &[LevelView; 8],
+    from: usize,
+    top: usize,
+    ix: usize,
+    iy: usize,
+    gx: f32,
+    gy: f32,
+) -> usize {
+    let s = views[from].shift;
+    let (cx, cy) = (ix << s, iy << s);
+    let (gx, gy) = (gx.max(0.0) as usize, gy.max(0.0) as usize);
+    let mut l = from;
+    while l < top {
+        let ps = views[l + 1].shift;
+        if gx >> ps == cx >> ps && gy >> ps == cy >> ps {
+            break;
+        }
+        l += 1;
+    }
+    l
+}
