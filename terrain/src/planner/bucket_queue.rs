@@ -25,9 +25,11 @@ impl BucketQueue {
     /// Empties the queue for a search whose priorities rise by at most `max_step` per push, in
     /// buckets of `width` (both > 0).
     pub(super) fn reset(&mut self, width: f64, max_step: f64) {
+        // A power of two, so that a key's place in the ring is a mask rather than a division.
         let buckets = ((max_step / width).ceil() as usize)
             .saturating_add(3)
-            .min(1 << 20);
+            .min(1 << 20)
+            .next_power_of_two();
         self.ring.iter_mut().for_each(Vec::clear);
         self.ring
             .resize_with(buckets.max(self.ring.len()), Vec::new);
@@ -47,7 +49,7 @@ impl BucketQueue {
         let window = self.ring.len() as u64;
         let key =
             ((priority * self.inverse_width) as u64).clamp(self.current, self.current + window - 1);
-        self.ring[(key % window) as usize].push(id);
+        self.ring[(key & (window - 1)) as usize].push(id);
         self.len += 1;
     }
 
@@ -59,7 +61,7 @@ impl BucketQueue {
         }
         let window = self.ring.len() as u64;
         loop {
-            if let Some(id) = self.ring[(self.current % window) as usize].pop() {
+            if let Some(id) = self.ring[(self.current & (window - 1)) as usize].pop() {
                 self.len -= 1;
                 return Some((self.current as f64 * self.width, id));
             }

@@ -200,43 +200,51 @@ impl Planner {
             // The coordinates cost a division, so Dijkstra computes them only to escape.
             let inflated = escaping && grid.class_of(a) == CellClass::Inflated;
             let (x, y) = if A_STAR || inflated {
-                (a % width, a / width)
+                // Ids and the width fit in `u32` (see `MAX_CELLS`), and a 32-bit division is
+                // several times faster than a 64-bit one on common x86 cores.
+                let (a32, width32) = (a as u32, width as u32);
+                ((a32 % width32) as usize, (a32 / width32) as usize)
             } else {
                 (0, 0)
             };
 
-            let mut relax = |b: usize, d: usize, goal_cost: &mut f64| {
-                let cost_b = cost_a + step_m[d] * f64::from(grid.step_factor[b]);
-                let node_b = &mut nodes[b];
-                if node_b.stamp >> 1 != open >> 1 || cost_b < node_b.cost {
-                    *node_b = Node {
-                        cost: cost_b,
-                        parent: a as u32,
-                        stamp: open,
-                    };
-                    if b == goal_id {
-                        *goal_cost = cost_b;
+            // A macro rather than a closure, so that the hot relaxation is always inlined.
+            macro_rules! relax {
+                ($b:expr, $d:expr) => {{
+                    let (b, d): (usize, usize) = ($b, $d);
+                    let cost_b = cost_a + step_m[d] * f64::from(grid.step_factor[b]);
+                    let node_b = &mut nodes[b];
+                    if node_b.stamp >> 1 != open >> 1 || cost_b < node_b.cost {
+                        *node_b = Node {
+                            cost: cost_b,
+                            parent: a as u32,
+                            stamp: open,
+                        };
+                        if b == goal_id {
+                            goal_cost = cost_b;
+                        }
+                        let priority = if A_STAR {
+                            let (dx, dy) = MOVES[d];
+                            let (bx, by) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
+                            cost_b + heuristic.at(bx, by)
+                        } else {
+                            cost_b
+                        };
+                        queue.push(priority, b as u32);
                     }
-                    let priority = if A_STAR {
-                        let (dx, dy) = MOVES[d];
-                        cost_b + heuristic.at(x.wrapping_add_signed(dx), y.wrapping_add_signed(dy))
-                    } else {
-                        cost_b
-                    };
-                    queue.push(priority, b as u32);
-                }
-            };
+                }};
+            }
 
             let mut mask = grid.free_moves[a];
             while mask != 0 {
                 let d = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                relax(a.wrapping_add_signed(offsets[d]), d, &mut goal_cost);
+                relax!(a.wrapping_add_signed(offsets[d]), d);
             }
             if inflated {
                 for d in 0..MOVES.len() {
                     if let Some(b) = grid.escape_allowed(x, y, a, d) {
-                        relax(b, d, &mut goal_cost);
+                        relax!(b, d);
                     }
                 }
             }
