@@ -237,26 +237,35 @@ impl PreparedGrid {
 
     fn compute_free_moves(&self) -> Vec<u8> {
         let (width, height) = (self.width, self.height);
-        let free: Vec<bool> = (0..width * height)
-            .map(|id| self.class_of(id) == CellClass::Free)
-            .collect();
-        let is_free = |x: usize, y: usize, dx: isize, dy: isize| match (
-            x.checked_add_signed(dx),
-            y.checked_add_signed(dy),
-        ) {
-            (Some(nx), Some(ny)) if nx < width && ny < height => free[ny * width + nx],
-            _ => false,
+        // The free flags with a border of non-free cells, so that no neighbour needs a bounds
+        // check and the masks come out of plain loads and ANDs.
+        let stride = width + 2;
+        let mut free = vec![0u8; stride * (height + 2)];
+        for y in 0..height {
+            for x in 0..width {
+                free[(y + 1) * stride + x + 1] =
+                    u8::from(self.class_of(y * width + x) == CellClass::Free);
+            }
+        }
+        // The flag at `MOVES[d]` from padded cell `p`.
+        let at = |p: usize, d: usize| {
+            let (dx, dy) = MOVES[d];
+            free[p.wrapping_add_signed(dy * stride as isize + dx)]
         };
         let mut masks = Vec::with_capacity(width * height);
         for y in 0..height {
             for x in 0..width {
+                let p = (y + 1) * stride + x + 1;
                 let mut mask = 0u8;
                 for (d, &(dx, dy)) in MOVES.iter().enumerate() {
-                    let allowed = is_free(x, y, dx, dy)
-                        && (d < FIRST_DIAGONAL || (is_free(x, y, dx, 0) && is_free(x, y, 0, dy)));
-                    if allowed {
-                        mask |= 1 << d;
+                    let mut allowed = at(p, d);
+                    if d >= FIRST_DIAGONAL {
+                        // The orthogonal moves (dx, 0) and (0, dy), found by their index.
+                        let beside_x = if dx > 0 { 0 } else { 1 };
+                        let beside_y = if dy > 0 { 2 } else { 3 };
+                        allowed &= at(p, beside_x) & at(p, beside_y);
                     }
+                    mask |= allowed << d;
                 }
                 masks.push(mask);
             }
