@@ -52,6 +52,25 @@ pub struct Region {
     pub outline: Vec<Position>,
 }
 
+impl RegionConfig {
+    /// Side of the splitting tiles, in cells.
+    pub fn tile_cells(&self, resolution_m: f64) -> usize {
+        ((self.max_region_area_m2.max(resolution_m * resolution_m)).sqrt() / resolution_m)
+            .floor()
+            .max(1.0) as usize
+    }
+}
+
+/// The splitting tile of a cell. Tiles lie on the world lattice, not on the map's window, so a
+/// robot-centric map that moves splits a patch of ground the same way every time.
+pub fn tile_of(geometry: &Geometry, index: Index, tile_cells: usize) -> (i64, i64) {
+    let t = tile_cells.max(1) as i64;
+    (
+        (geometry.origin_cell[0] + index.x as i64).div_euclid(t),
+        (geometry.origin_cell[1] + index.y as i64).div_euclid(t),
+    )
+}
+
 /// Region ids per cell, logical row-major (`labels[y * width + x]`), 0 where there is none.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RegionLabels {
@@ -109,9 +128,7 @@ pub fn cluster(
     let (w, h) = (geometry.width, geometry.height);
     assert_eq!(classes.len(), w * h, "one class per cell");
     let res = geometry.resolution_m;
-    let tile_cells = ((config.max_region_area_m2.max(res * res)).sqrt() / res)
-        .floor()
-        .max(1.0) as usize;
+    let tile_cells = config.tile_cells(res);
     let mut labels = vec![0_u32; w * h];
     let mut regions = Vec::new();
     let mut queue = VecDeque::new();
@@ -131,10 +148,10 @@ pub fn cluster(
         let area = cells.len() as f64 * res * res;
         let pieces: Vec<Vec<usize>> = if area > config.max_region_area_m2 {
             // Group by tile, then split each tile's share into its connected pieces.
-            let mut by_tile: HashMap<(usize, usize), Vec<usize>> = HashMap::new();
+            let mut by_tile: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
             for &i in &cells {
                 by_tile
-                    .entry(((i % w) / tile_cells, (i / w) / tile_cells))
+                    .entry(tile_of(geometry, Index::new(i % w, i / w), tile_cells))
                     .or_default()
                     .push(i);
             }
