@@ -22,9 +22,9 @@ use crate::world::{Raster, World};
 /// Colour of rays that meet nothing.
 pub const SKY_COLOR: [u8; 3] = [176, 202, 228];
 
-/// Safety margin of the column hint (see `render`): 2 cm plus 1 % of the distance.
-const HINT_MARGIN_M: f32 = 0.02;
-const HINT_MARGIN_FRACTION: f32 = 0.01;
+/// Safety margin of the row hint (see `render`): 1 cm plus 0.5 % of the distance.
+const HINT_MARGIN_M: f32 = 0.01;
+const HINT_MARGIN_FRACTION: f32 = 0.005;
 
 /// Rays march this many times the depth range, so that far terrain still shows in colour.
 const COLOR_RANGE_FACTOR: f64 = 2.0;
@@ -97,6 +97,19 @@ impl CameraModel {
         seq: u64,
         stamp_s: f64,
     ) -> RgbdFrame {
+        self.render_with::<true>(world, world_from_camera, seed, seq, stamp_s)
+    }
+
+    /// `HINTED = false` marches every ray from the camera (the reference the column hint is
+    /// tested against).
+    fn render_with<const HINTED: bool>(
+        &self,
+        world: &World,
+        world_from_camera: &RigidTransform,
+        seed: u64,
+        seq: u64,
+        stamp_s: f64,
+    ) -> RgbdFrame {
         let n = self.rays.len();
         let mut depth_m = vec![f32::NAN; n];
         let mut rgb = vec![[0u8; 3]; n];
@@ -119,19 +132,25 @@ impl CameraModel {
         // Light from the south-west, high up.
         let light = normalize([-0.3, -0.4, 0.87]);
 
-        // Columns bottom-up: the ray of the pixel above sees farther than the one below (for any
-        // roll short of 90 degrees), so it cannot meet anything before the horizontal distance
-        // where the lower ray hit, less a margin for the small azimuth difference between the
-        // two rays (a feature thinner than the margin and the 2 cm raster could slip through).
-        // This turns a full march per ray into a few cells from where the hit is expected.
+        // Rows bottom-up: a ray sees farther than the rays of the row below (for any roll short
+        // of 90 degrees), so it cannot meet anything before the horizontal distance where they
+        // hit. Within a column the rays' azimuth drifts by less than one column per row, so the
+        // hint is the nearest of the three lower neighbours' hits, less a margin; a feature
+        // thinner than a pixel and the 2 cm raster could slip through. This turns a full march
+        // per ray into a few cells from where the hit is expected.
         let (w, h) = (
             self.intrinsics.width as usize,
             self.intrinsics.height as usize,
         );
-        for u in 0..w {
-            let mut hint_h_m = 0.0f32;
-            for v in (0..h).rev() {
+        // Horizontal hit distance per column in the row below (0 = no hint: march in full).
+        let mut below_h_m = vec![0.0f32; w];
+        let mut this_h_m = vec![0.0f32; w];
+        for v in (0..h).rev() {
+            for u in 0..w {
                 let i = v * w + u;
+                let hint_h_m = below_h_m[u]
+                    .min(below_h_m[u.saturating_sub(1)])
+                    .min(below_h_m[(u + 1).min(w - 1)]);
                 let ray = &self.rays[i];
                 let d = [
                     r[0][0] * ray[0] + r[0][1] * ray[1] + r[0][2] * ray[2],
@@ -140,16 +159,21 @@ impl CameraModel {
                 ];
                 let g = self.normals.five(rng.next_u64());
                 let d_h = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                let start_t = if d_h > 1e-6 { hint_h_m / d_h } else { 0.0 };
+                let start_t = if HINTED && d_h > 1e-6 {
+                    hint_h_m / d_h
+                } else {
+                    0.0
+                };
                 let hit = cast_from(raster, origin, d, t_max, start_t);
                 let base = match hit {
                     None => {
-                        hint_h_m = 0.0;
+                        this_h_m[u] = 0.0;
                         SKY_COLOR.map(f32::from)
                     }
                     Some(hit) => {
                         let hit_h = d_h * hit.t_m;
-                        hint_h_m = (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).max(0.0);
+                        this_h_m[u] =
+                            (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).max(0.0);
                         let z = hit.t_m * ray[2];
                         let layer = hit.layer as usize;
                         let water = layer_water.get(layer).copied().unwrap_or(false);
@@ -183,6 +207,7 @@ impl CameraModel {
                     channel(base[2] + color_noise * g[3]),
                 ];
             }
+            std::mem::swap(&mut below_h_m, &mut this_h_m);
         }
         RgbdFrame {
             seq,
@@ -247,13 +272,15 @@ pub fn cast_from(
     // Clip the ray to the raster's extent.
     let mut t0 = 0.0f32;
     let mut t1 = t_max_m;
-    for (og, dg, gmax) in [(ogx, dgx, gx_max), (ogy, dgy, gy_max)] {
+    let inv_dgx = if dgx != 0.0 { 1.0 / dgx } else { f32::INFINITY };
+    let inv_dgy = if dgy != 0.0 { 1.0 / dgy } else { f32::INFINITY };
+    for (og, dg, inv, gmax) in [(ogx, dgx, inv_dgx, gx_max), (ogy, dgy, inv_dgy, gy_max)] {
         if dg.abs() < 1e-12 {
             if og < 0.0 || og > gmax {
                 return None;
             }
         } else {
-            let (ta, tb) = ((0.0 - og) / dg, (gmax - og) / dg);
+            let (ta, tb) = (-og * inv, (gmax - og) * inv);
             t0 = t0.max(ta.min(tb));
             t1 = t1.min(ta.max(tb));
         }
@@ -276,7 +303,7 @@ pub fn cast_from(
     }
 
     if start_level_fine {
-        match fine_march(r, o, d, t0, t1, FINE_MARCH_CELLS) {
+        match fine_march(r, o, d, [inv_dgx, inv_dgy], t0, t1, FINE_MARCH_CELLS) {
             FineMarch::Hit(hit) => return Some(hit),
             FineMarch::Left => return None,
             FineMarch::Continue(t) => t0 = t,
@@ -477,6 +504,7 @@ fn fine_march(
     r: &Raster,
     o: [f32; 3],
     d: [f32; 3],
+    inv_dg: [f32; 2],
     t0: f32,
     t1: f32,
     max_cells: usize,
@@ -488,8 +516,7 @@ fn fine_march(
     let (gx, gy) = ((ogx + dgx * t0).max(0.0), (ogy + dgy * t0).max(0.0));
     let mut ix = (gx as usize).min(cnx - 1);
     let mut iy = (gy as usize).min(cny - 1);
-    let inv_dgx = if dgx != 0.0 { 1.0 / dgx } else { f32::INFINITY };
-    let inv_dgy = if dgy != 0.0 { 1.0 / dgy } else { f32::INFINITY };
+    let [inv_dgx, inv_dgy] = inv_dg;
     let mut t_max_x = if dgx > 0.0 {
         ((ix + 1) as f32 - ogx) * inv_dgx
     } else if dgx < 0.0 {
@@ -505,6 +532,8 @@ fn fine_march(
         f32::INFINITY
     };
     let (dtx, dty) = (inv_dgx.abs(), inv_dgy.abs());
+    let step_x: isize = if dgx > 0.0 { 1 } else { -1 };
+    let step_y: isize = if dgy > 0.0 { 1 } else { -1 };
     let surface =
         |ix: usize, iy: usize, t: f32| bilinear_at(r, ix, iy, ogx + dgx * t, ogy + dgy * t);
     let mut t = t0;
@@ -523,33 +552,17 @@ fn fine_march(
         if t_next >= t1 {
             return FineMarch::Left;
         }
-        if t_max_x < t_max_y {
-            if dgx > 0.0 {
-                ix += 1;
-                if ix >= cnx {
-                    return FineMarch::Left;
-                }
-            } else {
-                if ix == 0 {
-                    return FineMarch::Left;
-                }
-                ix -= 1;
-            }
-            t_max_x += dtx;
-        } else {
-            if dgy > 0.0 {
-                iy += 1;
-                if iy >= cny {
-                    return FineMarch::Left;
-                }
-            } else {
-                if iy == 0 {
-                    return FineMarch::Left;
-                }
-                iy -= 1;
-            }
-            t_max_y += dty;
+        // Step into the next cell without a hard-to-predict branch: which axis is crossed
+        // first flips from cell to cell along a ray.
+        let cross_x = t_max_x < t_max_y;
+        let (sx, sy) = if cross_x { (step_x, 0) } else { (0, step_y) };
+        let (nix, niy) = (ix as isize + sx, iy as isize + sy);
+        if nix < 0 || niy < 0 || nix as usize >= cnx || niy as usize >= cny {
+            return FineMarch::Left;
         }
+        (ix, iy) = (nix as usize, niy as usize);
+        t_max_x += if cross_x { dtx } else { 0.0 };
+        t_max_y += if cross_x { 0.0 } else { dty };
         t = t_next;
         f = f_next;
     }
@@ -602,4 +615,81 @@ fn climb(
         l += 1;
     }
     l
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+    use std::path::Path;
+
+    /// The column hint must not change what the camera sees beyond the raster's resolution:
+    /// compare hinted and full marches, without noise, over obstacles, ramps, rocks and canopy,
+    /// from several poses (including a rolled and pitched body).
+    #[test]
+    fn column_hint_matches_full_march() {
+        let text = r#"
+name = "hint"
+size_m = [12.0, 12.0]
+seed = 4
+[robot]
+start_m = [1.0, 1.0]
+goal_m = [11.0, 11.0]
+[ground]
+roughness_m = 0.02
+[[region]]
+name = "wall"
+shape = { rect = { min_m = [3.0, 0.5], max_m = [3.3, 4.0] } }
+surface = "obstacle"
+height_m = 1.2
+[[region]]
+name = "post"
+shape = { circle = { center_m = [2.5, 2.5], radius_m = 0.06 } }
+surface = "obstacle"
+height_m = 0.7
+[[region]]
+name = "rocks"
+shape = { circle = { center_m = [4.0, 4.0], radius_m = 1.5 } }
+surface = "rock"
+roughness_m = 0.1
+[[region]]
+name = "ramp"
+shape = { rect = { min_m = [1.5, 3.5], max_m = [3.0, 6.0] } }
+surface = "soil"
+slope = { gradient = [0.0, 0.6] }
+[[region]]
+name = "plants"
+shape = { polygon = { points_m = [[4.5, 1.0], [6.0, 1.5], [5.0, 3.0]] } }
+surface = "plants"
+[sensors.camera]
+width = 160
+height = 90
+depth_noise_per_m = 0.0
+color_noise = 0.0
+water_dropout = 0.0
+"#;
+        let s = Scenario::from_toml_str(text, Path::new("hint.toml"), Path::new(".")).unwrap();
+        let world = World::new(&s, s.seed);
+        let cam = CameraModel::new(&s.sensors.camera, 0.4);
+        let mut total = 0usize;
+        let mut bad = 0usize;
+        for (x, y, z, roll, pitch, yaw) in [
+            (1.0, 1.0, 0.4, 0.0, 0.0, 0.8),
+            (1.5, 2.0, 0.45, 0.2, -0.15, 0.3),
+            (2.0, 1.5, 0.4, -0.3, 0.2, 1.2),
+            (0.5, 3.0, 0.5, 0.0, 0.0, -0.4),
+        ] {
+            let body = RigidTransform::from_xyz_rpy([x, y, z], roll, pitch, yaw);
+            let pose = body.compose(&cam.mount.body_from_camera);
+            let a = cam.render_with::<true>(&world, &pose, 1, 0, 0.0);
+            let b = cam.render_with::<false>(&world, &pose, 1, 0, 0.0);
+            for (da, db) in a.depth_m.iter().zip(&b.depth_m) {
+                total += 1;
+                let same = (da.is_nan() && db.is_nan()) || (da - db).abs() <= 0.03;
+                bad += usize::from(!same);
+            }
+        }
+        // The reference run compares every pixel; allow 0.1 % for rounding at silhouettes.
+        assert!(bad * 1000 <= total, "{bad} of {total} pixels differ");
+    }
 }
