@@ -7,7 +7,7 @@
 //!   cells by the robot's footprint radius with an exact Euclidean distance transform, and keeps
 //!   the distance field and per-cell move masks.
 //! - [`Planner::plan`] runs once per plan: Dijkstra (the paper's) or A*, over flat arrays indexed
-//!   by cell id, with scratch buffers kept between calls.
+//!   by cell id and a bucket queue (Dial's), with scratch buffers kept between calls.
 //!
 //! The graph, stated once:
 //!
@@ -63,7 +63,8 @@ pub enum Algorithm {
     Dijkstra,
     /// A* with the octile-distance heuristic, scaled by the grid's cheapest step factor. The
     /// heuristic is consistent because every move costs at least its length times that factor,
-    /// so A* returns the same cost as Dijkstra while expanding fewer cells.
+    /// so A* returns the same cost as Dijkstra. It expands fewer cells when the path runs roughly
+    /// towards the goal, and about as many when obstacles force a long detour.
     #[serde(alias = "astar")]
     AStar,
 }
@@ -222,7 +223,8 @@ pub struct Path {
     pub cost: f64,
     /// The path's length along the cell centres.
     pub length_m: f64,
-    /// How many cells the search expanded: a measure of its work, for tuning and benchmarks.
+    /// How many cell expansions the search made (a cell reopened by A* counts twice): a measure
+    /// of its work, for tuning and benchmarks.
     pub expanded: usize,
     /// The resolution of the grid the path was planned on.
     pub resolution_m: f64,
