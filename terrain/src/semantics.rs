@@ -11,8 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::grid_map::{GridMap, LayerId};
 
-pub const PLANTS: &str = "plants";
-pub const WATER: &str = "water";
+/// Probability layers per class; the names are the wire names of `protocol::map::layer_names`.
+pub const PLANTS: &str = "semantic_plants";
+pub const WATER: &str = "semantic_water";
 
 /// What a segmenter says of one pixel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -42,7 +43,10 @@ impl SemanticClass {
     }
 
     pub fn name(self) -> &'static str {
-        self.layer()
+        match self {
+            SemanticClass::Plants => "plants",
+            SemanticClass::Water => "water",
+        }
     }
 }
 
