@@ -189,6 +189,7 @@ pub struct Simulator {
     /// Index of the next camera frame; frame `k` is captured at `k / rate_hz`.
     next_frame: u64,
     probes_started: u64,
+    probe_contacts: Vec<ProbeContact>,
     no_path_reported: bool,
     outcome: Option<Outcome>,
 }
@@ -246,6 +247,7 @@ impl Simulator {
             time_s: 0.0,
             next_frame: 0,
             probes_started: 0,
+            probe_contacts: Vec::new(),
             no_path_reported: false,
             outcome: None,
         };
@@ -341,6 +343,11 @@ impl Simulator {
         let contact = probe::find_contact(&self.world, spec, origin, dir, arm.max_tip_travel_m);
         let mut rng = Rng::derive(self.seed, stream::PROBE, self.probes_started);
         self.probes_started += 1;
+        self.probe_contacts.push(ProbeContact {
+            start_s: self.time_s,
+            contact,
+            expected_force_n: probe::hold_force_n(&contact, spec),
+        });
         let samples = probe::force_profile(&contact, spec, &mut rng);
         self.hw.probe = ProbeSlot::Running {
             start_s: self.time_s,
@@ -401,6 +408,27 @@ impl Simulator {
         }
     }
 
+    /// Renders a frame as the robot would see it standing at `(x, y)` with the given heading
+    /// (its feet settled on the terrain there), without moving it; for pictures, not for the agent.
+    pub fn render_frame_at(&self, x_m: f64, y_m: f64, heading_rad: f64) -> RgbdFrame {
+        let mut base = self.base.clone();
+        base.state.x_m = x_m;
+        base.state.y_m = y_m;
+        base.state.heading_rad = heading_rad;
+        base.settle(&self.world);
+        let world_from_camera = base
+            .state
+            .world_from_body()
+            .compose(&self.camera.mount.body_from_camera);
+        self.camera.render(
+            &self.world,
+            &world_from_camera,
+            self.seed,
+            u64::MAX,
+            self.time_s,
+        )
+    }
+
     /// Renders a frame from the current pose now, outside the 6 Hz schedule (for pictures and
     /// benchmarks); it does not reach the agent.
     pub fn render_frame_now(&self) -> RgbdFrame {
@@ -419,6 +447,15 @@ impl Simulator {
     }
 }
 
+/// Where a probe really touched, for evaluation (the agent only gets the force profile).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProbeContact {
+    pub start_s: f64,
+    pub contact: probe::Contact,
+    /// The hold phase's mean force without noise.
+    pub expected_force_n: f64,
+}
+
 /// The truth about a run, for evaluation only: never give it to the agent.
 pub struct GroundTruth<'a> {
     sim: &'a Simulator,
@@ -435,6 +472,11 @@ impl<'a> GroundTruth<'a> {
 
     pub fn world(&self) -> &'a World {
         &self.sim.world
+    }
+
+    /// Every probe of the run, in order.
+    pub fn probe_contacts(&self) -> &'a [ProbeContact] {
+        &self.sim.probe_contacts
     }
 
     pub fn distance_walked_m(&self) -> f64 {

@@ -77,43 +77,49 @@ pub fn top_view(scenario: &Scenario, world: &World, max_side_px: usize) -> Image
         ((sy * px_per_m).round() as usize).max(1),
     );
     let mut img = Image::new(w, h, [0, 0, 0]);
-    // Shade by height relative to the world's range, so that ramps and heightmaps read.
-    let heights: Vec<f64> = (0..w * h)
+    let columns: Vec<crate::world::Column> = (0..w * h)
         .map(|i| {
             let (col, row) = (i % w, i / w);
             let (x, y) = (
                 (col as f64 + 0.5) / px_per_m,
                 sy - (row as f64 + 0.5) / px_per_m,
             );
-            world.column_at(x, y).visible_m
+            world.column_at(x, y)
         })
         .collect();
-    let lo = heights.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // Shade by height relative to the world's range, so that ramps and heightmaps read.
+    let lo = columns
+        .iter()
+        .map(|c| c.visible_m)
+        .fold(f64::INFINITY, f64::min);
+    let hi = columns
+        .iter()
+        .map(|c| c.visible_m)
+        .fold(f64::NEG_INFINITY, f64::max);
     let span = (hi - lo).max(0.5);
-    for (i, height) in heights.iter().enumerate() {
+    let layer_of = |i: usize| columns[i].region.map_or(0, |r| r + 1);
+    for (i, c) in columns.iter().enumerate() {
         let (col, row) = (i % w, i / w);
-        let (x, y) = (
-            (col as f64 + 0.5) / px_per_m,
-            sy - (row as f64 + 0.5) / px_per_m,
-        );
-        let c = world.column_at(x, y);
-        let layer = c.region.map_or(0, |r| r + 1);
-        let shade = 0.75 + 0.35 * (height - lo) / span;
-        let mut rgb = world
+        let layer = layer_of(i);
+        let mut shade = 0.75 + 0.35 * (c.visible_m - lo) / span;
+        // Deeper water renders darker, so that a ford shows against a pool.
+        if c.surface == Surface::Water {
+            shade *= 1.6 - 1.5 * c.water_depth_m.min(0.4);
+        }
+        // Every region's border is drawn, so that patches that look alike (a covered hole among
+        // plants, soft soil) still show where the file puts them.
+        let border =
+            (col + 1 < w && layer_of(i + 1) != layer) || (row + 1 < h && layer_of(i + w) != layer);
+        if border {
+            shade *= if c.surface == Surface::Obstacle {
+                0.3
+            } else {
+                0.6
+            };
+        }
+        img.rgb[i] = world
             .layer_color(layer)
             .map(|v| (f64::from(v) * shade).clamp(0.0, 255.0) as u8);
-        // Dark outline where the obstacle ends, so that blocks read against rock.
-        if c.surface == Surface::Obstacle {
-            let d = 1.5 / px_per_m;
-            let edge = [(d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)]
-                .iter()
-                .any(|(dx, dy)| world.surface_at(x + dx, y + dy) != Surface::Obstacle);
-            if edge {
-                rgb = [40, 40, 40];
-            }
-        }
-        img.rgb[i] = rgb;
     }
     let to_px = |p: [f64; 2]| ((p[0] * px_per_m) as i64, ((sy - p[1]) * px_per_m) as i64);
     let r = &scenario.robot;

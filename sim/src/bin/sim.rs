@@ -40,7 +40,21 @@ enum Command {
         /// Seed instead of the file's.
         #[arg(long)]
         seed: Option<u64>,
+        /// Take the camera frame from this pose instead of the start: `x,y,heading_deg`.
+        #[arg(long, value_name = "X,Y,HEADING_DEG", value_parser = parse_pose, allow_hyphen_values = true)]
+        at: Option<[f64; 3]>,
     },
+}
+
+fn parse_pose(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match parts.as_slice() {
+        [x, y, h] => Ok([*x, *y, *h]),
+        _ => Err(format!("expected x,y,heading_deg, found {text:?}")),
+    }
 }
 
 fn load(path: &std::path::Path) -> anyhow::Result<Scenario> {
@@ -104,6 +118,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             size_px,
             seed,
+            at,
         } => {
             let s = load(&scenario)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -119,7 +134,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let top = render::top_view(sim.scenario(), truth.world(), size_px);
             let top_path = out.join(format!("{name}-top.png"));
             top.write_png(&top_path)?;
-            let frame = sim.render_frame_now();
+            let frame = match at {
+                Some([x, y, heading_deg]) => sim.render_frame_at(x, y, heading_deg.to_radians()),
+                None => sim.render_frame_now(),
+            };
             let cam_path = out.join(format!("{name}-camera.png"));
             render::frame_view(&frame).write_png(&cam_path)?;
             println!("wrote {} and {}", top_path.display(), cam_path.display());
