@@ -1,0 +1,1715 @@
+// terraprobe operator console: one ES module, no framework, no build step, works offline.
+//
+// The contract with the base station is docs/console-api.md; the binary map format is
+// protocol/docs/map-format.md. Sections, in order: map decoding (pure, no DOM), colour maps and
+// layers (pure), access and writes, state and messages, the map view, the panels, start-up.
+//
+// Times: `*_s` fields from the base station are mission time in seconds. The console estimates
+// the base's clock as (last time_s received) + (local time elapsed since), so countdowns and ages
+// tick locally between messages.
+
+// ============================================================================================
+// Map decoding (protocol/docs/map-format.md). Self-contained: no DOM, no state.
+// ============================================================================================
+
+const MAP_HEADER_LEN = 96;
+const MAP_MAX_SIDE = 4096;
+const MAP_MAX_LAYERS = 32;
+const MAP_MAX_VALUES = 2 ** 26;
+const LAYER_HEAD_LEN = 22; // kind u8, storage u8, parameter f32, offset f64, scale f64
+const STORAGE_SIZE = [4, 1, 2, 4]; // f32, u8, u16, u32
+const STORAGE_SENTINEL = [null, 0xff, 0xffff, 0xffffffff];
+
+export class MapFormatError extends Error {
+  constructor(message) {
+    super(message);
+    this.name = 'MapFormatError';
+  }
+}
+
+/// Inflates a zlib stream (RFC 1950) into exactly `expectedLen` bytes, stopping as soon as it
+/// would produce more (a hostile stream cannot make the console allocate beyond the header's word).
+async function inflateExactly(compressed, expectedLen) {
+  const stream = new DecompressionStream('deflate');
+  const writer = stream.writable.getWriter();
+  // Errors surface through the reader below; these promises only must not go unhandled.
+  writer.write(compressed).catch(() => {});
+  writer.close().catch(() => {});
+  const reader = stream.readable.getReader();
+  const out = new Uint8Array(expectedLen);
+  let length = 0;
+  try {
+    for (;;) {
+      const { done, value } = await reader.read();
+      if (done) break;
+      if (length + value.length > expectedLen) {
+        reader.cancel().catch(() => {});
+        throw new MapFormatError(`payload inflates to more than payload_len ${expectedLen}`);
+      }
+      out.set(value, length);
+      length += value.length;
+    }
+  } catch (e) {
+    if (e instanceof MapFormatError) throw e;
+    throw new MapFormatError(`payload is not a valid zlib stream (${e.message})`);
+  }
+  if (length !== expectedLen) {
+    throw new MapFormatError(`payload inflates to ${length} bytes, payload_len says ${expectedLen}`);
+  }
+  return out;
+}
+
+/// Decodes one map in the binary map format.
+/// Returns `{header, layers}`: `header` has seq, stamp_s, resolution_m, origin_x_m, origin_y_m,
+/// width, height and capture_pose (or null); `layers` is a Map from name to a row-major
+/// Float32Array (index = y * width + x, row 0 at the lowest y), NaN where unknown.
+/// Throws MapFormatError on anything the format's reader limits reject.
+export async function decodeMap(arrayBuffer) {
+  if (!(arrayBuffer instanceof ArrayBuffer)) throw new MapFormatError('expected an ArrayBuffer');
+  if (arrayBuffer.byteLength < MAP_HEADER_LEN) {
+    throw new MapFormatError(`${arrayBuffer.byteLength} bytes, shorter than the 96-byte header`);
+  }
+  const h = new DataView(arrayBuffer, 0, MAP_HEADER_LEN);
+  const magic = String.fromCharCode(h.getUint8(0), h.getUint8(1), h.getUint8(2), h.getUint8(3));
+  if (magic !== 'TPMP') throw new MapFormatError(`bad magic ${JSON.stringify(magic)}`);
+  const version = h.getUint16(4, true);
+  if (version !== 1) throw new MapFormatError(`format version ${version}, this console reads 1`);
+  const flags = h.getUint16(6, true);
+  if (flags & ~1) throw new MapFormatError(`unknown flags 0x${flags.toString(16)}`);
+  const width = h.getUint32(48, true);
+  const height = h.getUint32(52, true);
+  if (width < 1 || width > MAP_MAX_SIDE || height < 1 || height > MAP_MAX_SIDE) {
+    throw new MapFormatError(`size ${width} x ${height} outside 1..=${MAP_MAX_SIDE}`);
+  }
+  const layerCount = h.getUint16(88, true);
+  if (layerCount > MAP_MAX_LAYERS) throw new MapFormatError(`${layerCount} layers, at most ${MAP_MAX_LAYERS}`);
+  const cells = width * height;
+  if (cells * layerCount > MAP_MAX_VALUES) throw new MapFormatError('more than 2^26 values');
+  const payloadLen = h.getUint32(92, true);
+  const minLen = layerCount * (1 + 1 + LAYER_HEAD_LEN + cells * 1);
+  const maxLen = layerCount * (1 + 64 + LAYER_HEAD_LEN + cells * 4);
+  if (payloadLen < minLen || payloadLen > maxLen) {
+    throw new MapFormatError(`payload_len ${payloadLen} cannot hold these layers (${minLen}..=${maxLen})`);
+  }
+  const header = {
+    seq: Number(h.getBigUint64(8, true)),
+    stamp_s: h.getFloat64(16, true),
+    resolution_m: h.getFloat64(24, true),
+    origin_x_m: h.getFloat64(32, true),
+    origin_y_m: h.getFloat64(40, true),
+    width,
+    height,
+    capture_pose: flags & 1
+      ? { x_m: h.getFloat64(56, true), y_m: h.getFloat64(64, true), z_m: h.getFloat64(72, true), heading_rad: h.getFloat64(80, true) }
+      : null,
+  };
+  if (!(header.resolution_m > 0) || !Number.isFinite(header.resolution_m) ||
+      !Number.isFinite(header.origin_x_m) || !Number.isFinite(header.origin_y_m)) {
+    throw new MapFormatError('resolution_m must be positive and the origin finite');
+  }
+  const payload = await inflateExactly(new Uint8Array(arrayBuffer, MAP_HEADER_LEN), payloadLen);
+  const p = new DataView(payload.buffer, payload.byteOffset, payload.byteLength);
+  const names = new TextDecoder('utf-8', { fatal: true });
+  const layers = new Map();
+  let pos = 0;
+  const need = (n, what) => {
+    if (pos + n > payload.length) throw new MapFormatError(`payload ends inside ${what}`);
+  };
+  for (let index = 0; index < layerCount; index++) {
+    need(1, `layer ${index}'s name length`);
+    const nameLen = p.getUint8(pos);
+    if (nameLen < 1 || nameLen > 64) throw new MapFormatError(`layer ${index}: name length ${nameLen} outside 1..=64`);
+    need(1 + nameLen + LAYER_HEAD_LEN, `layer ${index}'s header`);
+    let name;
+    try {
+      name = names.decode(payload.subarray(pos + 1, pos + 1 + nameLen));
+    } catch {
+      throw new MapFormatError(`layer ${index}: name is not UTF-8`);
+    }
+    if (layers.has(name)) throw new MapFormatError(`layer ${index}: name ${JSON.stringify(name)} appears twice`);
+    pos += 1 + nameLen;
+    const kind = p.getUint8(pos);
+    const storage = p.getUint8(pos + 1);
+    const offset = p.getFloat64(pos + 6, true);
+    const scale = p.getFloat64(pos + 14, true);
+    pos += LAYER_HEAD_LEN;
+    if (kind > 2) throw new MapFormatError(`layer ${index}: unknown quantisation kind ${kind}`);
+    if (storage > 3) throw new MapFormatError(`layer ${index}: unknown storage ${storage}`);
+    if (kind === 0 && storage !== 0) throw new MapFormatError(`layer ${index}: a raw layer must be stored as f32`);
+    if (storage !== 0 && !(Number.isFinite(offset) && Number.isFinite(scale) && scale > 0)) {
+      throw new MapFormatError(`layer ${index}: offset ${offset} and scale ${scale} must be finite, scale positive`);
+    }
+    const size = STORAGE_SIZE[storage];
+    need(cells * size, `layer ${index}'s values`);
+    const values = new Float32Array(cells); // Float32Array rounds each f64 result to f32.
+    const sentinel = STORAGE_SENTINEL[storage];
+    for (let i = 0, at = pos; i < cells; i++, at += size) {
+      let v;
+      if (storage === 0) {
+        v = p.getFloat32(at, true);
+      } else {
+        const q = storage === 1 ? p.getUint8(at) : storage === 2 ? p.getUint16(at, true) : p.getUint32(at, true);
+        if (q === sentinel) v = NaN;
+        else if (kind === 1) v = offset + q * scale;
+        else v = q === 0 ? 0 : Math.exp(offset + (q - 1) * scale);
+      }
+      if (!Number.isNaN(v) && (!Number.isFinite(v) || (kind === 2 && v < 0))) {
+        throw new MapFormatError(`layer ${index} (${name}): value ${v} at cell ${i} is ${kind === 2 ? 'infinite or negative in a log layer' : 'infinite'}`);
+      }
+      values[i] = v;
+    }
+    pos += cells * size;
+    layers.set(name, values);
+  }
+  if (pos !== payload.length) throw new MapFormatError(`${payload.length - pos} payload bytes follow the last layer`);
+  return { header, layers };
+}
+
+// ============================================================================================
+// Colour maps and layers (pure)
+// ============================================================================================
+
+const UNKNOWN_RGB = [150, 155, 160];
+const MAP_BG = [47, 53, 59]; // --map-bg in style.css: what the canvas shows outside the map.
+
+/// The paper's traversability bands (method.md 3). Quantised values within half a step (0.0005)
+/// of 0 or 1 count as exactly 0 or 1.
+const T_BANDS = [
+  { label: 'T = 1 traversable', rgb: [60, 205, 60] },
+  { label: '0.5 < T < 1 semi-traversable', rgb: [22, 100, 30] },
+  { label: '0 < T ≤ 0.5 semi-untraversable', rgb: [139, 90, 43] },
+  { label: 'T = 0 untraversable', rgb: [215, 25, 28] },
+];
+function traversabilityRgb(t) {
+  if (t >= 0.9995) return T_BANDS[0].rgb;
+  if (t > 0.5) return T_BANDS[1].rgb;
+  if (t > 0.0005) return T_BANDS[2].rgb;
+  return T_BANDS[3].rgb;
+}
+
+/// Piecewise-linear ramps as 256-entry lookup tables.
+function makeRamp(stops) {
+  const lut = new Uint8Array(256 * 3);
+  for (let i = 0; i < 256; i++) {
+    const u = (i / 255) * (stops.length - 1);
+    const k = Math.min(stops.length - 2, Math.floor(u));
+    const f = u - k;
+    for (let c = 0; c < 3; c++) lut[i * 3 + c] = Math.round(stops[k][c] * (1 - f) + stops[k + 1][c] * f);
+  }
+  return { stops, lut };
+}
+const RAMPS = {
+  // Perceptually ordered ramps (after matplotlib's viridis, YlOrRd, magma and plasma).
+  viridis: makeRamp([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]]),
+  ylorrd: makeRamp([[255, 255, 204], [254, 204, 92], [253, 141, 60], [227, 26, 28], [128, 0, 38]]),
+  magma: makeRamp([[252, 253, 191], [252, 137, 97], [183, 55, 121], [81, 18, 124], [0, 0, 4]]),
+  plasma: makeRamp([[13, 8, 135], [126, 3, 168], [204, 71, 120], [248, 149, 64], [240, 249, 33]]),
+};
+function rampCss(ramp) {
+  const n = ramp.stops.length;
+  return `linear-gradient(to right, ${ramp.stops.map((c, i) => `rgb(${c}) ${(100 * i) / (n - 1)}%`).join(', ')})`;
+}
+
+const SEMANTIC = {
+  plants: [35, 150, 40],
+  water: [25, 95, 220],
+  other: [222, 214, 196],
+  known: 0.7, // SemanticConfig::known_probability: a class is known from this probability on.
+};
+
+/// The layer switch. `sources` lists, per input, the layer names the base station may use (the
+/// terrain crate and the protocol name semantics differently); the first present one is used.
+const LAYER_VIEWS = {
+  traversability: { label: 'Traversability', sources: [['traversability']], kind: 'bands', unit: 'T, unitless' },
+  elevation: { label: 'Elevation', sources: [['elevation']], kind: 'ramp', ramp: 'viridis', unit: 'm', range: 'auto', digits: 2 },
+  slope: { label: 'Slope', sources: [['slope']], kind: 'ramp', ramp: 'ylorrd', unit: '°', range: [0, 45], toDisplay: (v) => (v * 180) / Math.PI, digits: 0, note: 'c2 = 30° (untraversable above)' },
+  roughness: { label: 'Roughness', sources: [['roughness']], kind: 'ramp', ramp: 'ylorrd', unit: 'cm', range: [0, 10], toDisplay: (v) => v * 100, digits: 1, note: 'c1 = 5 cm (untraversable above)' },
+  semantics: { label: 'Semantics', sources: [['semantic_plants', 'plants'], ['semantic_water', 'water']], kind: 'semantic', unit: 'class' },
+  collapsibility: { label: 'Collapsibility', sources: [['collapsibility']], kind: 'ramp', ramp: 'magma', unit: 'C, unitless', range: [0, 1], digits: 2, note: 'grey: not probed · C_max = 0.5' },
+  variance: { label: 'Variance', sources: [null], kind: 'ramp', ramp: 'plasma', unit: 'log10', range: 'auto-log', digits: 1 },
+};
+
+/// Resolves a view's sources against the names the map offers: an array of layer names (or
+/// undefined where none is present).
+function resolveSources(viewId, available, varianceName) {
+  const view = LAYER_VIEWS[viewId];
+  return view.sources.map((choices) => {
+    if (choices === null) return varianceName && available.includes(varianceName) ? varianceName : available.find((n) => n.endsWith('variance'));
+    return choices.find((n) => available.includes(n));
+  });
+}
+
+/// The display range of a ramp layer over its known values.
+function layerRange(view, values) {
+  if (Array.isArray(view.range)) return view.range;
+  let lo = Infinity;
+  let hi = -Infinity;
+  const log = view.range === 'auto-log';
+  for (let i = 0; i < values.length; i++) {
+    let v = values[i];
+    if (Number.isNaN(v)) continue;
+    if (log) {
+      if (!(v > 0)) continue;
+      v = Math.log10(v);
+    }
+    if (v < lo) lo = v;
+    if (v > hi) hi = v;
+  }
+  if (lo === Infinity) return [0, 1];
+  if (hi - lo < 1e-6) return [lo - 0.5, hi + 0.5];
+  return [lo, hi];
+}
+
+/// Paints a layer into RGBA pixels, flipping rows so that world y points up. Returns the number
+/// of known cells.
+function paintLayer(viewId, inputs, width, height, rgba, range) {
+  const view = LAYER_VIEWS[viewId];
+  const cells = width * height;
+  let known = 0;
+  const put = (i, rgb) => {
+    const x = i % width;
+    const y = (i - x) / width;
+    const o = ((height - 1 - y) * width + x) * 4;
+    rgba[o] = rgb[0];
+    rgba[o + 1] = rgb[1];
+    rgba[o + 2] = rgb[2];
+    rgba[o + 3] = 255;
+  };
+  const scratch = [0, 0, 0];
+  for (let i = 0; i < cells; i++) {
+    if (view.kind === 'bands') {
+      const t = inputs[0] ? inputs[0][i] : NaN;
+      if (Number.isNaN(t)) { put(i, UNKNOWN_RGB); continue; }
+      known++;
+      put(i, traversabilityRgb(t));
+    } else if (view.kind === 'semantic') {
+      const pp = inputs[0] ? inputs[0][i] : NaN;
+      const pw = inputs[1] ? inputs[1][i] : NaN;
+      if (Number.isNaN(pp) && Number.isNaN(pw)) { put(i, UNKNOWN_RGB); continue; }
+      known++;
+      const plants = Number.isNaN(pp) ? 0 : pp;
+      const water = Number.isNaN(pw) ? 0 : pw;
+      const p = Math.max(plants, water);
+      const cls = water > plants ? SEMANTIC.water : SEMANTIC.plants;
+      if (p >= SEMANTIC.known) { put(i, cls); continue; }
+      // Evidence below "known" shows as a tint of the class towards the neutral ground.
+      const f = Math.max(0, (p - 0.3) / (SEMANTIC.known - 0.3)) * 0.6;
+      for (let c = 0; c < 3; c++) scratch[c] = Math.round(SEMANTIC.other[c] * (1 - f) + cls[c] * f);
+      put(i, scratch);
+    } else {
+      let v = inputs[0] ? inputs[0][i] : NaN;
+      if (Number.isNaN(v)) { put(i, UNKNOWN_RGB); continue; }
+      known++;
+      if (view.range === 'auto-log') v = v > 0 ? Math.log10(v) : range[0];
+      else if (view.toDisplay) v = view.toDisplay(v);
+      const u = Math.min(1, Math.max(0, (v - range[0]) / (range[1] - range[0])));
+      const k = Math.round(u * 255) * 3;
+      const lut = RAMPS[view.ramp].lut;
+      scratch[0] = lut[k]; scratch[1] = lut[k + 1]; scratch[2] = lut[k + 2];
+      put(i, scratch);
+    }
+  }
+  return known;
+}
+
+// ============================================================================================
+// Access and writes
+// ============================================================================================
+
+const TOKEN = new URLSearchParams(location.search).get('token');
+
+class ApiError extends Error {
+  constructor(status, message) {
+    super(message);
+    this.status = status;
+  }
+}
+
+/// Every request of the console goes through here: it adds the bearer token, and turns a non-2xx
+/// answer into an ApiError carrying the base station's `{"error": ...}` text.
+async function api(method, path, body) {
+  const headers = {};
+  if (TOKEN) headers.Authorization = `Bearer ${TOKEN}`;
+  const init = { method, headers, cache: 'no-store' };
+  if (body !== undefined) {
+    headers['Content-Type'] = 'application/json';
+    init.body = JSON.stringify(body);
+  }
+  let res;
+  try {
+    res = await fetch(path, init);
+  } catch (e) {
+    throw new ApiError(0, `no answer from the base station (${e.message})`);
+  }
+  if (!res.ok) {
+    let text = res.statusText || 'error';
+    try {
+      const j = await res.json();
+      if (j && typeof j.error === 'string') text = j.error;
+    } catch { /* not JSON: keep the status text */ }
+    throw new ApiError(res.status, text);
+  }
+  return res;
+}
+
+/// A write: POSTs `body`, and on failure tells the operator (toast and log line); never silent.
+/// Returns the answer's JSON, or null when the write failed.
+async function write(path, body, what) {
+  try {
+    const res = await api('POST', path, body);
+    const answer = await res.json().catch(() => ({}));
+    logLocal('info', `${what}: ok`);
+    // Without the WebSocket nothing else tells the console what changed.
+    if (state.conn !== 'open') refreshSnapshot();
+    return answer;
+  } catch (e) {
+    const status = e.status ? `${e.status} ` : '';
+    toast('error', `${what} failed: ${status}${e.message}`);
+    logLocal('error', `${what} failed: ${status}${e.message}`);
+    return null;
+  }
+}
+
+// ============================================================================================
+// State and messages
+// ============================================================================================
+
+const TRAIL_MAX = 500;
+
+const state = {
+  conn: 'connecting', // 'connecting' | 'open' | 'retrying'
+  retryAtMs: 0,
+  clock: { time_s: null, atMs: 0 }, // the base's mission time at local time atMs
+  policy: { mode: 'ask', timeout_s: 30 },
+  mapMeta: null, // the snapshot's "map"
+  mapLatestSeq: 0,
+  map: { header: null, layers: new Map(), seq: new Map() }, // decoded layers with the seq they came in
+  mapError: null,
+  robots: new Map(), // id -> robot, with `receivedAtMs` added
+  selectedRobot: null,
+  pending: new Map(), // probe_id -> probe_request
+  results: new Map(), // probe_id -> probe_result
+  outlines: new Map(), // region_id -> outline, remembered from requests
+  overrides: [],
+  log: [], // {time_s, level, text, local}
+  layer: 'traversability',
+  varianceLayer: null,
+  selectedProbe: null,
+  follow: false,
+};
+
+function nowS() {
+  if (state.clock.time_s === null) return null;
+  return state.clock.time_s + (performance.now() - state.clock.atMs) / 1000;
+}
+function setClock(timeS) {
+  if (typeof timeS === 'number' && Number.isFinite(timeS)) state.clock = { time_s: timeS, atMs: performance.now() };
+}
+
+function applySnapshot(s) {
+  setClock(s.time_s);
+  if (s.policy) state.policy = { ...s.policy };
+  if (s.map) {
+    state.mapMeta = s.map;
+    if (typeof s.map.seq === 'number' && s.map.seq !== state.mapLatestSeq) {
+      state.mapLatestSeq = s.map.seq;
+    }
+  }
+  state.robots.clear();
+  for (const r of s.robots || []) upsertRobot(r, true);
+  if (!state.robots.has(state.selectedRobot)) state.selectedRobot = state.robots.size ? state.robots.keys().next().value : null;
+  state.pending.clear();
+  for (const p of (s.probes && s.probes.pending) || []) onProbeRequest(p, true);
+  state.results.clear();
+  for (const r of (s.probes && s.probes.results) || []) state.results.set(r.probe_id, r);
+  state.overrides = (s.overrides || []).slice();
+  // The server's log replaces ours; the console's own lines (write errors) are kept.
+  const local = state.log.filter((e) => e.local);
+  state.log = (s.log || []).map((e) => ({ time_s: e.time_s, level: e.level, text: e.text, local: false }))
+    .concat(local).sort((a, b) => (a.time_s ?? 0) - (b.time_s ?? 0));
+  ensureMap();
+  renderAll();
+}
+
+function upsertRobot(r, fromSnapshot) {
+  const old = state.robots.get(r.id);
+  const robot = { ...r, receivedAtMs: performance.now() };
+  if (Array.isArray(r.trail) && (fromSnapshot || r.trail.length)) {
+    robot.trail = r.trail.slice(-TRAIL_MAX);
+  } else {
+    robot.trail = old ? old.trail : [];
+    if (r.pose) {
+      const last = robot.trail[robot.trail.length - 1];
+      if (!last || Math.hypot(last[0] - r.pose.x_m, last[1] - r.pose.y_m) > 0.02) {
+        robot.trail = robot.trail.concat([[r.pose.x_m, r.pose.y_m]]).slice(-TRAIL_MAX);
+      }
+    }
+  }
+  if (old && old.online !== r.online && !fromSnapshot) {
+    // The base logs this too; the status row shows it at once.
+  }
+  state.robots.set(r.id, robot);
+}
+
+function onProbeRequest(p, fromSnapshot) {
+  if (Array.isArray(p.outline) && p.outline.length) state.outlines.set(p.region_id, p.outline);
+  const st = p.state || 'pending';
+  if (st === 'pending') state.pending.set(p.probe_id, p);
+  else {
+    state.pending.delete(p.probe_id);
+    if (!fromSnapshot && st === 'timed_out') toast('warn', `Probe ${p.probe_id} timed out (no decision in time)`);
+  }
+}
+
+function handleMessage(m) {
+  switch (m.type) {
+    case 'snapshot':
+      applySnapshot(m);
+      return;
+    case 'robot':
+      if (m.robot && m.robot.id) {
+        upsertRobot(m.robot, false);
+        if (!state.selectedRobot) state.selectedRobot = m.robot.id;
+      }
+      break;
+    case 'map':
+      if (typeof m.seq === 'number') state.mapLatestSeq = Math.max(state.mapLatestSeq, m.seq);
+      ensureMap();
+      return;
+    case 'probe_request':
+      onProbeRequest(m, false);
+      if ((m.state || 'pending') === 'pending') toast('warn', `Probe ${m.probe_id} requested: ${m.class}, ${fmt(m.area_m2, 1)} m², needs a decision`);
+      break;
+    case 'probe_result':
+      state.results.set(m.probe_id, m);
+      state.pending.delete(m.probe_id);
+      if (state.selectedProbe === null || !state.results.has(state.selectedProbe)) state.selectedProbe = m.probe_id;
+      break;
+    case 'override': {
+      state.overrides.push(m);
+      const r = m.probe_id !== null && m.probe_id !== undefined ? state.results.get(m.probe_id) : null;
+      if (r) r.override = m.verdict;
+      else for (const res of state.results.values()) if (res.region_id === m.region_id) res.override = m.verdict;
+      break;
+    }
+    case 'event':
+      setClock(m.time_s);
+      pushLog({ time_s: m.time_s, level: m.level, text: m.text, local: false });
+      return;
+    default:
+      console.debug('terraprobe: ignoring message of type', m.type);
+      return;
+  }
+  renderAll();
+}
+
+function pushLog(entry) {
+  state.log.push(entry);
+  if (state.log.length > 1000) state.log.splice(0, state.log.length - 1000);
+  renderLog();
+}
+function logLocal(level, text) {
+  pushLog({ time_s: nowS(), level, text, local: true });
+}
+
+// ---- connection: HTTP snapshot first, then the WebSocket; reconnect with backoff ----
+
+let ws = null;
+let wsAttempt = 0;
+let wsTimer = null;
+let snapshotInFlight = null;
+
+function refreshSnapshot() {
+  if (!snapshotInFlight) {
+    snapshotInFlight = api('GET', '/api/v1/snapshot')
+      .then((res) => res.json())
+      .then((s) => { applySnapshot(s); return true; })
+      .catch((e) => {
+        logLocal('error', `snapshot: ${e.status ? `${e.status} ` : ''}${e.message}`);
+        return false;
+      })
+      .finally(() => { snapshotInFlight = null; });
+  }
+  return snapshotInFlight;
+}
+
+function wsUrl() {
+  const url = new URL('/api/v1/ws', location.href);
+  url.protocol = location.protocol === 'https:' ? 'wss:' : 'ws:';
+  if (TOKEN) url.searchParams.set('token', TOKEN);
+  return url.href;
+}
+
+function connect() {
+  clearTimeout(wsTimer);
+  state.conn = 'connecting';
+  renderConn();
+  let socket;
+  try {
+    socket = new WebSocket(wsUrl());
+  } catch (e) {
+    scheduleReconnect();
+    return;
+  }
+  ws = socket;
+  socket.onmessage = (ev) => {
+    if (state.conn !== 'open') {
+      state.conn = 'open';
+      wsAttempt = 0;
+      renderConn();
+    }
+    let m;
+    try {
+      m = JSON.parse(ev.data);
+    } catch {
+      logLocal('error', 'WebSocket: a message that is not JSON was dropped');
+      return;
+    }
+    handleMessage(m);
+  };
+  socket.onopen = () => {
+    state.conn = 'open';
+    renderConn();
+  };
+  socket.onclose = (ev) => {
+    console.warn(`terraprobe: WebSocket closed (code ${ev.code}${ev.reason ? `, ${ev.reason}` : ''})`);
+    if (ws !== socket) return;
+    ws = null;
+    if (state.conn === 'open') logLocal('warn', 'WebSocket closed; retrying');
+    scheduleReconnect();
+  };
+  socket.onerror = () => { /* onclose follows and reconnects */ };
+}
+
+function scheduleReconnect() {
+  wsAttempt++;
+  const delayMs = Math.min(10000, 500 * 2 ** Math.min(wsAttempt - 1, 5)) * (0.8 + 0.4 * Math.random());
+  state.conn = 'retrying';
+  state.retryAtMs = performance.now() + delayMs;
+  renderConn();
+  wsTimer = setTimeout(async () => {
+    // Re-fetch the snapshot so that the view stays current even while the WebSocket is down.
+    await refreshSnapshot();
+    connect();
+  }, delayMs);
+}
+
+// ---- map fetching: one request in flight, the layers on show, refetched on each `map` seq ----
+
+let mapInFlight = false;
+let mapAgain = false;
+
+function neededLayers() {
+  const available = (state.mapMeta && state.mapMeta.layers) || [...state.map.layers.keys()];
+  return resolveSources(state.layer, available, state.varianceLayer).filter(Boolean);
+}
+
+function ensureMap() {
+  const names = neededLayers();
+  const fresh = names.length > 0 && names.every((n) => state.map.layers.has(n) && state.map.seq.get(n) >= state.mapLatestSeq);
+  if (fresh) { mapView.invalidate(); return; }
+  if (mapInFlight) { mapAgain = true; return; }
+  fetchMap(names);
+}
+
+async function fetchMap(names) {
+  mapInFlight = true;
+  mapAgain = false;
+  const query = names.map((n) => `layer=${encodeURIComponent(n)}`).join('&');
+  try {
+    const res = await api('GET', `/api/v1/map${query ? `?${query}` : ''}`);
+    const decoded = await decodeMap(await res.arrayBuffer());
+    const h = decoded.header;
+    const old = state.map.header;
+    if (!old || old.width !== h.width || old.height !== h.height || old.origin_x_m !== h.origin_x_m ||
+        old.origin_y_m !== h.origin_y_m || old.resolution_m !== h.resolution_m) {
+      state.map.layers = new Map(); // the grid moved: layers of the old grid no longer line up
+      state.map.seq = new Map();
+    }
+    state.map.header = h;
+    for (const [name, values] of decoded.layers) {
+      state.map.layers.set(name, values);
+      state.map.seq.set(name, Math.max(h.seq, state.mapLatestSeq));
+    }
+    if (!state.mapMeta) state.mapLatestSeq = h.seq;
+    if (state.mapError) logLocal('info', 'map: fetched again');
+    state.mapError = null;
+  } catch (e) {
+    const text = `map: ${e.status ? `${e.status} ` : ''}${e.message}`;
+    if (state.mapError !== text) {
+      logLocal('error', text);
+      if (!(e instanceof ApiError && e.status === 0)) toast('error', text);
+    }
+    state.mapError = text;
+  } finally {
+    mapInFlight = false;
+  }
+  mapView.invalidate(true);
+  renderLegend();
+  if (mapAgain) ensureMap();
+  resolveMapSettled();
+}
+
+let resolveMapSettled = () => {};
+
+// ============================================================================================
+// The map view: offscreen layer image + view transform + overlays
+// ============================================================================================
+
+const ROBOT_COLOURS = ['#00e5ff', '#ff4fd8', '#ffd400', '#ffffff'];
+
+const mapView = (() => {
+  const canvas = document.getElementById('map');
+  const ctx = canvas.getContext('2d');
+  const off = document.createElement('canvas');
+  const offCtx = off.getContext('2d');
+  const view = { scale: 30, cx: 12, cy: 6, fitted: false }; // px per m, world centre
+  let layerDirty = true;
+  let frameQueued = false;
+  let range = [0, 1];
+  let stats = { layer: null, seq: null, cells: 0, knownCells: 0, robots: 0, pendingProbes: 0, results: 0, drawnAtMs: 0 };
+  let cssW = 0;
+  let cssH = 0;
+
+  function resize() {
+    const r = canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    cssW = Math.max(1, r.width);
+    cssH = Math.max(1, r.height);
+    canvas.width = Math.round(cssW * dpr);
+    canvas.height = Math.round(cssH * dpr);
+    invalidate();
+  }
+
+  const toScreen = (x, y) => [cssW / 2 + (x - view.cx) * view.scale, cssH / 2 - (y - view.cy) * view.scale];
+  const toWorld = (sx, sy) => [view.cx + (sx - cssW / 2) / view.scale, view.cy - (sy - cssH / 2) / view.scale];
+
+  function mapExtent() {
+    const h = state.map.header || (state.mapMeta && {
+      resolution_m: state.mapMeta.resolution_m, origin_x_m: state.mapMeta.origin_x_m,
+      origin_y_m: state.mapMeta.origin_y_m, width: state.mapMeta.width, height: state.mapMeta.height,
+    });
+    if (!h) return null;
+    return { x0: h.origin_x_m, y0: h.origin_y_m, x1: h.origin_x_m + h.width * h.resolution_m, y1: h.origin_y_m + h.height * h.resolution_m };
+  }
+
+  function fit() {
+    const e = mapExtent();
+    if (!e) return;
+    view.cx = (e.x0 + e.x1) / 2;
+    view.cy = (e.y0 + e.y1) / 2;
+    view.scale = Math.max(1e-3, 0.94 * Math.min(cssW / (e.x1 - e.x0), cssH / (e.y1 - e.y0)));
+    view.fitted = true;
+    invalidate();
+  }
+
+  function invalidate(layerToo) {
+    if (layerToo) layerDirty = true;
+    if (!frameQueued) {
+      frameQueued = true;
+      requestAnimationFrame(draw);
+    }
+  }
+
+  /// Repaints the offscreen image of the layer on show: once per map update or layer switch.
+  function paintOffscreen() {
+    layerDirty = false;
+    const h = state.map.header;
+    if (!h) return;
+    const available = [...state.map.layers.keys()];
+    const names = resolveSources(state.layer, available, state.varianceLayer);
+    const inputs = names.map((n) => (n ? state.map.layers.get(n) : undefined));
+    if (off.width !== h.width || off.height !== h.height) {
+      off.width = h.width;
+      off.height = h.height;
+    }
+    const img = offCtx.createImageData(h.width, h.height);
+    const view0 = LAYER_VIEWS[state.layer];
+    range = view0.kind === 'ramp' ? layerRange(view0, inputs[0] || new Float32Array(0)) : [0, 1];
+    if (view0.kind === 'ramp' && view0.range === 'auto' && view0.toDisplay) range = range.map(view0.toDisplay);
+    const known = paintLayer(state.layer, inputs, h.width, h.height, img.data, range);
+    offCtx.putImageData(img, 0, 0);
+    stats.layer = state.layer;
+    stats.layerNames = names.filter(Boolean);
+    stats.seq = h.seq;
+    stats.cells = h.width * h.height;
+    stats.knownCells = known;
+    stats.missingLayer = names.some((n) => !n) || inputs.some((v) => !v);
+    renderLegend();
+  }
+
+  function draw() {
+    frameQueued = false;
+    if (layerDirty) paintOffscreen();
+    if (state.follow) {
+      const r = state.robots.get(state.selectedRobot);
+      if (r && r.pose) { view.cx = r.pose.x_m; view.cy = r.pose.y_m; }
+    }
+    const dpr = canvas.width / cssW;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = `rgb(${MAP_BG})`;
+    ctx.fillRect(0, 0, canvas.width, canvas.height);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    const e = mapExtent();
+    if (state.map.header && e) {
+      const [sx0, sy1] = toScreen(e.x0, e.y1);
+      ctx.imageSmoothingEnabled = false;
+      ctx.drawImage(off, sx0, sy1, (e.x1 - e.x0) * view.scale, (e.y1 - e.y0) * view.scale);
+      ctx.strokeStyle = '#000';
+      ctx.lineWidth = 2;
+      ctx.strokeRect(sx0, sy1, (e.x1 - e.x0) * view.scale, (e.y1 - e.y0) * view.scale);
+    } else if (e) {
+      const [sx0, sy1] = toScreen(e.x0, e.y1);
+      ctx.fillStyle = `rgb(${UNKNOWN_RGB})`;
+      ctx.fillRect(sx0, sy1, (e.x1 - e.x0) * view.scale, (e.y1 - e.y0) * view.scale);
+    }
+    drawGrid(e);
+    drawResults();
+    drawPending();
+    let robots = 0;
+    for (const r of state.robots.values()) { drawRobotPlan(r); robots++; }
+    let k = 0;
+    for (const r of state.robots.values()) drawRobot(r, ROBOT_COLOURS[k++ % ROBOT_COLOURS.length]);
+    drawScaleBar();
+    if (!state.map.header) {
+      ctx.fillStyle = '#fff';
+      ctx.font = '600 16px system-ui, sans-serif';
+      ctx.textAlign = 'center';
+      ctx.fillText(state.mapError ? `No map: ${state.mapError}` : 'Waiting for the map…', cssW / 2, cssH / 2);
+      ctx.textAlign = 'left';
+    }
+    stats.robots = robots;
+    stats.pendingProbes = state.pending.size;
+    stats.results = state.results.size;
+    stats.drawnAtMs = performance.now();
+    stats.view = { ...view };
+  }
+
+  function drawGrid(e) {
+    if (!e) return;
+    // A metre grid once zoomed in enough for it to help judge distances; 5 m grid otherwise.
+    const stepM = view.scale > 25 ? 1 : 5;
+    ctx.strokeStyle = 'rgba(0,0,0,0.18)';
+    ctx.lineWidth = 1;
+    ctx.beginPath();
+    for (let x = Math.ceil(e.x0 / stepM) * stepM; x <= e.x1; x += stepM) {
+      const [sx, sy0] = toScreen(x, e.y0);
+      const [, sy1] = toScreen(x, e.y1);
+      ctx.moveTo(Math.round(sx) + 0.5, sy0);
+      ctx.lineTo(Math.round(sx) + 0.5, sy1);
+    }
+    for (let y = Math.ceil(e.y0 / stepM) * stepM; y <= e.y1; y += stepM) {
+      const [sx0, sy] = toScreen(e.x0, y);
+      const [sx1] = toScreen(e.x1, y);
+      ctx.moveTo(sx0, Math.round(sy) + 0.5);
+      ctx.lineTo(sx1, Math.round(sy) + 0.5);
+    }
+    ctx.stroke();
+  }
+
+  /// A polyline with a dark halo, readable over every layer's colours.
+  function haloLine(points, colour, width, dash) {
+    if (points.length < 2) return;
+    ctx.lineJoin = 'round';
+    ctx.lineCap = 'round';
+    for (const [c, w] of [['rgba(0,0,0,0.85)', width + 3], [colour, width]]) {
+      ctx.setLineDash(dash || []);
+      ctx.strokeStyle = c;
+      ctx.lineWidth = w;
+      ctx.beginPath();
+      points.forEach(([x, y], i) => {
+        const [sx, sy] = toScreen(x, y);
+        if (i === 0) ctx.moveTo(sx, sy);
+        else ctx.lineTo(sx, sy);
+      });
+      ctx.stroke();
+    }
+    ctx.setLineDash([]);
+  }
+
+  function polygon(points, fill, stroke, width, dash) {
+    if (!points || points.length < 3) return;
+    ctx.beginPath();
+    points.forEach(([x, y], i) => {
+      const [sx, sy] = toScreen(x, y);
+      if (i === 0) ctx.moveTo(sx, sy);
+      else ctx.lineTo(sx, sy);
+    });
+    ctx.closePath();
+    if (fill) { ctx.fillStyle = fill; ctx.fill(); }
+    ctx.setLineDash(dash || []);
+    ctx.strokeStyle = 'rgba(0,0,0,0.8)';
+    ctx.lineWidth = width + 3;
+    ctx.stroke();
+    ctx.strokeStyle = stroke;
+    ctx.lineWidth = width;
+    ctx.stroke();
+    ctx.setLineDash([]);
+  }
+
+  function label(text, sx, sy, bg, fg, align) {
+    ctx.font = '700 13px system-ui, sans-serif';
+    const w = ctx.measureText(text).width + 10;
+    let x = align === 'center' ? sx - w / 2 : sx;
+    // Keep labels inside the view: flip to the left of their anchor near the right edge.
+    if (align !== 'center' && x + w > cssW - 4) x = sx - w - 22;
+    ctx.fillStyle = bg;
+    ctx.strokeStyle = '#000';
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    ctx.roundRect(x, sy - 10, w, 20, 4);
+    ctx.fill();
+    ctx.stroke();
+    ctx.fillStyle = fg;
+    ctx.textBaseline = 'middle';
+    ctx.fillText(text, x + 5, sy + 0.5);
+    ctx.textBaseline = 'alphabetic';
+  }
+
+  function effectiveVerdict(r) {
+    return r.override || r.verdict;
+  }
+
+  function drawResults() {
+    for (const r of state.results.values()) {
+      const verdict = effectiveVerdict(r);
+      const colour = verdict === 'traversable' ? '#5cff5c' : '#ff3b3b';
+      const outline = state.outlines.get(r.region_id);
+      if (outline) polygon(outline, null, colour, 2);
+      const [sx, sy] = toScreen(r.x_m, r.y_m);
+      ctx.beginPath();
+      ctx.arc(sx, sy, 7, 0, 2 * Math.PI);
+      ctx.fillStyle = colour;
+      ctx.fill();
+      ctx.lineWidth = 2.5;
+      ctx.strokeStyle = '#000';
+      ctx.stroke();
+      const text = `#${r.probe_id}  F ${fmt(r.f_ext_n, 1)} N · C ${fmt(r.collapsibility, 2)}${r.override ? ' · overridden' : ''}`;
+      label(text, sx + 11, sy, state.selectedProbe === r.probe_id ? '#fff27a' : '#ffffff', '#000');
+    }
+  }
+
+  function drawPending() {
+    for (const p of state.pending.values()) {
+      polygon(p.outline, 'rgba(255,152,0,0.18)', '#ff9800', 2.5, [8, 5]);
+      const [sx, sy] = toScreen(p.x_m, p.y_m);
+      ctx.beginPath();
+      ctx.moveTo(sx, sy - 11);
+      ctx.lineTo(sx + 11, sy);
+      ctx.lineTo(sx, sy + 11);
+      ctx.lineTo(sx - 11, sy);
+      ctx.closePath();
+      ctx.fillStyle = '#ff9800';
+      ctx.fill();
+      ctx.lineWidth = 2.5;
+      ctx.strokeStyle = '#000';
+      ctx.stroke();
+      ctx.fillStyle = '#000';
+      ctx.font = '900 13px system-ui, sans-serif';
+      ctx.textAlign = 'center';
+      ctx.textBaseline = 'middle';
+      ctx.fillText('?', sx, sy + 1);
+      ctx.textAlign = 'left';
+      ctx.textBaseline = 'alphabetic';
+      label(`probe ${p.probe_id}? ${p.class}`, sx + 15, sy, '#ffcf7a', '#000');
+    }
+  }
+
+  function drawRobotPlan(r) {
+    if (r.trail && r.trail.length > 1) haloLine(r.trail, '#7fd7ff', 2, [2, 4]);
+    if (r.path && Array.isArray(r.path.waypoints)) haloLine(r.path.waypoints, '#ff5cf0', 3.5);
+    if (r.goal) {
+      const [gx, gy] = toScreen(r.goal.x_m, r.goal.y_m);
+      const tolPx = Math.max(6, (r.goal.tolerance_m || 0) * view.scale);
+      ctx.beginPath();
+      ctx.arc(gx, gy, tolPx, 0, 2 * Math.PI);
+      ctx.fillStyle = 'rgba(255,92,240,0.25)';
+      ctx.fill();
+      ctx.lineWidth = 4.5;
+      ctx.strokeStyle = '#000';
+      ctx.stroke();
+      ctx.lineWidth = 2.5;
+      ctx.strokeStyle = '#ff5cf0';
+      ctx.stroke();
+      // A flag on a pole, planted at the goal.
+      ctx.lineWidth = 3;
+      ctx.strokeStyle = '#000';
+      ctx.beginPath();
+      ctx.moveTo(gx, gy);
+      ctx.lineTo(gx, gy - 30);
+      ctx.stroke();
+      ctx.fillStyle = '#ff5cf0';
+      ctx.beginPath();
+      ctx.moveTo(gx, gy - 30);
+      ctx.lineTo(gx + 18, gy - 24);
+      ctx.lineTo(gx, gy - 18);
+      ctx.closePath();
+      ctx.fill();
+      ctx.lineWidth = 1.5;
+      ctx.stroke();
+      label(`goal ${r.id}`, gx + 20, gy - 24, '#ffffff', '#000');
+    }
+  }
+
+  function drawRobot(r, colour) {
+    if (!r.pose) return;
+    const { x_m: x, y_m: y, heading_rad: th } = r.pose;
+    const L = (r.footprint && r.footprint.length_m) || 0.8;
+    const W = (r.footprint && r.footprint.width_m) || 0.5;
+    const c = Math.cos(th);
+    const s = Math.sin(th);
+    const corner = (a, b) => [x + a * c - b * s, y + a * s + b * c];
+    const body = [corner(L / 2, W / 2), corner(-L / 2, W / 2), corner(-L / 2, -W / 2), corner(L / 2, -W / 2)];
+    const live = r.online && !r.stopped;
+    const fill = !r.online ? 'rgba(120,120,120,0.6)' : r.stopped ? 'rgba(211,0,26,0.55)' : 'rgba(255,255,255,0.35)';
+    polygon(body, fill, r.online ? colour : '#bbbbbb', r.id === state.selectedRobot ? 3.5 : 2.5, r.online ? null : [5, 4]);
+    // Heading: an arrow from the centre past the front edge, at least 18 px long.
+    const lenM = Math.max(L * 0.75, 18 / view.scale);
+    const tip = [x + c * lenM, y + s * lenM];
+    haloLine([[x, y], tip], live ? colour : '#dddddd', 3);
+    const [tx, ty] = toScreen(tip[0], tip[1]);
+    const ang = Math.atan2(-s, c);
+    ctx.beginPath();
+    ctx.moveTo(tx + 9 * Math.cos(ang), ty + 9 * Math.sin(ang));
+    ctx.lineTo(tx + 7 * Math.cos(ang + 2.3), ty + 7 * Math.sin(ang + 2.3));
+    ctx.lineTo(tx + 7 * Math.cos(ang - 2.3), ty + 7 * Math.sin(ang - 2.3));
+    ctx.closePath();
+    ctx.fillStyle = live ? colour : '#dddddd';
+    ctx.fill();
+    ctx.lineWidth = 1.5;
+    ctx.strokeStyle = '#000';
+    ctx.stroke();
+    const [sx, sy] = toScreen(x, y);
+    const tag = !r.online ? `${r.id} · OFFLINE` : r.stopped ? `${r.id} · STOPPED` : r.id;
+    label(tag, sx, sy + Math.max(L, W) * view.scale / 2 + 18, !r.online ? '#dddddd' : r.stopped ? '#ffd9dc' : '#ffffff', r.stopped ? '#b00014' : '#000', 'center');
+  }
+
+  function drawScaleBar() {
+    const targetPx = 120;
+    const raw = targetPx / view.scale;
+    const pow = 10 ** Math.floor(Math.log10(raw));
+    const m = [1, 2, 5, 10].map((k) => k * pow).find((v) => v * view.scale >= targetPx * 0.6) || pow;
+    const px = m * view.scale;
+    const x0 = cssW - 20 - px;
+    const y0 = cssH - 52;
+    ctx.fillStyle = 'rgba(255,255,255,0.94)';
+    ctx.strokeStyle = '#000';
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    ctx.roundRect(x0 - 8, y0 - 20, px + 16, 30, 4);
+    ctx.fill();
+    ctx.stroke();
+    ctx.fillStyle = '#000';
+    ctx.fillRect(x0, y0, px, 4);
+    ctx.fillRect(x0, y0 - 5, 2, 9);
+    ctx.fillRect(x0 + px - 2, y0 - 5, 2, 9);
+    ctx.font = '700 12px system-ui, sans-serif';
+    ctx.textAlign = 'center';
+    ctx.fillText(`${m >= 1 ? m : m.toFixed(2)} m`, x0 + px / 2, y0 - 6);
+    ctx.textAlign = 'left';
+  }
+
+  /// Counts the canvas pixels that are not the background colour (for tests: "did a map draw?").
+  function countPixels() {
+    const data = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+    let n = 0;
+    for (let i = 0; i < data.length; i += 4) {
+      if (Math.abs(data[i] - MAP_BG[0]) > 3 || Math.abs(data[i + 1] - MAP_BG[1]) > 3 || Math.abs(data[i + 2] - MAP_BG[2]) > 3) n++;
+    }
+    return n;
+  }
+
+  function cellAt(x, y) {
+    const h = state.map.header;
+    if (!h) return null;
+    const cx = Math.floor((x - h.origin_x_m) / h.resolution_m);
+    const cy = Math.floor((y - h.origin_y_m) / h.resolution_m);
+    if (cx < 0 || cy < 0 || cx >= h.width || cy >= h.height) return null;
+    return cy * h.width + cx;
+  }
+
+  // ---- pointer: drag pans, a click (moving less than 6 px) sets the goal; wheel zooms ----
+  let press = null;
+  canvas.addEventListener('pointerdown', (ev) => {
+    if (ev.button !== 0) return;
+    canvas.setPointerCapture(ev.pointerId);
+    press = { x: ev.clientX, y: ev.clientY, cx: view.cx, cy: view.cy, moved: false };
+  });
+  canvas.addEventListener('pointermove', (ev) => {
+    updateReadout(ev);
+    if (!press) return;
+    const dx = ev.clientX - press.x;
+    const dy = ev.clientY - press.y;
+    if (!press.moved && Math.hypot(dx, dy) < 6) return;
+    if (!press.moved) {
+      press.moved = true;
+      canvas.classList.add('panning');
+      if (state.follow) setFollow(false);
+    }
+    view.cx = press.cx - dx / view.scale;
+    view.cy = press.cy + dy / view.scale;
+    invalidate();
+  });
+  const endPress = (ev, cancelled) => {
+    if (!press) return;
+    const wasClick = !press.moved && !cancelled;
+    press = null;
+    canvas.classList.remove('panning');
+    if (wasClick) {
+      const r = canvas.getBoundingClientRect();
+      const [x, y] = toWorld(ev.clientX - r.left, ev.clientY - r.top);
+      setGoal(x, y);
+    }
+  };
+  canvas.addEventListener('pointerup', (ev) => endPress(ev, false));
+  canvas.addEventListener('pointercancel', (ev) => endPress(ev, true));
+  canvas.addEventListener('pointerleave', () => { readout.textContent = ''; });
+  canvas.addEventListener('wheel', (ev) => {
+    ev.preventDefault();
+    const r = canvas.getBoundingClientRect();
+    const sx = ev.clientX - r.left;
+    const sy = ev.clientY - r.top;
+    const [wx, wy] = toWorld(sx, sy);
+    const k = Math.exp(-ev.deltaY * (ev.deltaMode === 1 ? 0.05 : 0.0015));
+    view.scale = Math.min(2000, Math.max(0.5, view.scale * k));
+    // Keep the world point under the cursor where it was.
+    view.cx = wx - (sx - cssW / 2) / view.scale;
+    view.cy = wy + (sy - cssH / 2) / view.scale;
+    if (state.follow) setFollow(false);
+    invalidate();
+  }, { passive: false });
+
+  const readout = document.getElementById('cursor-readout');
+  function updateReadout(ev) {
+    const r = canvas.getBoundingClientRect();
+    const [x, y] = toWorld(ev.clientX - r.left, ev.clientY - r.top);
+    const i = cellAt(x, y);
+    let value = '';
+    if (i !== null) {
+      const v0 = LAYER_VIEWS[state.layer];
+      const names = resolveSources(state.layer, [...state.map.layers.keys()], state.varianceLayer);
+      const vals = names.map((n) => (n ? state.map.layers.get(n)[i] : NaN));
+      if (v0.kind === 'semantic') {
+        value = vals.every(Number.isNaN) ? 'unknown' : `plants ${fmt(vals[0], 2)} · water ${fmt(vals[1], 2)}`;
+      } else if (Number.isNaN(vals[0])) {
+        value = 'unknown';
+      } else if (v0.kind === 'bands') {
+        value = `T ${fmt(vals[0], 3)}`;
+      } else if (v0.range === 'auto-log') {
+        value = `${names[0]} ${vals[0].toExponential(2)}`;
+      } else {
+        const d = v0.toDisplay ? v0.toDisplay(vals[0]) : vals[0];
+        value = `${v0.label.toLowerCase()} ${fmt(d, (v0.digits ?? 2) + 1)} ${v0.unit.split(',')[0]}`;
+      }
+      value = ` · ${value}`;
+    }
+    readout.textContent = `x ${fmt(x, 2)}  y ${fmt(y, 2)} m${value}`;
+  }
+
+  new ResizeObserver(() => {
+    resize();
+    if (!view.fitted) fit();
+  }).observe(canvas);
+  resize();
+
+  return {
+    invalidate,
+    fit,
+    centreOn(x, y) { view.cx = x; view.cy = y; invalidate(); },
+    ensureFitted() { if (!view.fitted) fit(); },
+    range: () => range,
+    stats: () => ({ ...stats, mapPixels: countPixels(), canvas: { width: canvas.width, height: canvas.height } }),
+    view,
+    toScreen,
+  };
+})();
+
+function setGoal(x, y) {
+  const id = state.selectedRobot;
+  if (!id) {
+    toast('error', 'No robot to send a goal to');
+    logLocal('error', 'goal not sent: no robot');
+    return;
+  }
+  write(`/api/v1/robots/${encodeURIComponent(id)}/goal`, { x_m: round3(x), y_m: round3(y) }, `goal (${fmt(x, 2)}, ${fmt(y, 2)}) for ${id}`);
+}
+
+// ============================================================================================
+// Panels
+// ============================================================================================
+
+const $ = (id) => document.getElementById(id);
+
+function el(tag, attrs, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === undefined || v === null) continue;
+    if (k === 'class') e.className = v;
+    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
+    else e.setAttribute(k, v);
+  }
+  for (const c of children) if (c !== null && c !== undefined) e.append(c);
+  return e;
+}
+
+function fmt(v, digits) {
+  return typeof v === 'number' && Number.isFinite(v) ? v.toFixed(digits) : '–';
+}
+function round3(v) {
+  return Math.round(v * 1000) / 1000;
+}
+function fmtTime(t) {
+  if (typeof t !== 'number' || !Number.isFinite(t)) return '--:--';
+  const s = Math.max(0, Math.floor(t));
+  const hh = Math.floor(s / 3600);
+  const mm = String(Math.floor((s % 3600) / 60)).padStart(2, '0');
+  const ss = String(s % 60).padStart(2, '0');
+  return hh ? `${hh}:${mm}:${ss}` : `${mm}:${ss}`;
+}
+
+function renderAll() {
+  renderRobotSelect();
+  renderVarianceSelect();
+  renderStatus();
+  renderProbes();
+  renderPolicy();
+  renderForce();
+  renderLog();
+  renderBanner();
+  renderConn();
+  mapView.ensureFitted();
+  mapView.invalidate();
+}
+
+// ---- connection pill ----
+function renderConn() {
+  const pill = $('ws-state');
+  let cls;
+  let text;
+  if (state.conn === 'open') { cls = 'pill-ok'; text = 'live'; }
+  else if (state.conn === 'connecting') { cls = 'pill-warn'; text = 'connecting…'; }
+  else {
+    cls = 'pill-bad';
+    const secs = Math.max(0, Math.ceil((state.retryAtMs - performance.now()) / 1000));
+    text = `disconnected, retrying${secs ? ` in ${secs} s` : '…'}`;
+  }
+  pill.className = `pill ${cls}`;
+  if (pill.textContent !== text) pill.textContent = text;
+  pill.dataset.state = state.conn;
+}
+
+// ---- robot selector ----
+function renderRobotSelect() {
+  const sel = $('robot-select');
+  const ids = [...state.robots.keys()];
+  const have = [...sel.options].map((o) => o.value);
+  if (ids.join('\n') !== have.join('\n')) {
+    sel.replaceChildren(...ids.map((id) => el('option', { value: id }, id)));
+    if (!ids.length) sel.append(el('option', { value: '' }, 'none'));
+  }
+  sel.value = state.selectedRobot || '';
+  const r = state.robots.get(state.selectedRobot);
+  const resume = $('resume');
+  resume.textContent = r ? `RESUME ${r.id}` : 'RESUME';
+  resume.disabled = !r;
+}
+
+// ---- status: one row per robot; ages tick every 250 ms ----
+function renderStatus() {
+  const box = $('robot-status');
+  if (!state.robots.size) {
+    if (!box.querySelector('p')) box.replaceChildren(el('p', { class: 'muted' }, 'no robot yet'));
+  } else {
+    const rows = [];
+    let k = 0;
+    for (const r of state.robots.values()) {
+      let row = box.querySelector(`[data-robot-id="${CSS.escape(r.id)}"]`);
+      if (!row) {
+        row = el('div', { class: 'robot-row', 'data-robot-id': r.id, onclick: () => selectRobot(r.id) },
+          el('div', { class: 'name' }, el('span', { class: 'dot' }), el('span', { class: 'id' })),
+          el('span', { class: 'online pill' }),
+          el('div', { class: 'mode' }),
+          el('div', { class: 'facts' },
+            el('span', {}, 'map ', el('b', { class: 'rate' })),
+            el('span', {}, 'last msg ', el('b', { class: 'age' })),
+            el('span', { class: 'pos' })));
+      }
+      row.classList.toggle('selected', r.id === state.selectedRobot);
+      row.querySelector('.dot').style.background = ROBOT_COLOURS[k++ % ROBOT_COLOURS.length];
+      row.querySelector('.id').textContent = r.id;
+      const mode = r.stopped ? `STOPPED${r.reason ? ` (${r.reason})` : ''}` : `${r.mode || '?'}${r.reason ? ` · ${r.reason}` : ''}`;
+      const modeEl = row.querySelector('.mode');
+      modeEl.textContent = mode;
+      modeEl.title = mode;
+      modeEl.classList.toggle('dead', !!r.stopped);
+      const online = row.querySelector('.online');
+      online.textContent = r.online ? 'online' : 'OFFLINE';
+      online.className = `online pill ${r.online ? 'pill-ok' : 'pill-bad'}`;
+      row.querySelector('.rate').textContent = `${fmt(r.map_rate_hz, 1)} Hz`;
+      row.querySelector('.pos').textContent = r.pose ? `(${fmt(r.pose.x_m, 1)}, ${fmt(r.pose.y_m, 1)}) m` : 'no pose';
+      rows.push(row);
+    }
+    box.replaceChildren(...rows);
+  }
+  tickStatus();
+}
+
+function tickStatus() {
+  const t = nowS();
+  $('mission-time').textContent = t === null ? '' : `mission ${fmtTime(t)}`;
+  for (const r of state.robots.values()) {
+    const row = $('robot-status').querySelector(`[data-robot-id="${CSS.escape(r.id)}"]`);
+    if (!row) continue;
+    const age = typeof r.last_message_age_s === 'number' ? r.last_message_age_s + (performance.now() - r.receivedAtMs) / 1000 : NaN;
+    const ageEl = row.querySelector('.age');
+    ageEl.textContent = Number.isFinite(age) ? `${age < 10 ? age.toFixed(1) : age.toFixed(0)} s` : '–';
+    ageEl.className = `age ${age > 5 ? 'dead' : age > 1.5 ? 'stale' : ''}`;
+    const rateEl = row.querySelector('.rate');
+    rateEl.className = `rate ${!(r.map_rate_hz > 0) ? 'dead' : r.map_rate_hz < 2 ? 'stale' : ''}`;
+  }
+}
+
+function selectRobot(id) {
+  if (!state.robots.has(id)) return;
+  state.selectedRobot = id;
+  renderRobotSelect();
+  renderStatus();
+  renderBanner();
+  mapView.invalidate();
+}
+
+function renderBanner() {
+  const banner = $('map-banner');
+  const msgs = [];
+  for (const r of state.robots.values()) {
+    if (r.no_path) msgs.push(`No path for ${r.id}: ${r.no_path}`);
+    if (!r.online) msgs.push(`${r.id} is OFFLINE`);
+  }
+  banner.hidden = !msgs.length;
+  banner.textContent = msgs.join(' · ');
+}
+
+// ---- probes: keyed entries, so that countdown updates never rebuild a button under a finger ----
+function renderProbes() {
+  const pendingList = $('pending-list');
+  const want = [...state.pending.values()].sort((a, b) => (a.deadline_s ?? Infinity) - (b.deadline_s ?? Infinity));
+  const keep = [];
+  for (const p of want) {
+    let e = pendingList.querySelector(`[data-probe-id="${p.probe_id}"]`);
+    if (!e) e = pendingEntry(p);
+    keep.push(e);
+  }
+  pendingList.replaceChildren(...keep);
+  const count = $('pending-count');
+  count.textContent = state.pending.size ? String(state.pending.size) : '';
+
+  const resultList = $('result-list');
+  const results = [...state.results.values()].sort((a, b) => b.probe_id - a.probe_id);
+  const rows = results.map((r) => {
+    let e = resultList.querySelector(`[data-probe-id="${r.probe_id}"]`);
+    if (!e) e = resultEntry(r);
+    updateResultEntry(e, r);
+    return e;
+  });
+  resultList.replaceChildren(...rows);
+  tickProbes();
+}
+
+function pendingEntry(p) {
+  const id = p.probe_id;
+  const e = el('div', { class: 'probe pending', 'data-probe-id': String(id), 'data-region-id': String(p.region_id) },
+    el('div', { class: 'head' }, el('span', { class: `badge ${p.class}` }, String(p.class).toUpperCase()), ` Probe ${id} · region ${p.region_id} · ${fmt(p.area_m2, 1)} m²`),
+    el('div', { class: 'where', title: 'Show on the map', style: 'cursor:pointer', onclick: () => mapView.centreOn(p.x_m, p.y_m) },
+      `at (${fmt(p.x_m, 2)}, ${fmt(p.y_m, 2)}) m · ${p.robot || ''} · requested ${fmtTime(p.stamp_s)}`),
+    el('div', { class: 'countdown' }, el('div', { class: 'bar' }, el('i')), el('span', { class: 'secs' })),
+    el('div', { class: 'actions' },
+      el('button', { type: 'button', class: 'approve', onclick: () => decide(id, 'approve', e) }, 'Approve'),
+      el('button', { type: 'button', class: 'deny', onclick: () => decide(id, 'deny', e) }, 'Deny')),
+    el('div', { class: 'note' }));
+  return e;
+}
+
+async function decide(id, action, entry) {
+  const buttons = entry.querySelectorAll('button');
+  buttons.forEach((b) => { b.disabled = true; });
+  entry.classList.add('busy');
+  const ok = await write(`/api/v1/probes/${id}/${action}`, {}, `${action} probe ${id}`);
+  entry.classList.remove('busy');
+  if (ok) {
+    // The base's probe_request message (state approved/denied) removes the entry.
+    entry.querySelector('.note').textContent = action === 'approve' ? 'approved, waiting for the robot…' : 'denied';
+  } else {
+    buttons.forEach((b) => { b.disabled = false; });
+  }
+}
+
+function tickProbes() {
+  const t = nowS();
+  for (const e of $('pending-list').children) {
+    const p = state.pending.get(Number(e.dataset.probeId));
+    if (!p) continue;
+    const cd = e.querySelector('.countdown');
+    const secs = cd.querySelector('.secs');
+    const bar = cd.querySelector('.bar i');
+    if (p.deadline_s === null || p.deadline_s === undefined || t === null) {
+      secs.textContent = 'no deadline';
+      bar.style.width = '100%';
+      cd.classList.remove('urgent');
+      continue;
+    }
+    const left = Math.max(0, p.deadline_s - t);
+    const total = Math.max(1, p.deadline_s - (p.stamp_s ?? p.deadline_s - (state.policy.timeout_s || 30)));
+    secs.textContent = `${Math.ceil(left)} s left`;
+    bar.style.width = `${Math.min(100, (100 * left) / total)}%`;
+    cd.classList.toggle('urgent', left <= 10);
+  }
+}
+
+function resultEntry(r) {
+  const id = r.probe_id;
+  const e = el('div', { class: 'probe result', 'data-probe-id': String(id), onclick: (ev) => {
+    if (ev.target.closest('button')) return;
+    state.selectedProbe = id;
+    renderProbes();
+    renderForce();
+    mapView.invalidate();
+  } },
+  el('div', { class: 'head' }),
+  el('div', { class: 'where facts' }),
+  el('div', { class: 'where pos' }),
+  el('div', { class: 'actions override' },
+    el('button', { type: 'button', class: 'override-traversable', title: 'Override: the region is traversable', onclick: () => override(id, 'traversable', e) }, 'Traversable'),
+    el('button', { type: 'button', class: 'override-impassable', title: 'Override: the region is impassable', onclick: () => override(id, 'impassable', e) }, 'Impassable')));
+  return e;
+}
+
+function updateResultEntry(e, r) {
+  const verdict = r.override || r.verdict;
+  const head = e.querySelector('.head');
+  head.replaceChildren(
+    el('span', { class: `badge ${verdict}` }, String(verdict).toUpperCase()),
+    r.override ? el('span', { class: 'badge overridden', title: `the robot said ${r.verdict}` }, 'OVERRIDE') : null,
+    ` Probe ${r.probe_id} · region ${r.region_id}`);
+  e.querySelector('.facts').textContent = `F_ext ${fmt(r.f_ext_n, 1)} N · F_hard ${fmt(r.f_hard_n, 0)} N · C ${fmt(r.collapsibility, 2)}`;
+  e.querySelector('.pos').textContent = `at (${fmt(r.x_m, 2)}, ${fmt(r.y_m, 2)}) m · ${r.robot || ''}${r.override ? ` · robot said ${r.verdict}` : ''}`;
+  e.querySelector('.override-traversable').setAttribute('aria-pressed', String(r.override === 'traversable'));
+  e.querySelector('.override-impassable').setAttribute('aria-pressed', String(r.override === 'impassable'));
+  e.classList.toggle('selected', state.selectedProbe === r.probe_id);
+}
+
+async function override(id, verdict, entry) {
+  const buttons = entry.querySelectorAll('button');
+  buttons.forEach((b) => { b.disabled = true; });
+  await write(`/api/v1/probes/${id}/override`, { verdict }, `override probe ${id} to ${verdict}`);
+  buttons.forEach((b) => { b.disabled = false; });
+}
+
+// ---- policy ----
+function renderPolicy() {
+  const mode = $('policy-mode');
+  const timeout = $('policy-timeout');
+  if (document.activeElement !== mode) mode.value = state.policy.mode;
+  if (document.activeElement !== timeout) timeout.value = String(state.policy.timeout_s ?? '');
+}
+
+async function sendPolicy() {
+  const mode = $('policy-mode').value;
+  const timeoutS = Number($('policy-timeout').value);
+  if ($('policy-timeout').value.trim() === '' || !Number.isFinite(timeoutS) || timeoutS < 0) {
+    toast('error', 'Policy timeout must be a number of seconds, 0 or more');
+    renderPolicy();
+    return;
+  }
+  const ok = await write('/api/v1/policy', { mode, timeout_s: timeoutS }, `policy ${mode}, timeout ${timeoutS} s`);
+  // No WebSocket message carries the policy (console-api.md), so a successful write is the news.
+  if (ok) state.policy = { mode, timeout_s: timeoutS };
+  renderPolicy();
+}
+
+// ---- force plot (the paper's figure 8): force over time, F_hard dashed ----
+const FORCE_COLOURS = ['#0b4fb3', '#c2410c', '#15803d', '#7e22ce', '#be123c', '#0e7490'];
+
+function renderForce() {
+  const canvas = $('force-plot');
+  const r = canvas.getBoundingClientRect();
+  const dpr = window.devicePixelRatio || 1;
+  const W = Math.max(10, r.width);
+  const H = Math.max(10, r.height);
+  if (canvas.width !== Math.round(W * dpr) || canvas.height !== Math.round(H * dpr)) {
+    canvas.width = Math.round(W * dpr);
+    canvas.height = Math.round(H * dpr);
+  }
+  const ctx = canvas.getContext('2d');
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.fillStyle = '#fff';
+  ctx.fillRect(0, 0, W, H);
+  const results = [...state.results.values()].filter((x) => Array.isArray(x.force_samples_n) && x.force_samples_n.length && x.sample_rate_hz > 0)
+    .sort((a, b) => a.probe_id - b.probe_id);
+  const sel = state.results.get(state.selectedProbe) || results[results.length - 1];
+  const caption = $('force-caption');
+  if (!results.length) {
+    caption.textContent = '';
+    ctx.fillStyle = '#4a4f55';
+    ctx.font = '600 14px system-ui, sans-serif';
+    ctx.fillText('No probe yet: each probe\'s force appears here.', 12, H / 2);
+    return;
+  }
+  caption.textContent = sel ? `probe ${sel.probe_id}: F_ext ${fmt(sel.f_ext_n, 1)} N, C ${fmt(sel.collapsibility, 2)}` : '';
+  const fHard = sel && Number.isFinite(sel.f_hard_n) ? sel.f_hard_n : 100;
+  let tMax = 0;
+  let fMax = fHard;
+  for (const x of results) {
+    tMax = Math.max(tMax, (x.force_samples_n.length - 1) / x.sample_rate_hz);
+    for (const f of x.force_samples_n) if (f > fMax) fMax = f;
+  }
+  tMax = Math.max(tMax, 0.1);
+  fMax = niceCeil(fMax * 1.08);
+  const pad = { l: 46, r: 10, t: 8, b: 30 };
+  const pw = W - pad.l - pad.r;
+  const ph = H - pad.t - pad.b;
+  const X = (t) => pad.l + (t / tMax) * pw;
+  const Y = (f) => pad.t + ph - (f / fMax) * ph;
+  // Axes and ticks.
+  ctx.strokeStyle = '#d4d6d8';
+  ctx.lineWidth = 1;
+  ctx.fillStyle = '#101214';
+  ctx.font = '600 11px system-ui, sans-serif';
+  const fStep = niceStep(fMax / 4);
+  ctx.textAlign = 'right';
+  for (let f = 0; f <= fMax + 1e-9; f += fStep) {
+    ctx.beginPath();
+    ctx.moveTo(pad.l, Math.round(Y(f)) + 0.5);
+    ctx.lineTo(pad.l + pw, Math.round(Y(f)) + 0.5);
+    ctx.stroke();
+    ctx.fillText(String(Math.round(f)), pad.l - 5, Y(f) + 4);
+  }
+  ctx.textAlign = 'center';
+  const tStep = niceStep(tMax / 5);
+  for (let t = 0; t <= tMax + 1e-9; t += tStep) {
+    ctx.fillText(tStep < 1 ? t.toFixed(1) : String(Math.round(t)), X(t), pad.t + ph + 14);
+  }
+  ctx.fillText('time (s)', pad.l + pw / 2, H - 3);
+  ctx.save();
+  ctx.translate(11, pad.t + ph / 2);
+  ctx.rotate(-Math.PI / 2);
+  ctx.fillText('force (N)', 0, 0);
+  ctx.restore();
+  ctx.strokeStyle = '#101214';
+  ctx.lineWidth = 1.5;
+  ctx.strokeRect(pad.l, pad.t, pw, ph);
+  // F_hard reference, dashed.
+  ctx.setLineDash([7, 5]);
+  ctx.strokeStyle = '#b00014';
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.moveTo(pad.l, Y(fHard));
+  ctx.lineTo(pad.l + pw, Y(fHard));
+  ctx.stroke();
+  ctx.setLineDash([]);
+  ctx.fillStyle = '#b00014';
+  ctx.textAlign = 'right';
+  ctx.font = '700 12px system-ui, sans-serif';
+  ctx.fillText(`F_hard ${fmt(fHard, 0)} N`, pad.l + pw - 4, Y(fHard) - 5);
+  // Each probe's curve; the selected one on top, thicker.
+  const ordered = results.filter((x) => x !== sel).concat(sel ? [sel] : []);
+  let legendX = pad.l + 6;
+  ctx.textAlign = 'left';
+  for (const x of ordered) {
+    const colour = FORCE_COLOURS[x.probe_id % FORCE_COLOURS.length];
+    const isSel = x === sel;
+    ctx.strokeStyle = colour;
+    ctx.globalAlpha = isSel ? 1 : 0.45;
+    ctx.lineWidth = isSel ? 2.5 : 1.5;
+    ctx.beginPath();
+    x.force_samples_n.forEach((f, i) => {
+      const px = X(i / x.sample_rate_hz);
+      const py = Y(f);
+      if (i === 0) ctx.moveTo(px, py);
+      else ctx.lineTo(px, py);
+    });
+    ctx.stroke();
+    ctx.globalAlpha = 1;
+  }
+  for (const x of results) {
+    const colour = FORCE_COLOURS[x.probe_id % FORCE_COLOURS.length];
+    const text = `#${x.probe_id}`;
+    ctx.fillStyle = colour;
+    ctx.fillRect(legendX, pad.t + 7, 14, 4);
+    ctx.fillStyle = '#101214';
+    ctx.font = x === sel ? '800 12px system-ui, sans-serif' : '600 12px system-ui, sans-serif';
+    ctx.fillText(text, legendX + 18, pad.t + 13);
+    legendX += ctx.measureText(text).width + 30;
+  }
+}
+function niceStep(raw) {
+  const p = 10 ** Math.floor(Math.log10(raw));
+  return [1, 2, 2.5, 5, 10].map((k) => k * p).find((v) => v >= raw) || 10 * p;
+}
+function niceCeil(v) {
+  const s = niceStep(v / 5);
+  return Math.ceil(v / s) * s;
+}
+
+// ---- legend ----
+function renderLegend() {
+  const box = $('legend');
+  const view = LAYER_VIEWS[state.layer];
+  const names = resolveSources(state.layer, (state.mapMeta && state.mapMeta.layers) || [...state.map.layers.keys()], state.varianceLayer);
+  const parts = [];
+  const title = view.kind === 'ramp' && view.range === 'auto-log'
+    ? `${names[0] || 'variance'} (log10, unit²)`
+    : `${view.label} (${view.unit})`;
+  parts.push(el('div', { class: 'legend-title' }, title));
+  if (view.kind === 'bands') {
+    const sw = el('div', { class: 'swatches' });
+    for (const b of T_BANDS) sw.append(el('span', { class: 'swatch', style: `background: rgb(${b.rgb})` }), el('span', {}, b.label));
+    sw.append(el('span', { class: 'swatch', style: `background: rgb(${UNKNOWN_RGB})` }), el('span', {}, 'unknown'));
+    parts.push(sw);
+  } else if (view.kind === 'semantic') {
+    const sw = el('div', { class: 'swatches' });
+    sw.append(el('span', { class: 'swatch', style: `background: rgb(${SEMANTIC.plants})` }), el('span', {}, `plants (p ≥ ${SEMANTIC.known})`));
+    sw.append(el('span', { class: 'swatch', style: `background: rgb(${SEMANTIC.water})` }), el('span', {}, `water (p ≥ ${SEMANTIC.known})`));
+    sw.append(el('span', { class: 'swatch', style: `background: rgb(${SEMANTIC.other})` }), el('span', {}, 'other ground (tint: weak evidence)'));
+    sw.append(el('span', { class: 'swatch', style: `background: rgb(${UNKNOWN_RGB})` }), el('span', {}, 'unknown'));
+    parts.push(sw);
+  } else {
+    const [lo, hi] = mapView.range();
+    const d = view.digits ?? 2;
+    const tick = (v) => (view.range === 'auto-log' ? `1e${v.toFixed(d)}` : `${v.toFixed(d)}`);
+    parts.push(el('div', { class: 'ramp', style: `background: ${rampCss(RAMPS[view.ramp])}` }));
+    parts.push(el('div', { class: 'ticks' }, el('span', {}, tick(lo)), el('span', {}, tick((lo + hi) / 2)),
+      el('span', {}, `${tick(hi)}${Array.isArray(view.range) ? '+' : ''} ${view.range === 'auto-log' ? '' : view.unit.split(',')[0]}`)));
+    const unknown = el('div', { class: 'swatches', style: 'margin-top:4px' },
+      el('span', { class: 'swatch', style: `background: rgb(${UNKNOWN_RGB})` }), el('span', {}, view.note || 'unknown'));
+    parts.push(unknown);
+  }
+  if (names.some((n) => !n) && state.mapMeta) parts.push(el('div', { class: 'note' }, 'this layer is not in the map'));
+  box.replaceChildren(...parts);
+}
+
+function renderVarianceSelect() {
+  const available = (state.mapMeta && state.mapMeta.layers) || [...state.map.layers.keys()];
+  const variances = available.filter((n) => n.endsWith('variance'));
+  const sel = $('variance-select');
+  if ([...sel.options].map((o) => o.value).join() !== variances.join()) {
+    sel.replaceChildren(...variances.map((n) => el('option', { value: n }, n.replace(/_variance$/, '') || n)));
+  }
+  if (!state.varianceLayer || !variances.includes(state.varianceLayer)) {
+    state.varianceLayer = variances.includes('traversability_variance') ? 'traversability_variance' : variances[0] || null;
+  }
+  sel.value = state.varianceLayer || '';
+  $('variance-field').hidden = state.layer !== 'variance';
+}
+
+// ---- log ----
+let logRendered = 0;
+function renderLog() {
+  const list = $('log');
+  const atBottom = list.scrollHeight - list.scrollTop - list.clientHeight < 30;
+  if (logRendered > state.log.length || list.children.length !== logRendered) {
+    list.replaceChildren();
+    logRendered = 0;
+  }
+  for (let i = logRendered; i < state.log.length; i++) {
+    const e = state.log[i];
+    list.append(el('li', { class: `${e.level || 'info'}${e.local ? ' console' : ''}` }, el('time', {}, fmtTime(e.time_s)), el('span', {}, e.text)));
+  }
+  logRendered = state.log.length;
+  while (list.children.length > 500) { list.firstChild.remove(); }
+  if (list.children.length !== logRendered) logRendered = list.children.length;
+  if (atBottom) list.scrollTop = list.scrollHeight;
+}
+
+// ---- toasts ----
+function toast(level, text) {
+  const box = $('toasts');
+  const t = el('div', { class: `toast ${level}`, role: level === 'error' ? 'alert' : 'status', title: 'click to dismiss' }, text);
+  t.addEventListener('click', () => t.remove());
+  box.append(t);
+  while (box.children.length > 4) box.firstChild.remove();
+  setTimeout(() => t.remove(), level === 'error' ? 10000 : 5000);
+}
+
+// ---- STOP / RESUME ----
+async function stopAll() {
+  const ids = [...state.robots.keys()];
+  if (!ids.length) {
+    toast('error', 'STOP: no robot known to the console');
+    logLocal('error', 'STOP: no robot known to the console');
+    return;
+  }
+  const button = $('stop');
+  button.classList.add('sent');
+  await Promise.all(ids.map((id) => write(`/api/v1/robots/${encodeURIComponent(id)}/stop`, { reason: 'operator' }, `STOP ${id}`)));
+  button.classList.remove('sent');
+}
+
+function resumeSelected() {
+  const id = state.selectedRobot;
+  if (!id) return;
+  write(`/api/v1/robots/${encodeURIComponent(id)}/resume`, {}, `resume ${id}`);
+}
+
+function setFollow(on) {
+  state.follow = on;
+  $('follow').setAttribute('aria-pressed', String(on));
+  mapView.invalidate();
+}
+
+// ============================================================================================
+// Start-up
+// ============================================================================================
+
+function wire() {
+  $('stop').addEventListener('click', stopAll);
+  $('resume').addEventListener('click', resumeSelected);
+  $('robot-select').addEventListener('change', (ev) => selectRobot(ev.target.value));
+  $('layer-select').addEventListener('change', (ev) => {
+    state.layer = ev.target.value;
+    renderVarianceSelect();
+    mapView.invalidate(true);
+    renderLegend();
+    ensureMap();
+  });
+  $('variance-select').addEventListener('change', (ev) => {
+    state.varianceLayer = ev.target.value;
+    mapView.invalidate(true);
+    renderLegend();
+    ensureMap();
+  });
+  $('policy-mode').addEventListener('change', sendPolicy);
+  $('policy-timeout').addEventListener('change', sendPolicy);
+  $('fit').addEventListener('click', () => { setFollow(false); mapView.fit(); });
+  $('follow').addEventListener('click', () => setFollow(!state.follow));
+  new ResizeObserver(() => renderForce()).observe($('force-plot'));
+  // Countdowns, ages and the retry countdown tick locally.
+  setInterval(() => {
+    tickStatus();
+    tickProbes();
+    renderConn();
+  }, 250);
+}
+
+const ready = (async () => {
+  wire();
+  $('layer-select').value = state.layer;
+  const mapSettled = new Promise((resolve) => { resolveMapSettled = resolve; });
+  const ok = await refreshSnapshot();
+  renderVarianceSelect();
+  if (!ok) {
+    // No snapshot: still try the map so that the operator sees something.
+    ensureMap();
+  }
+  connect();
+  // Ready once the first map fetch has settled (drawn or failed), bounded so tests never hang.
+  await Promise.race([mapSettled, new Promise((r) => setTimeout(r, 5000))]);
+  await new Promise((r) => requestAnimationFrame(() => r()));
+  return true;
+})();
+
+window.terraprobe = {
+  state,
+  ready,
+  decodeMap,
+  lastDrawStats: () => mapView.stats(),
+};
