@@ -368,43 +368,9 @@ pub fn cast_from(
             let f_in = z_in - bilinear(gx, gy);
             let f_out = z_out - bilinear(ogx + dgx * t_exit, ogy + dgy * t_exit);
             if f_in <= 0.0 || f_out <= 0.0 {
-                let t_hit = if f_in <= 0.0 {
-                    t
-                } else {
-                    t + (t_exit - t) * f_in / (f_in - f_out)
-                };
-                let (hx, hy) = (ogx + dgx * t_hit, ogy + dgy * t_hit);
-                let (fx, fy) = (
-                    (hx - ix as f32).clamp(0.0, 1.0),
-                    (hy - iy as f32).clamp(0.0, 1.0),
-                );
-                let res = r.resolution_m as f32;
-                let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) / res;
-                let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) / res;
-                // Colour: on a steep cell (an obstacle's wall, a canopy's edge) take the highest
-                // vertex's layer, so that walls show the obstacle's colour; else the nearest.
-                let (li, lj) = if cell_max - h00.min(h10).min(h01).min(h11) > 0.05 {
-                    let corners = [
-                        (ix, iy, h00),
-                        (ix + 1, iy, h10),
-                        (ix, iy + 1, h01),
-                        (ix + 1, iy + 1, h11),
-                    ];
-                    let (ci, cj, _) =
-                        corners
-                            .into_iter()
-                            .fold((ix, iy, f32::NEG_INFINITY), |best, c| {
-                                if c.2 > best.2 { c } else { best }
-                            });
-                    (ci, cj)
-                } else {
-                    (ix + usize::from(fx > 0.5), iy + usize::from(fy > 0.5))
-                };
-                return Some(Hit {
-                    t_m: t_hit,
-                    layer: r.layer[lj * r.nx + li],
-                    gradient: [dhdx, dhdy],
-                });
+                return Some(hit_in_cell(
+                    r, ix, iy, t, t_exit, f_in, f_out, ogx, ogy, dgx, dgy,
+                ));
             }
         }
         t = t_exit + NUDGE_M;
@@ -457,9 +423,9 @@ fn hit_in_cell(
         (hx - ix as f32).clamp(0.0, 1.0),
         (hy - iy as f32).clamp(0.0, 1.0),
     );
-    let res = r.resolution_m as f32;
-    let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) / res;
-    let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) / res;
+    let inv_res = (1.0 / r.resolution_m) as f32;
+    let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) * inv_res;
+    let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) * inv_res;
     let cell_max = h00.max(h10).max(h01).max(h11);
     // Colour: on a steep cell (an obstacle's wall, a canopy's edge) take the highest vertex's
     // layer, so that walls show the obstacle's colour; else the nearest vertex's.
@@ -541,20 +507,39 @@ fn fine_march(
     if f <= 0.0 {
         return FineMarch::Hit(hit_in_cell(r, ix, iy, t, t, f, f, ogx, ogy, dgx, dgy));
     }
+    let hv = &r.visible_m;
+    let nx = r.nx;
+    let (edge_x, edge_y) = (usize::from(dgx > 0.0), usize::from(dgy > 0.0));
     for _ in 0..max_cells {
-        let t_next = t_max_x.min(t_max_y).min(t1).max(t);
-        let f_next = o[2] + d[2] * t_next - surface(ix, iy, t_next);
+        let cross_x = t_max_x < t_max_y;
+        let t_edge = if cross_x { t_max_x } else { t_max_y }.max(t);
+        if t_edge >= t1 {
+            // The ray's range ends inside this cell.
+            let f_end = o[2] + d[2] * t1 - surface(ix, iy, t1);
+            if f_end <= 0.0 {
+                return FineMarch::Hit(hit_in_cell(r, ix, iy, t, t1, f, f_end, ogx, ogy, dgx, dgy));
+            }
+            return FineMarch::Left;
+        }
+        // The exit lies on a cell edge, where the bilinear surface is linear between the edge's
+        // two vertices: two loads instead of four.
+        let h_edge = if cross_x {
+            let fy = (ogy + dgy * t_edge - iy as f32).clamp(0.0, 1.0);
+            let k = iy * nx + ix + edge_x;
+            hv[k] + (hv[k + nx] - hv[k]) * fy
+        } else {
+            let fx = (ogx + dgx * t_edge - ix as f32).clamp(0.0, 1.0);
+            let k = (iy + edge_y) * nx + ix;
+            hv[k] + (hv[k + 1] - hv[k]) * fx
+        };
+        let f_next = o[2] + d[2] * t_edge - h_edge;
         if f_next <= 0.0 {
             return FineMarch::Hit(hit_in_cell(
-                r, ix, iy, t, t_next, f, f_next, ogx, ogy, dgx, dgy,
+                r, ix, iy, t, t_edge, f, f_next, ogx, ogy, dgx, dgy,
             ));
-        }
-        if t_next >= t1 {
-            return FineMarch::Left;
         }
         // Step into the next cell without a hard-to-predict branch: which axis is crossed
         // first flips from cell to cell along a ray.
-        let cross_x = t_max_x < t_max_y;
         let (sx, sy) = if cross_x { (step_x, 0) } else { (0, step_y) };
         let (nix, niy) = (ix as isize + sx, iy as isize + sy);
         if nix < 0 || niy < 0 || nix as usize >= cnx || niy as usize >= cny {
@@ -563,7 +548,7 @@ fn fine_march(
         (ix, iy) = (nix as usize, niy as usize);
         t_max_x += if cross_x { dtx } else { 0.0 };
         t_max_y += if cross_x { 0.0 } else { dty };
-        t = t_next;
+        t = t_edge;
         f = f_next;
     }
     FineMarch::Continue(t)
