@@ -149,8 +149,8 @@ impl CameraModel {
             for u in 0..w {
                 let i = v * w + u;
                 let hint_h_m = below_h_m[u]
-                    .min(below_h_m[u.saturating_sub(1)])
-                    .min(below_h_m[(u + 1).min(w - 1)]);
+                    .fmin(below_h_m[u.saturating_sub(1)])
+                    .fmin(below_h_m[(u + 1).min(w - 1)]);
                 let ray = &self.rays[i];
                 let d = [
                     r[0][0] * ray[0] + r[0][1] * ray[1] + r[0][2] * ray[2],
@@ -173,14 +173,14 @@ impl CameraModel {
                     Some(hit) => {
                         let hit_h = d_h * hit.t_m;
                         this_h_m[u] =
-                            (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).max(0.0);
+                            (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).fmax(0.0);
                         let z = hit.t_m * ray[2];
                         let layer = hit.layer as usize;
                         let water = layer_water.get(layer).copied().unwrap_or(false);
                         let dropped = water && rng.uniform() < dropout;
                         if z >= min_d && z <= max_d && !dropped {
                             let noisy = z + noise_k * z * z * g[0];
-                            depth_m[i] = noisy.max(0.0);
+                            depth_m[i] = noisy.fmax(0.0);
                         }
                         let [gx, gy] = hit.gradient;
                         let lambert = if gx == 0.0 && gy == 0.0 {
@@ -188,7 +188,7 @@ impl CameraModel {
                         } else {
                             ((light[2] - gx * light[0] - gy * light[1])
                                 / (1.0 + gx * gx + gy * gy).sqrt())
-                            .max(0.0)
+                            .fmax(0.0)
                         };
                         let shade = 0.55 + 0.5 * lambert;
                         layer_color
@@ -200,7 +200,7 @@ impl CameraModel {
                 };
                 // Round half up by truncation after the clamp (cheaper than `round`, same result
                 // for the non-negative values here).
-                let channel = |c: f32| (c.clamp(0.0, 255.0) + 0.5) as u8;
+                let channel = |c: f32| (c.fmax(0.0).fmin(255.0) + 0.5) as u8;
                 rgb[i] = [
                     channel(base[0] + color_noise * g[1]),
                     channel(base[1] + color_noise * g[2]),
@@ -232,6 +232,29 @@ fn normalize(v: [f32; 3]) -> [f32; 3] {
 #[inline]
 fn h(r: &Raster, i: usize, j: usize) -> f32 {
     r.visible_m[j * r.nx + i]
+}
+
+/// Float min/max/clamp as plain comparisons: the marcher's values are never NaN, and `f32::max`
+/// and friends spend four instructions each on NaN handling in the innermost loop.
+trait FastOrd: Sized {
+    fn fmin(self, other: Self) -> Self;
+    fn fmax(self, other: Self) -> Self;
+    fn clamp01(self) -> Self;
+}
+
+impl FastOrd for f32 {
+    #[inline(always)]
+    fn fmin(self, other: f32) -> f32 {
+        if self < other { self } else { other }
+    }
+    #[inline(always)]
+    fn fmax(self, other: f32) -> f32 {
+        if self > other { self } else { other }
+    }
+    #[inline(always)]
+    fn clamp01(self) -> f32 {
+        self.fmax(0.0).fmin(1.0)
+    }
 }
 
 /// One level of the hierarchy, flattened for the marcher's inner loop.
@@ -281,8 +304,8 @@ pub fn cast_from(
             }
         } else {
             let (ta, tb) = (-og * inv, (gmax - og) * inv);
-            t0 = t0.max(ta.min(tb));
-            t1 = t1.min(ta.max(tb));
+            t0 = t0.fmax(ta.fmin(tb));
+            t1 = t1.fmin(ta.fmax(tb));
         }
     }
     // Nothing can be hit while the ray is above the highest point of the world.
@@ -291,7 +314,7 @@ pub fn cast_from(
         if d[2] >= 0.0 {
             return None;
         }
-        t0 = t0.max((top_m - o[2]) / d[2]);
+        t0 = t0.fmax((top_m - o[2]) / d[2]);
     }
     let mut start_level_fine = false;
     if start_t_m > t0 {
@@ -319,7 +342,7 @@ pub fn cast_from(
     let mut t = t0;
     let mut level = if start_level_fine { 0 } else { top };
     while t <= t1 {
-        let (gx, gy) = ((ogx + dgx * t).max(0.0), (ogy + dgy * t).max(0.0));
+        let (gx, gy) = ((ogx + dgx * t).fmax(0.0), (ogy + dgy * t).fmax(0.0));
         let v = &views[level];
         // Truncation is floor for the non-negative grid coordinates (and avoids a libm call).
         let ix = ((gx as usize) >> v.shift).min(v.nx - 1);
@@ -334,10 +357,10 @@ pub fn cast_from(
         } else {
             f32::INFINITY
         };
-        let t_exit = tx.min(ty).min(t1).max(t);
+        let t_exit = tx.fmin(ty).fmin(t1).fmax(t);
         let z_in = o[2] + d[2] * t;
         let z_out = o[2] + d[2] * t_exit;
-        let z_low = z_in.min(z_out);
+        let z_low = z_in.fmin(z_out);
 
         if level > 0 {
             if z_low > v.max_m[iy * v.nx + ix] {
@@ -356,13 +379,10 @@ pub fn cast_from(
             h(r, ix, iy + 1),
             h(r, ix + 1, iy + 1),
         );
-        let cell_max = h00.max(h10).max(h01).max(h11);
+        let cell_max = h00.fmax(h10).fmax(h01).fmax(h11);
         if z_low <= cell_max {
             let bilinear = |gx: f32, gy: f32| {
-                let (fx, fy) = (
-                    (gx - ix as f32).clamp(0.0, 1.0),
-                    (gy - iy as f32).clamp(0.0, 1.0),
-                );
+                let (fx, fy) = ((gx - ix as f32).clamp01(), (gy - iy as f32).clamp01());
                 (h00 * (1.0 - fx) + h10 * fx) * (1.0 - fy) + (h01 * (1.0 - fx) + h11 * fx) * fy
             };
             let f_in = z_in - bilinear(gx, gy);
@@ -419,17 +439,14 @@ fn hit_in_cell(
         h(r, ix + 1, iy + 1),
     );
     let (hx, hy) = (ogx + dgx * t_hit, ogy + dgy * t_hit);
-    let (fx, fy) = (
-        (hx - ix as f32).clamp(0.0, 1.0),
-        (hy - iy as f32).clamp(0.0, 1.0),
-    );
+    let (fx, fy) = ((hx - ix as f32).clamp01(), (hy - iy as f32).clamp01());
     let inv_res = (1.0 / r.resolution_m) as f32;
     let dhdx = ((h10 - h00) * (1.0 - fy) + (h11 - h01) * fy) * inv_res;
     let dhdy = ((h01 - h00) * (1.0 - fx) + (h11 - h10) * fx) * inv_res;
-    let cell_max = h00.max(h10).max(h01).max(h11);
+    let cell_max = h00.fmax(h10).fmax(h01).fmax(h11);
     // Colour: on a steep cell (an obstacle's wall, a canopy's edge) take the highest vertex's
     // layer, so that walls show the obstacle's colour; else the nearest vertex's.
-    let (li, lj) = if cell_max - h00.min(h10).min(h01).min(h11) > 0.05 {
+    let (li, lj) = if cell_max - h00.fmin(h10).fmin(h01).fmin(h11) > 0.05 {
         let corners = [
             (ix, iy, h00),
             (ix + 1, iy, h10),
@@ -455,8 +472,8 @@ fn hit_in_cell(
 /// The bilinear surface of cell `(ix, iy)` at grid position `(gx, gy)` (clamped into the cell).
 #[inline(always)]
 fn bilinear_at(r: &Raster, ix: usize, iy: usize, gx: f32, gy: f32) -> f32 {
-    let fx = (gx - ix as f32).clamp(0.0, 1.0);
-    let fy = (gy - iy as f32).clamp(0.0, 1.0);
+    let fx = (gx - ix as f32).clamp01();
+    let fy = (gy - iy as f32).clamp01();
     let row0 = iy * r.nx + ix;
     let row1 = row0 + r.nx;
     let (h00, h10) = (r.visible_m[row0], r.visible_m[row0 + 1]);
@@ -479,7 +496,7 @@ fn fine_march(
     let (ogx, ogy) = (o[0] * inv_res, o[1] * inv_res);
     let (dgx, dgy) = (d[0] * inv_res, d[1] * inv_res);
     let (cnx, cny) = (r.nx - 1, r.ny - 1);
-    let (gx, gy) = ((ogx + dgx * t0).max(0.0), (ogy + dgy * t0).max(0.0));
+    let (gx, gy) = ((ogx + dgx * t0).fmax(0.0), (ogy + dgy * t0).fmax(0.0));
     let mut ix = (gx as usize).min(cnx - 1);
     let mut iy = (gy as usize).min(cny - 1);
     let [inv_dgx, inv_dgy] = inv_dg;
@@ -512,7 +529,7 @@ fn fine_march(
     let (edge_x, edge_y) = (usize::from(dgx > 0.0), usize::from(dgy > 0.0));
     for _ in 0..max_cells {
         let cross_x = t_max_x < t_max_y;
-        let t_edge = if cross_x { t_max_x } else { t_max_y }.max(t);
+        let t_edge = if cross_x { t_max_x } else { t_max_y }.fmax(t);
         if t_edge >= t1 {
             // The ray's range ends inside this cell.
             let f_end = o[2] + d[2] * t1 - surface(ix, iy, t1);
@@ -524,11 +541,11 @@ fn fine_march(
         // The exit lies on a cell edge, where the bilinear surface is linear between the edge's
         // two vertices: two loads instead of four.
         let h_edge = if cross_x {
-            let fy = (ogy + dgy * t_edge - iy as f32).clamp(0.0, 1.0);
+            let fy = (ogy + dgy * t_edge - iy as f32).clamp01();
             let k = iy * nx + ix + edge_x;
             hv[k] + (hv[k + nx] - hv[k]) * fy
         } else {
-            let fx = (ogx + dgx * t_edge - ix as f32).clamp(0.0, 1.0);
+            let fx = (ogx + dgx * t_edge - ix as f32).clamp01();
             let k = (iy + edge_y) * nx + ix;
             hv[k] + (hv[k + 1] - hv[k]) * fx
         };
@@ -590,7 +607,7 @@ fn climb(
 ) -> usize {
     let s = views[from].shift;
     let (cx, cy) = (ix << s, iy << s);
-    let (gx, gy) = (gx.max(0.0) as usize, gy.max(0.0) as usize);
+    let (gx, gy) = (gx.fmax(0.0) as usize, gy.fmax(0.0) as usize);
     let mut l = from;
     while l < top {
         let ps = views[l + 1].shift;
