@@ -375,6 +375,7 @@ async function write(path, body, what) {
 // ============================================================================================
 
 const TRAIL_MAX = 500;
+const SNAPSHOT_POLL_MS = 2000;
 
 const state = {
   conn: 'connecting', // 'connecting' | 'open' | 'retrying'
@@ -385,6 +386,7 @@ const state = {
   mapLatestSeq: 0,
   map: { header: null, layers: new Map(), seq: new Map() }, // decoded layers with the seq they came in
   mapError: null,
+  snapshotError: null,
   robots: new Map(), // id -> robot, with `receivedAtMs` added
   selectedRobot: null,
   pending: new Map(), // probe_id -> probe_request
@@ -425,8 +427,13 @@ function applySnapshot(s) {
   state.overrides = (s.overrides || []).slice();
   // The server's log replaces ours; the console's own lines (write errors) are kept.
   const local = state.log.filter((e) => e.local);
-  state.log = (s.log || []).map((e) => ({ time_s: e.time_s, level: e.level, text: e.text, local: false }))
+  const log = (s.log || []).map((e) => ({ time_s: e.time_s, level: e.level, text: e.text, local: false }))
     .concat(local).sort((a, b) => (a.time_s ?? 0) - (b.time_s ?? 0));
+  const signature = (l) => `${l.length}|${l.map((e) => e.text).join('\u0001')}`;
+  if (signature(log) !== signature(state.log)) {
+    state.log = log;
+    logRendered = -1; // rebuild the list: entries may have been inserted, not only appended
+  }
   ensureMap();
   renderAll();
 }
@@ -524,8 +531,15 @@ function refreshSnapshot() {
     snapshotInFlight = api('GET', '/api/v1/snapshot')
       .then((res) => res.json())
       .then((s) => { applySnapshot(s); return true; })
+      .then((ok) => { state.snapshotError = null; return ok; })
       .catch((e) => {
-        logLocal('error', `snapshot: ${e.status ? `${e.status} ` : ''}${e.message}`);
+        const text = `snapshot: ${e.status ? `${e.status} ` : ''}${e.message}`;
+        // Said once per distinct failure, not on every poll.
+        if (state.snapshotError !== text) {
+          logLocal('error', text);
+          toast('error', text);
+        }
+        state.snapshotError = text;
         return false;
       })
       .finally(() => { snapshotInFlight = null; });
@@ -707,7 +721,10 @@ const mapView = (() => {
     if (layerToo) layerDirty = true;
     if (!frameQueued) {
       frameQueued = true;
-      requestAnimationFrame(draw);
+      // requestAnimationFrame normally; a timer as well, because rAF stalls in hidden tabs and
+      // in headless runs with virtual time, and an operator's second screen may be either.
+      const raf = requestAnimationFrame(() => { clearTimeout(timer); draw(); });
+      const timer = setTimeout(() => { cancelAnimationFrame(raf); draw(); }, 200);
     }
   }
 
@@ -916,8 +933,9 @@ const mapView = (() => {
   }
 
   function drawRobotPlan(r) {
-    if (r.trail && r.trail.length > 1) haloLine(r.trail, '#7fd7ff', 2, [2, 4]);
+    // The trail over the path: where the robot went matters more than where it meant to go.
     if (r.path && Array.isArray(r.path.waypoints)) haloLine(r.path.waypoints, '#ff5cf0', 3.5);
+    if (r.trail && r.trail.length > 1) haloLine(r.trail, '#7fd7ff', 2, [2, 4]);
     if (r.goal) {
       const [gx, gy] = toScreen(r.goal.x_m, r.goal.y_m);
       const tolPx = Math.max(6, (r.goal.tolerance_m || 0) * view.scale);
@@ -1203,9 +1221,9 @@ function renderRobotSelect() {
   const sel = $('robot-select');
   const ids = [...state.robots.keys()];
   const have = [...sel.options].map((o) => o.value);
-  if (ids.join('\n') !== have.join('\n')) {
-    sel.replaceChildren(...ids.map((id) => el('option', { value: id }, id)));
-    if (!ids.length) sel.append(el('option', { value: '' }, 'none'));
+  const want = ids.length ? ids : [''];
+  if (want.join('\n') !== have.join('\n')) {
+    sel.replaceChildren(...want.map((id) => el('option', { value: id }, id || 'none')));
   }
   sel.value = state.selectedRobot || '';
   const r = state.robots.get(state.selectedRobot);
@@ -1386,10 +1404,10 @@ function resultEntry(r) {
 function updateResultEntry(e, r) {
   const verdict = r.override || r.verdict;
   const head = e.querySelector('.head');
-  head.replaceChildren(
+  head.replaceChildren(...[
     el('span', { class: `badge ${verdict}` }, String(verdict).toUpperCase()),
     r.override ? el('span', { class: 'badge overridden', title: `the robot said ${r.verdict}` }, 'OVERRIDE') : null,
-    ` Probe ${r.probe_id} · region ${r.region_id}`);
+    ` Probe ${r.probe_id} · region ${r.region_id}`].filter(Boolean));
   e.querySelector('.facts').textContent = `F_ext ${fmt(r.f_ext_n, 1)} N · F_hard ${fmt(r.f_hard_n, 0)} N · C ${fmt(r.collapsibility, 2)}`;
   e.querySelector('.pos').textContent = `at (${fmt(r.x_m, 2)}, ${fmt(r.y_m, 2)}) m · ${r.robot || ''}${r.override ? ` · robot said ${r.verdict}` : ''}`;
   e.querySelector('.override-traversable').setAttribute('aria-pressed', String(r.override === 'traversable'));
@@ -1688,6 +1706,11 @@ function wire() {
     tickProbes();
     renderConn();
   }, 250);
+  // While the WebSocket is down, poll the snapshot, so that the console stays useful (and the
+  // map follows: a newer map seq in the snapshot fetches the map).
+  setInterval(() => {
+    if (state.conn !== 'open') refreshSnapshot();
+  }, SNAPSHOT_POLL_MS);
 }
 
 const ready = (async () => {
@@ -1703,7 +1726,7 @@ const ready = (async () => {
   connect();
   // Ready once the first map fetch has settled (drawn or failed), bounded so tests never hang.
   await Promise.race([mapSettled, new Promise((r) => setTimeout(r, 5000))]);
-  await new Promise((r) => requestAnimationFrame(() => r()));
+  await new Promise((r) => { requestAnimationFrame(() => r()); setTimeout(r, 250); });
   return true;
 })();
 
