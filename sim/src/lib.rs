@@ -13,6 +13,29 @@
 //! Invariant: the same scenario and seed give the same frames, probe readings and outcomes bit
 //! for bit (every random draw comes from [`rng`] streams derived from the seed).
 //!
+//! ```
+//! use hardware::{DepthCamera, LeggedBase, ProbeArm, VelocityCommand};
+//! use sim::{scenario::Scenario, Simulator};
+//!
+//! let text = "name = \"demo\"\nsize_m = [10.0, 10.0]\n[robot]\nstart_m = [1.0, 5.0]\ngoal_m = [3.0, 5.0]\n\
+//!             [sensors.camera]\nwidth = 64\nheight = 36\n";
+//! let scenario = Scenario::from_toml_str(text, "demo.toml".as_ref(), ".".as_ref()).unwrap();
+//! let mut sim = Simulator::new(scenario, None);
+//! // The agent's side: only the hardware traits.
+//! fn agent_step(camera: &mut dyn DepthCamera, _arm: &mut dyn ProbeArm, base: &mut dyn LeggedBase) {
+//!     if let Some(frame) = camera.poll_frame() {
+//!         assert_eq!(frame.depth_m.len(), 64 * 36);
+//!     }
+//!     base.command_velocity(VelocityCommand { forward_mps: 0.4, yaw_rate_radps: 0.0 });
+//! }
+//! while sim.outcome().is_none() {
+//!     let (camera, arm, base) = sim.hardware().parts();
+//!     agent_step(camera, arm, base);
+//!     sim.step(0.1);
+//! }
+//! assert_eq!(sim.outcome().unwrap().kind, sim::outcome::OutcomeKind::ReachedGoal);
+//! ```
+//!
 //! Modules:
 //! - [`scenario`]: the file format, defaults, validation and its errors.
 //! - [`world`]: terrain queries (surface, visible height, support, water depth) and the camera's raster.
@@ -79,28 +102,14 @@ enum ProbeSlot {
     Done(ProbeReading),
 }
 
-/// The robot's hardware as the agent sees it: sensor outputs and the last commands, nothing else.
-pub struct SimHardware {
+/// The simulated RGB-D camera as the agent sees it: the newest frame, nothing else.
+pub struct SimCamera {
     intrinsics: CameraIntrinsics,
     mount: CameraMount,
     frame: Option<RgbdFrame>,
-    limits: BaseLimits,
-    command: VelocityCommand,
-    odometry: Odometry,
-    feet: [[f64; 3]; 4],
-    arm: ArmGeometry,
-    probe: ProbeSlot,
-    now_s: f64,
 }
 
-impl SimHardware {
-    /// The robot's clock.
-    pub fn now_s(&self) -> f64 {
-        self.now_s
-    }
-}
-
-impl DepthCamera for SimHardware {
+impl DepthCamera for SimCamera {
     fn intrinsics(&self) -> CameraIntrinsics {
         self.intrinsics
     }
@@ -114,20 +123,36 @@ impl DepthCamera for SimHardware {
     }
 }
 
-impl ProbeArm for SimHardware {
-    fn geometry(&self) -> ArmGeometry {
-        self.arm
-    }
+/// The simulated probing arm as the agent sees it.
+pub struct SimArm {
+    geometry: ArmGeometry,
+    probe: ProbeSlot,
+    /// Whether the base stood still at the last tick (from its odometry).
+    base_still: bool,
+    now_s: f64,
+}
 
-    fn start_probe(&mut self, joints: ArmJoints) -> Result<(), ArmError> {
-        self.arm.check_joints(joints)?;
-        if matches!(
+impl SimArm {
+    fn busy(&self) -> bool {
+        matches!(
             self.probe,
             ProbeSlot::Requested(_) | ProbeSlot::Running { .. }
-        ) {
+        )
+    }
+}
+
+impl ProbeArm for SimArm {
+    fn geometry(&self) -> ArmGeometry {
+        self.geometry
+    }
+
+    /// Refused while the base moved at the last tick: command zero velocity and step once first.
+    fn start_probe(&mut self, joints: ArmJoints) -> Result<(), ArmError> {
+        self.geometry.check_joints(joints)?;
+        if self.busy() {
             return Err(ArmError::Busy);
         }
-        if self.command != VelocityCommand::STOP || !self.odometry.is_still() {
+        if !self.base_still {
             return Err(ArmError::BaseMoving);
         }
         self.probe = ProbeSlot::Requested(joints);
@@ -149,18 +174,24 @@ impl ProbeArm for SimHardware {
     }
 }
 
-impl LeggedBase for SimHardware {
+/// The simulated legged base as the agent sees it: its odometry, feet and last command.
+pub struct SimBase {
+    limits: BaseLimits,
+    command: VelocityCommand,
+    odometry: Odometry,
+    feet: [[f64; 3]; 4],
+    /// A probe runs: the base stands still and discards commands.
+    probing: bool,
+}
+
+impl LeggedBase for SimBase {
     fn limits(&self) -> BaseLimits {
         self.limits
     }
 
     fn command_velocity(&mut self, cmd: VelocityCommand) {
-        let probing = matches!(
-            self.probe,
-            ProbeSlot::Requested(_) | ProbeSlot::Running { .. }
-        );
         // The robot stands still while it probes (contract): commands meanwhile are discarded.
-        self.command = if probing {
+        self.command = if self.probing {
             VelocityCommand::STOP
         } else {
             cmd.clamped(&self.limits)
@@ -173,6 +204,81 @@ impl LeggedBase for SimHardware {
 
     fn feet_in_world(&self) -> [[f64; 3]; 4] {
         self.feet
+    }
+}
+
+/// The robot's hardware as the agent sees it: sensor outputs and the last commands, nothing
+/// else. Use the parts (`camera`, `arm`, `base`) as separate trait objects, or the whole, which
+/// implements the three traits too.
+pub struct SimHardware {
+    pub camera: SimCamera,
+    pub arm: SimArm,
+    pub base: SimBase,
+    now_s: f64,
+}
+
+impl SimHardware {
+    /// The robot's clock.
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    /// The three devices at once, for an agent that holds them separately.
+    pub fn parts(&mut self) -> (&mut dyn DepthCamera, &mut dyn ProbeArm, &mut dyn LeggedBase) {
+        (&mut self.camera, &mut self.arm, &mut self.base)
+    }
+}
+
+impl DepthCamera for SimHardware {
+    fn intrinsics(&self) -> CameraIntrinsics {
+        self.camera.intrinsics()
+    }
+
+    fn mount(&self) -> CameraMount {
+        self.camera.mount()
+    }
+
+    fn poll_frame(&mut self) -> Option<RgbdFrame> {
+        self.camera.poll_frame()
+    }
+}
+
+impl ProbeArm for SimHardware {
+    fn geometry(&self) -> ArmGeometry {
+        self.arm.geometry()
+    }
+
+    fn start_probe(&mut self, joints: ArmJoints) -> Result<(), ArmError> {
+        // With the whole hardware at hand, a pending non-zero command also counts as moving.
+        if self.base.command != VelocityCommand::STOP && !self.arm.busy() {
+            self.arm.geometry.check_joints(joints)?;
+            return Err(ArmError::BaseMoving);
+        }
+        self.arm.start_probe(joints)
+    }
+
+    fn poll(&mut self) -> ProbeStatus {
+        self.arm.poll()
+    }
+}
+
+impl LeggedBase for SimHardware {
+    fn limits(&self) -> BaseLimits {
+        self.base.limits()
+    }
+
+    fn command_velocity(&mut self, cmd: VelocityCommand) {
+        let probing = self.arm.busy();
+        self.base.probing |= probing;
+        self.base.command_velocity(cmd);
+    }
+
+    fn odometry(&self) -> Odometry {
+        self.base.odometry()
+    }
+
+    fn feet_in_world(&self) -> [[f64; 3]; 4] {
+        self.base.feet_in_world()
     }
 }
 
@@ -225,15 +331,24 @@ impl Simulator {
             Rng::derive(seed, stream::ODOMETRY, 0),
         );
         let hw = SimHardware {
-            intrinsics: camera.intrinsics,
-            mount: camera.mount,
-            frame: None,
-            limits,
-            command: VelocityCommand::STOP,
-            odometry: base.odometry(),
-            feet: base.feet_in_odometry(),
-            arm: ArmGeometry::default(),
-            probe: ProbeSlot::Idle,
+            camera: SimCamera {
+                intrinsics: camera.intrinsics,
+                mount: camera.mount,
+                frame: None,
+            },
+            arm: SimArm {
+                geometry: ArmGeometry::default(),
+                probe: ProbeSlot::Idle,
+                base_still: true,
+                now_s: 0.0,
+            },
+            base: SimBase {
+                limits,
+                command: VelocityCommand::STOP,
+                odometry: base.odometry(),
+                feet: base.feet_in_odometry(),
+                probing: false,
+            },
             now_s: 0.0,
         };
         let mut sim = Simulator {
@@ -300,26 +415,28 @@ impl Simulator {
     }
 
     fn tick(&mut self, dt_s: f64) {
-        if let ProbeSlot::Requested(joints) = self.hw.probe {
+        if let ProbeSlot::Requested(joints) = self.hw.arm.probe {
             self.start_probe(joints);
         }
-        let probing = matches!(self.hw.probe, ProbeSlot::Running { .. });
-        let cmd = if probing {
-            VelocityCommand::STOP
-        } else {
-            self.hw.command
-        };
+        // A probe holds the base still: a command given since it was requested is dropped.
+        let probing = matches!(self.hw.arm.probe, ProbeSlot::Running { .. });
+        if probing {
+            self.hw.base.command = VelocityCommand::STOP;
+        }
+        let cmd = self.hw.base.command;
         self.time_s += dt_s;
         self.base.step(&self.world, cmd, dt_s, self.time_s);
         self.hw.now_s = self.time_s;
-        self.hw.odometry = self.base.odometry();
-        self.hw.feet = self.base.feet_in_odometry();
+        self.hw.arm.now_s = self.time_s;
+        self.hw.base.odometry = self.base.odometry();
+        self.hw.base.feet = self.base.feet_in_odometry();
+        self.hw.arm.base_still = self.hw.base.odometry.is_still();
 
         if let ProbeSlot::Running {
             start_s,
             joints,
             samples,
-        } = &self.hw.probe
+        } = &self.hw.arm.probe
             && self.time_s - start_s >= self.scenario.sensors.probe.duration_s - 1e-9
         {
             let reading = ProbeReading {
@@ -328,15 +445,16 @@ impl Simulator {
                 force_samples_n: samples.clone(),
                 joints: *joints,
             };
-            self.hw.probe = ProbeSlot::Done(reading);
+            self.hw.arm.probe = ProbeSlot::Done(reading);
         }
+        self.hw.base.probing = self.hw.arm.busy();
         self.capture_frames();
         self.check_outcome();
     }
 
     fn start_probe(&mut self, joints: ArmJoints) {
         let world_from_body = self.base.state.world_from_body();
-        let arm = self.hw.arm;
+        let arm = self.hw.arm.geometry;
         let origin = world_from_body.transform_point(arm.shoulder_in_body_m);
         let dir = world_from_body.transform_vector(arm.tip_direction_in_body(joints));
         let spec = &self.scenario.sensors.probe;
@@ -349,7 +467,7 @@ impl Simulator {
             expected_force_n: probe::hold_force_n(&contact, spec),
         });
         let samples = probe::force_profile(&contact, spec, &mut rng);
-        self.hw.probe = ProbeSlot::Running {
+        self.hw.arm.probe = ProbeSlot::Running {
             start_s: self.time_s,
             joints,
             samples,
@@ -376,7 +494,7 @@ impl Simulator {
         let frame =
             self.camera
                 .render(&self.world, &world_from_camera, self.seed, due, self.time_s);
-        self.hw.frame = Some(frame);
+        self.hw.camera.frame = Some(frame);
     }
 
     fn check_outcome(&mut self) {

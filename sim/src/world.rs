@@ -15,7 +15,7 @@
 //! vertex grid of the visible height (2 cm for worlds up to 6 M vertices) with max-height levels
 //! above it for empty-space skipping.
 
-use crate::rng::{Rng, mix64, stream};
+use crate::rng::{mix64, stream};
 use crate::scenario::{Scenario, Shape, Surface};
 
 /// Support stiffness of an obstacle: rigid for every purpose here.
@@ -349,8 +349,8 @@ impl World {
         self.column_at(x, y).water_depth_m
     }
 
-    /// Indices of obstacle layers whose bounds meet the box `[lo, hi]` (cheap pre-filter for the
-    /// collision check).
+    /// Whether any obstacle region's bounds meet the box `[lo, hi]` (a cheap pre-filter for the
+    /// body's collision check).
     pub fn obstacles_near(&self, lo: [f64; 2], hi: [f64; 2]) -> bool {
         self.layers.iter().skip(1).any(|l| {
             l.surface == Surface::Obstacle
@@ -457,9 +457,10 @@ impl World {
     }
 }
 
-/// Draws used by tests that need a reproducible random point set.
-pub fn sample_points(seed: u64, n: usize, size_m: [f64; 2]) -> Vec<[f64; 2]> {
-    let mut rng = Rng::new(seed);
+/// A reproducible random point set for tests.
+#[cfg(test)]
+fn sample_points(seed: u64, n: usize, size_m: [f64; 2]) -> Vec<[f64; 2]> {
+    let mut rng = crate::rng::Rng::new(seed);
     (0..n)
         .map(|_| [rng.uniform() * size_m[0], rng.uniform() * size_m[1]])
         .collect()

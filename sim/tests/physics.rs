@@ -285,6 +285,17 @@ fn probe_is_refused_while_moving_or_out_of_limits() {
     let before = sim.hardware().odometry();
     sim.step(1.0);
     assert_eq!(sim.hardware().odometry().x_m, before.x_m);
+
+    // The same through separate devices: the arm sees the base move from its last odometry.
+    let mut sim = no_camera(scenario(""));
+    let (_, _, base) = sim.hardware().parts();
+    base.command_velocity(VelocityCommand {
+        forward_mps: 0.3,
+        yaw_rate_radps: 0.0,
+    });
+    sim.step(0.1);
+    let (_, arm, _) = sim.hardware().parts();
+    assert_eq!(arm.start_probe(joints), Err(hardware::ArmError::BaseMoving));
 }
 
 /// Walks straight ahead at `speed` until the run ends (at most `max_s`).
