@@ -122,6 +122,7 @@ impl CameraModel {
         let color_noise = self.spec.color_noise as f32;
         let (min_d, max_d) = (self.spec.min_depth_m as f32, self.spec.max_depth_m as f32);
         let dropout = self.spec.water_dropout;
+        let inv_res = (1.0 / raster.resolution_m) as f32;
         // Per-layer colour and whether it is water, looked up per pixel.
         let layer_color: Vec<[f32; 3]> = (0..world.layer_count())
             .map(|l| world.layer_color(l).map(f32::from))
@@ -164,7 +165,30 @@ impl CameraModel {
                 } else {
                     0.0
                 };
-                let hit = cast_from(raster, origin, d, t_max, start_t);
+                // A hinted ray walks the fine cells straight away (no clipping or hierarchy
+                // set-up: the hint lies inside the raster), falling back to the full march only
+                // if it finds nothing within a few cells.
+                let hit = if start_t > 0.0 {
+                    let inv_dg = [
+                        if d[0] != 0.0 {
+                            1.0 / (d[0] * inv_res)
+                        } else {
+                            f32::INFINITY
+                        },
+                        if d[1] != 0.0 {
+                            1.0 / (d[1] * inv_res)
+                        } else {
+                            f32::INFINITY
+                        },
+                    ];
+                    match fine_march(raster, origin, d, inv_dg, start_t, t_max, FINE_MARCH_CELLS) {
+                        FineMarch::Hit(hit) => Some(hit),
+                        FineMarch::Left => None,
+                        FineMarch::Continue(t) => cast_from(raster, origin, d, t_max, t),
+                    }
+                } else {
+                    cast_from(raster, origin, d, t_max, 0.0)
+                };
                 let base = match hit {
                     None => {
                         this_h_m[u] = 0.0;
