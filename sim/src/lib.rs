@@ -615,8 +615,8 @@ impl<'a> GroundTruth<'a> {
     /// A grid over the world, `(width, height, values)` row-major with row 0 at `y = 0`, cell
     /// `(col, row)` centred at `((col + 0.5) * res, (row + 0.5) * res)`: 1 where the robot can
     /// safely stand, 0 where it would fall or collide. A cell is safe when every cell within half
-    /// the body's width is safe for a foot and the slope across the footprint (support heights
-    /// half a body length away) is within `max_slope_deg`. The half-width disk is lenient on
+    /// the body's width is safe for a foot and the ground's slope under the body (the outcome
+    /// check's plane fit, facing x and facing y) is within `max_slope_deg`. The half-width disk is lenient on
     /// purpose: it is the narrowest passage the robot can take walking straight through, which is
     /// what a shortest-path comparison needs.
     pub fn oracle_traversability(&self, resolution_m: f64) -> (usize, usize, Vec<f32>) {
@@ -628,16 +628,16 @@ impl<'a> GroundTruth<'a> {
         let [sx, sy] = self.sim.world.size_m();
         let (w, h) = ((sx / res).ceil() as usize, (sy / res).ceil() as usize);
         let robot = &self.sim.scenario.robot;
-        let span = robot.body_length_m / 2.0;
         let world = &self.sim.world;
         let mut foot_ok = vec![false; w * h];
         for row in 0..h {
             for col in 0..w {
                 let (x, y) = ((col as f64 + 0.5) * res, (row as f64 + 0.5) * res);
-                let support = |x: f64, y: f64| world.column_at(x, y).support_m;
-                let gx = (support(x + span, y) - support(x - span, y)) / (2.0 * span);
-                let gy = (support(x, y + span) - support(x, y - span)) / (2.0 * span);
-                let slope_ok = gx.hypot(gy).atan() <= robot.max_slope_rad;
+                // The outcome check's slope, facing along x and along y.
+                let slope = outcome::ground_slope_rad(world, robot, x, y, 0.0).max(
+                    outcome::ground_slope_rad(world, robot, x, y, std::f64::consts::FRAC_PI_2),
+                );
+                let slope_ok = slope <= robot.max_slope_rad;
                 foot_ok[row * w + col] = slope_ok && self.foot_is_safe(x, y);
             }
         }

@@ -48,6 +48,36 @@ pub const BODY_UNDERSIDE_BELOW_CENTRE_M: f64 = 0.1;
 
 const FOOT_NAMES: [&str; 4] = ["front-left", "front-right", "rear-left", "rear-right"];
 
+/// The slope of the ground under the body: the steepest angle of the least-squares plane through
+/// the support heights at 5 x 3 points over the footprint. A plane fit, not the feet, because the
+/// contract speaks of the ground under the body: four feet on rough rock tilt the body without
+/// the ground being steep, and a robot's legs absorb that.
+pub fn ground_slope_rad(
+    world: &World,
+    robot: &RobotSpec,
+    x_m: f64,
+    y_m: f64,
+    heading_rad: f64,
+) -> f64 {
+    let (sin_h, cos_h) = heading_rad.sin_cos();
+    // Normal equations of z = a + b u + c v over a grid symmetric in (u, v): the sums of u and v
+    // vanish, so b = sum(u z) / sum(u^2) and c = sum(v z) / sum(v^2).
+    let (mut suz, mut suu, mut svz, mut svv) = (0.0, 0.0, 0.0, 0.0);
+    for i in 0..5 {
+        for j in 0..3 {
+            let u = robot.body_length_m * (f64::from(i) / 4.0 - 0.5);
+            let v = robot.body_width_m * (f64::from(j) / 2.0 - 0.5);
+            let (x, y) = (x_m + u * cos_h - v * sin_h, y_m + u * sin_h + v * cos_h);
+            let z = world.column_at(x, y).support_m;
+            suz += u * z;
+            suu += u * u;
+            svz += v * z;
+            svv += v * v;
+        }
+    }
+    (suz / suu).hypot(svz / svv).atan()
+}
+
 /// The first outcome that fires for this state, if any (without no_path and timeout, which
 /// depend on the run, not the terrain).
 pub fn check_terrain(
@@ -169,7 +199,7 @@ pub fn check_terrain(
             ));
         }
     }
-    let tilt = state.tilt_rad();
+    let tilt = ground_slope_rad(world, robot, state.x_m, state.y_m, state.heading_rad);
     if tilt > robot.max_slope_rad {
         return Some((
             OutcomeKind::Fell,

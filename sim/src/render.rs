@@ -180,3 +180,21 @@ pub fn frame_view(frame: &RgbdFrame) -> Image {
     }
     img
 }
+
+/// The oracle traversability grid (row 0 at `y = 0`) as a picture with north up: white where the
+/// robot can stand, dark red where it would fall or collide.
+pub fn oracle_view(width: usize, height: usize, grid: &[f32]) -> Image {
+    let mut img = Image::new(width, height, [0, 0, 0]);
+    for row in 0..height {
+        for col in 0..width {
+            let v = grid.get(row * width + col).copied().unwrap_or(0.0);
+            let c = if v > 0.5 {
+                [235, 235, 235]
+            } else {
+                [120, 20, 20]
+            };
+            img.rgb[(height - 1 - row) * width + col] = c;
+        }
+    }
+    img
+}

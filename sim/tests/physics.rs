@@ -587,3 +587,33 @@ fn oracle_marks_water_soft_soil_and_obstacles_untraversable() {
     assert_eq!(at(14.5, 5.0), 0.0);
     assert_eq!(at(0.05, 5.0), 0.0, "the world's edge");
 }
+
+#[test]
+fn rough_rock_is_walkable_and_a_slope_is_measured_on_the_ground_not_the_feet() {
+    // The seed paper's rocky area: rough (0.09 m) but not steep; the robot walks across it.
+    let rocks = region(
+        "rocks",
+        [3.0, 0.0],
+        [8.0, 10.0],
+        "surface = \"rock\"\nroughness_m = 0.09",
+    );
+    let (k, why, t) = walk(&rocks, 0.4, 60.0);
+    assert_eq!(k, OutcomeKind::Collided, "{why}");
+    assert!(why.contains("left the world") && t > 40.0, "{why} at {t} s");
+    // A 28-degree ramp is climbable, a 32-degree one is not. The ramps run to the world's edge
+    // (a ramp that ends in mid-field ends in a cliff).
+    let ramp = |g: f64| {
+        region(
+            "ramp",
+            [4.0, 0.0],
+            [20.0, 10.0],
+            &format!("surface = \"soil\"\nslope = {{ gradient = [{g}, 0.0] }}"),
+        )
+    };
+    let (k, why, t) = walk(&ramp(28f64.to_radians().tan()), 0.4, 60.0);
+    assert!(why.contains("left the world"), "{k:?} {why} at {t} s");
+    let (k, why, _) = walk(&ramp(32f64.to_radians().tan()), 0.4, 60.0);
+    assert_eq!(k, OutcomeKind::Fell, "{why}");
+    // It falls as soon as the fit over the footprint passes 30 degrees, on the way onto the ramp.
+    assert!(why.contains("body on a slope of 30."), "{why}");
+}

@@ -1,6 +1,7 @@
 //! `sim`: look at scenario files. `sim check FILE` validates and summarises; `sim render FILE
-//! --out DIR` writes `DIR/<name>-top.png` (top view coloured by surface) and
-//! `DIR/<name>-camera.png` (the camera's colour and depth frame from the start pose).
+//! --out DIR` writes `DIR/<name>-top.png` (top view coloured by surface),
+//! `DIR/<name>-camera.png` (the camera's colour and depth frame from the start pose) and
+//! `DIR/<name>-oracle.png` (where the robot can safely stand, from the ground truth).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -27,7 +28,7 @@ enum Command {
         /// The scenario TOML file.
         scenario: PathBuf,
     },
-    /// Render a scenario: a top view and the camera's first frame, as PNGs.
+    /// Render a scenario: a top view, the camera's first frame and the oracle grid, as PNGs.
     Render {
         /// The scenario TOML file.
         scenario: PathBuf,
@@ -40,6 +41,9 @@ enum Command {
         /// Seed instead of the file's.
         #[arg(long)]
         seed: Option<u64>,
+        /// Cell size of `<name>-oracle.png`, the ground truth's traversability grid, metres.
+        #[arg(long, default_value_t = 0.1)]
+        oracle_m: f64,
         /// Take the camera frame from this pose instead of the start: `x,y,heading_deg`.
         #[arg(long, value_name = "X,Y,HEADING_DEG", value_parser = parse_pose, allow_hyphen_values = true)]
         at: Option<[f64; 3]>,
@@ -118,6 +122,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             size_px,
             seed,
+            oracle_m,
             at,
         } => {
             let s = load(&scenario)?;
@@ -140,7 +145,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let cam_path = out.join(format!("{name}-camera.png"));
             render::frame_view(&frame).write_png(&cam_path)?;
-            println!("wrote {} and {}", top_path.display(), cam_path.display());
+            let (w, h, grid) = truth.oracle_traversability(oracle_m);
+            let oracle_path = out.join(format!("{name}-oracle.png"));
+            render::oracle_view(w, h, &grid).write_png(&oracle_path)?;
+            println!(
+                "wrote {}, {} and {}",
+                top_path.display(),
+                cam_path.display(),
+                oracle_path.display()
+            );
         }
     }
     Ok(())
