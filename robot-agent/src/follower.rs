@@ -1,0 +1,375 @@
+//! Local path following (method.md 6): pure pursuit along the base station's path, speed
+//! limited, and a look along the path ahead through the local map that finds the first place the
+//! robot must not set foot without more knowledge (an unprobed questionable region) or at all
+//! (an impassable cell).
+
+use hardware::{BaseLimits, VelocityCommand};
+use serde::{Deserialize, Serialize};
+use terrain::grid_map::{GridMap, Position};
+use terrain::traversability::TRAVERSABILITY;
+
+use crate::probing::ProbingMap;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FollowerConfig {
+    /// Pure pursuit looks this far along the path.
+    pub lookahead_m: f64,
+    /// How far along the path the footprint is checked against the local map.
+    pub check_distance_m: f64,
+    /// Extra clearance around the footprint when checking.
+    pub footprint_margin_m: f64,
+    /// Speed is limited so that the robot can stop this far short of a blocking cell.
+    pub stop_margin_m: f64,
+    /// Deceleration used to slow down towards a blocking cell or the goal.
+    pub decel_mps2: f64,
+    /// Turn in place when the heading error exceeds this.
+    pub turn_in_place_deg: f64,
+    /// Proportional gain from heading error to yaw rate.
+    pub yaw_gain: f64,
+    /// Cells at or below this traversability are impassable (as the planner's threshold).
+    pub impassable_threshold: f64,
+}
+
+impl Default for FollowerConfig {
+    fn default() -> Self {
+        Self {
+            lookahead_m: 0.45,
+            check_distance_m: 1.5,
+            footprint_margin_m: 0.05,
+            stop_margin_m: 0.08,
+            decel_mps2: 0.8,
+            turn_in_place_deg: 40.0,
+            yaw_gain: 2.0,
+            impassable_threshold: 0.05,
+        }
+    }
+}
+
+/// What lies on the path ahead.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Blocker {
+    /// An unprobed questionable region; the robot may walk `free_m` more before its footprint
+    /// would touch it.
+    Region { region_id: u64, free_m: f64 },
+    /// An impassable cell.
+    Impassable { free_m: f64 },
+}
+
+impl Blocker {
+    pub fn free_m(&self) -> f64 {
+        match *self {
+            Blocker::Region { free_m, .. } | Blocker::Impassable { free_m } => free_m,
+        }
+    }
+}
+
+/// A pose in the plane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose2 {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+}
+
+/// The point of `path` nearest to `p`: (segment index, parameter along it, distance).
+fn nearest_on_path(path: &[[f64; 2]], p: [f64; 2]) -> (usize, f64, f64) {
+    let mut best = (0, 0.0, f64::INFINITY);
+    for i in 0..path.len().saturating_sub(1) {
+        let (a, b) = (path[i], path[i + 1]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let t = if len2 > 0.0 {
+            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let q = [a[0] + t * dx, a[1] + t * dy];
+        let d = (q[0] - p[0]).hypot(q[1] - p[1]);
+        if d < best.2 {
+            best = (i, t, d);
+        }
+    }
+    if path.len() == 1 {
+        let d = (path[0][0] - p[0]).hypot(path[0][1] - p[1]);
+        best = (0, 0.0, d);
+    }
+    best
+}
+
+/// Samples the path from the robot's nearest point onwards every `step_m`, up to `distance_m`,
+/// with the direction of travel at each sample.
+fn samples_ahead(path: &[[f64; 2]], from: [f64; 2], step_m: f64, distance_m: f64) -> Vec<Pose2> {
+    let mut out = Vec::new();
+    if path.len() < 2 {
+        return out;
+    }
+    let (mut seg, t, _) = nearest_on_path(path, from);
+    let a = path[seg];
+    let b = path[seg + 1];
+    let mut at = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+    let mut travelled = 0.0;
+    while travelled <= distance_m && seg + 1 < path.len() {
+        let b = path[seg + 1];
+        let (dx, dy) = (b[0] - at[0], b[1] - at[1]);
+        let left = dx.hypot(dy);
+        if left < 1e-9 {
+            seg += 1;
+            continue;
+        }
+        let heading = dy.atan2(dx);
+        let s = step_m.min(left);
+        out.push(Pose2 {
+            x_m: at[0],
+            y_m: at[1],
+            heading_rad: heading,
+        });
+        at = [at[0] + dx / left * s, at[1] + dy / left * s];
+        travelled += s;
+        if s >= left {
+            seg += 1;
+        }
+    }
+    out
+}
+
+/// Walks the footprint along the path ahead and reports the first blocker, if any. The check
+/// starts at the robot's own pose, so a robot standing next to a blocker sees `free_m = 0`.
+pub fn first_blocker(
+    path: &[[f64; 2]],
+    robot: Pose2,
+    map: &GridMap,
+    probing: &ProbingMap,
+    limits: &BaseLimits,
+    config: &FollowerConfig,
+) -> Option<Blocker> {
+    let g = map.geometry();
+    let t_layer = map.layer_id(TRAVERSABILITY);
+    let step = g.resolution_m;
+    let mut poses = vec![robot];
+    poses.extend(samples_ahead(
+        path,
+        [robot.x_m, robot.y_m],
+        step,
+        config.check_distance_m,
+    ));
+    let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
+    let half_w = limits.body_width_m / 2.0 + config.footprint_margin_m;
+    let mut travelled = 0.0;
+    let mut prev = [robot.x_m, robot.y_m];
+    for (k, pose) in poses.iter().enumerate() {
+        if k > 0 {
+            travelled += (pose.x_m - prev[0]).hypot(pose.y_m - prev[1]);
+        }
+        prev = [pose.x_m, pose.y_m];
+        let (s, c) = pose.heading_rad.sin_cos();
+        // Cells whose centres lie inside the footprint rectangle at this pose.
+        let r = half_l.hypot(half_w);
+        for index in g.circle_indices(Position::new(pose.x_m, pose.y_m), r) {
+            let p = g.position_of(index);
+            let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
+            let along = dx * c + dy * s;
+            let across = -dx * s + dy * c;
+            if along.abs() > half_l || across.abs() > half_w {
+                continue;
+            }
+            if let Some(region_id) = probing.region_at(index) {
+                return Some(Blocker::Region {
+                    region_id,
+                    free_m: travelled,
+                });
+            }
+            if let Some(t) = t_layer.and_then(|id| map.get(id, index))
+                && t.is_finite()
+                && (t as f64) <= config.impassable_threshold
+            {
+                return Some(Blocker::Impassable { free_m: travelled });
+            }
+        }
+    }
+    None
+}
+
+/// Pure pursuit towards the lookahead point, with the forward speed limited so that the robot
+/// can stop within `free_m` (minus the stop margin).
+pub fn pursue(
+    path: &[[f64; 2]],
+    robot: Pose2,
+    free_m: f64,
+    limits: &BaseLimits,
+    max_speed_mps: f64,
+    config: &FollowerConfig,
+) -> VelocityCommand {
+    let Some(&last) = path.last() else {
+        return VelocityCommand::STOP;
+    };
+    let ahead = samples_ahead(path, [robot.x_m, robot.y_m], 0.05, config.lookahead_m);
+    let target = ahead
+        .last()
+        .map(|p| {
+            // The last sample is within one step of the lookahead distance; aim a step further
+            // along its heading so the target never sits under the robot.
+            [
+                p.x_m + 0.05 * p.heading_rad.cos(),
+                p.y_m + 0.05 * p.heading_rad.sin(),
+            ]
+        })
+        .unwrap_or(last);
+    let to_goal = (last[0] - robot.x_m).hypot(last[1] - robot.y_m);
+    let bearing = (target[1] - robot.y_m).atan2(target[0] - robot.x_m);
+    let error = wrap_angle(bearing - robot.heading_rad);
+    let yaw_rate =
+        (config.yaw_gain * error).clamp(-limits.max_yaw_rate_radps, limits.max_yaw_rate_radps);
+    if error.abs() > config.turn_in_place_deg.to_radians() {
+        return VelocityCommand {
+            forward_mps: 0.0,
+            yaw_rate_radps: yaw_rate,
+        };
+    }
+    // v^2 = 2 a d: the speed from which the robot stops within the distance left.
+    let room = (free_m - config.stop_margin_m).min(to_goal).max(0.0);
+    let v_stop = (2.0 * config.decel_mps2 * room).sqrt();
+    let v = max_speed_mps
+        .min(limits.max_forward_mps)
+        .min(v_stop)
+        .min(max_speed_mps * error.cos().max(0.0));
+    VelocityCommand {
+        forward_mps: if room <= 0.0 { 0.0 } else { v },
+        yaw_rate_radps: yaw_rate,
+    }
+}
+
+pub fn wrap_angle(a: f64) -> f64 {
+    let mut a = a % std::f64::consts::TAU;
+    if a > std::f64::consts::PI {
+        a -= std::f64::consts::TAU;
+    } else if a < -std::f64::consts::PI {
+        a += std::f64::consts::TAU;
+    }
+    a
+}
+
+/// Length of a polyline.
+pub fn path_length(path: &[[f64; 2]]) -> f64 {
+    path.windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use terrain::grid_map::{Geometry, Index};
+
+    fn limits() -> BaseLimits {
+        BaseLimits::default()
+    }
+
+    #[test]
+    fn pursuit_heads_for_the_path_and_slows_for_blockers() {
+        let path = [[0.0, 0.0], [5.0, 0.0]];
+        let cfg = FollowerConfig::default();
+        let straight = pursue(
+            &path,
+            Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                heading_rad: 0.0,
+            },
+            10.0,
+            &limits(),
+            0.4,
+            &cfg,
+        );
+        assert!((straight.forward_mps - 0.4).abs() < 1e-9);
+        assert!(straight.yaw_rate_radps.abs() < 1e-9);
+        // Facing away: turn in place.
+        let back = pursue(
+            &path,
+            Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                heading_rad: 3.0,
+            },
+            10.0,
+            &limits(),
+            0.4,
+            &cfg,
+        );
+        assert_eq!(back.forward_mps, 0.0);
+        assert!(back.yaw_rate_radps.abs() > 0.1);
+        // A blocker 0.1 m ahead: slow; at the margin: stopped.
+        let near = pursue(
+            &path,
+            Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                heading_rad: 0.0,
+            },
+            0.1,
+            &limits(),
+            0.4,
+            &cfg,
+        );
+        assert!(near.forward_mps < 0.2 && near.forward_mps > 0.0);
+        let at = pursue(
+            &path,
+            Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                heading_rad: 0.0,
+            },
+            0.05,
+            &limits(),
+            0.4,
+            &cfg,
+        );
+        assert_eq!(at.forward_mps, 0.0);
+    }
+
+    #[test]
+    fn impassable_cells_on_the_path_are_found_with_the_free_distance() {
+        let g = Geometry::new(0.05, 100, 40, Position::new(0.0, -1.0)).unwrap();
+        let mut map = GridMap::new(g, &[TRAVERSABILITY]).unwrap();
+        let t = map.layer_id(TRAVERSABILITY).unwrap();
+        for y in 0..40 {
+            for x in 0..100 {
+                map.set(t, Index::new(x, y), if x == 60 { 0.0 } else { 1.0 });
+            }
+        }
+        let probing = ProbingMap::new();
+        let path = [[0.5, 0.0], [4.5, 0.0]];
+        let robot = Pose2 {
+            x_m: 0.5,
+            y_m: 0.0,
+            heading_rad: 0.0,
+        };
+        let cfg = FollowerConfig {
+            check_distance_m: 3.0,
+            ..FollowerConfig::default()
+        };
+        let b = first_blocker(&path, robot, &map, &probing, &limits(), &cfg).unwrap();
+        // The wall's cell centre is at x = 3.025; the footprint's front edge reaches it when the
+        // body centre is 0.325 + 0.05 short of it.
+        let expected = 3.025 - (0.325 + 0.05) - 0.5;
+        match b {
+            Blocker::Impassable { free_m } => {
+                assert!((free_m - expected).abs() <= 0.06, "{free_m}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn wrap_angle_stays_in_range() {
+        for a in [-10.0, -3.5, 0.0, 3.5, 10.0_f64] {
+            let w = wrap_angle(a);
+            assert!((-std::f64::consts::PI..=std::f64::consts::PI).contains(&w));
+            assert!(
+                ((w - a) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((w - a) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
+        }
+        assert!((path_length(&[[0.0, 0.0], [3.0, 4.0], [3.0, 5.0]]) - 6.0).abs() < 1e-12);
+    }
+}

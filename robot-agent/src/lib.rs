@@ -1,0 +1,20 @@
+//! The robot agent: everything that runs on the robot. It sees the world only through the
+//! hardware traits (`hardware::DepthCamera`, `ProbeArm`, `LeggedBase`), builds the local maps of
+//! method.md 1-3 with the terrain core, runs the probing planner of method.md 5 and the path
+//! follower, and talks to the base station over Zenoh.
+//!
+//! Modules:
+//! - [`segmenter`]: the `Segmenter` interface and the colour-index segmenter.
+//! - [`perception`]: frame -> local map layers.
+//! - [`probing`]: questionable regions, verdicts on the world lattice, where to probe.
+//! - [`follower`]: pure pursuit and the look along the path ahead.
+//! - [`agent`]: the mode machine that ties them together, free of networking.
+//!
+//! Invariant: nothing in this crate's perception or probing reads the simulated world; the
+//! simulator is only ever reached through the hardware traits.
+
+pub mod agent;
+pub mod follower;
+pub mod perception;
+pub mod probing;
+pub mod segmenter;

@@ -1,0 +1,305 @@
+//! The agent on simulated frames: perception, the probing state machine and the follower, driven
+//! by the simulator through the hardware traits. The base station is stood in for by the test: it
+//! sends a straight path to the goal, heartbeats, and answers probe requests.
+
+use std::path::PathBuf;
+
+use hardware::LeggedBase;
+use protocol::{
+    BaseHeartbeat, DecidedBy, Goal, GoalId, PathUpdate, Plan, ProbeDecision, ProbeRequest,
+    ProbeResult,
+};
+use robot_agent::agent::{Agent, AgentConfig, Incoming, Mode, Outgoing};
+use sim::Simulator;
+use sim::scenario::Scenario;
+use terrain::semantics::PLANTS;
+use terrain::traversability::{TRAVERSABILITY, TRAVERSABILITY_SOURCE};
+
+const DT_S: f64 = 0.05;
+
+fn scenario(name: &str) -> Scenario {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios")
+        .join(format!("{name}.toml"));
+    Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+struct Run {
+    sim: Simulator,
+    agent: Agent,
+    path_seq: u64,
+    goal: [f64; 2],
+    requests: Vec<(ProbeRequest, [f64; 2])>,
+    results: Vec<ProbeResult>,
+    /// Answer probe requests with this (None: leave them waiting).
+    approve: Option<bool>,
+    send_paths: bool,
+    send_heartbeats: bool,
+    /// The odometry after the last step.
+    odom: hardware::Odometry,
+}
+
+impl Run {
+    fn new(name: &str, config: AgentConfig) -> Run {
+        let scenario = scenario(name);
+        let goal = scenario.robot.goal_m;
+        let mut sim = Simulator::new(scenario, None);
+        let hw = sim.hardware();
+        let agent = Agent::new(
+            config,
+            hw.limits(),
+            hardware::DepthCamera::mount(hw),
+            hw.odometry(),
+        )
+        .unwrap();
+        let mut run = Run {
+            sim,
+            agent,
+            path_seq: 0,
+            goal,
+            requests: Vec::new(),
+            results: Vec::new(),
+            approve: Some(true),
+            send_paths: true,
+            send_heartbeats: true,
+            odom: hardware::Odometry::default(),
+        };
+        run.send(Incoming::Goal(Goal {
+            goal_id: GoalId(1),
+            x_m: goal[0],
+            y_m: goal[1],
+            tolerance_m: 0.3,
+        }));
+        run
+    }
+
+    fn now(&mut self) -> f64 {
+        self.sim.time_s()
+    }
+
+    fn send(&mut self, message: Incoming) {
+        let now = self.now();
+        self.agent.handle(message, now, self.sim.hardware());
+    }
+
+    fn straight_path(&mut self) {
+        let odom = self.sim.hardware().odometry();
+        self.path_seq += 1;
+        let update = PathUpdate {
+            seq: self.path_seq,
+            stamp_s: self.now(),
+            map_seq: self.agent.map_seq(),
+            goal_id: Some(GoalId(1)),
+            plan: Plan::Planned {
+                waypoints: vec![[odom.x_m, odom.y_m], self.goal],
+                cost: 1.0,
+                length_m: 1.0,
+            },
+        };
+        self.send(Incoming::Path(update));
+    }
+
+    /// Steps until `until` holds or `limit_s` of simulated time pass; returns whether it held.
+    fn run_until(&mut self, limit_s: f64, mut until: impl FnMut(&Run) -> bool) -> bool {
+        let end = self.now() + limit_s;
+        while self.now() < end {
+            if self.send_heartbeats {
+                let stamp_s = self.now();
+                self.send(Incoming::Heartbeat);
+                let _ = BaseHeartbeat { seq: 0, stamp_s };
+            }
+            if self.send_paths && (self.path_seq == 0 || (self.now() * 4.0).fract() < DT_S * 4.0) {
+                self.straight_path();
+            }
+            if self.sim.step(DT_S).is_some() {
+                return until(self);
+            }
+            let now = self.now();
+            self.agent.tick(now, self.sim.hardware());
+            self.odom = self.sim.hardware().odometry();
+            for out in self.agent.drain_outbox() {
+                match out {
+                    Outgoing::ProbeRequest(r) => {
+                        let odom = self.sim.hardware().odometry();
+                        let id = r.probe_id;
+                        self.requests.push((r, [odom.x_m, odom.y_m]));
+                        if let Some(approved) = self.approve {
+                            self.send(Incoming::Decision(ProbeDecision {
+                                probe_id: id,
+                                approved,
+                                decided_by: DecidedBy::Policy,
+                            }));
+                        }
+                    }
+                    Outgoing::ProbeResult(r) => self.results.push(r),
+                    _ => {}
+                }
+            }
+            if until(self) {
+                return true;
+            }
+        }
+        false
+    }
+}
+
+#[test]
+fn a_plant_patch_in_view_becomes_a_region_scored_as_plants() {
+    let mut run = Run::new("seed-lab", AgentConfig::default());
+    run.send_paths = false;
+    // Standing at the start, facing the first patch 1.7 m ahead.
+    assert!(!run.run_until(2.0, |_| false));
+    assert!(run.agent.counters().frames >= 10);
+    let regions = run.agent.probing().regions();
+    assert!(!regions.is_empty(), "the plant patch must form a region");
+    let (_, region) = regions
+        .iter()
+        .max_by(|a, b| a.1.area_m2.total_cmp(&b.1.area_m2))
+        .unwrap();
+    assert_eq!(region.class, terrain::semantics::SemanticClass::Plants);
+    assert!(region.area_m2 > 0.5, "{}", region.area_m2);
+    assert!(
+        region.bbox_min.x > 2.3 && region.bbox_min.x < 2.7,
+        "{:?}",
+        region.bbox_min
+    );
+    let map = run.agent.local_map();
+    let p = terrain::grid_map::Position::new(2.8, 2.0);
+    assert!(map.at_position(PLANTS, p).unwrap() > 0.7);
+    assert!((map.at_position(TRAVERSABILITY, p).unwrap() - 0.8).abs() < 1e-6);
+    assert_eq!(map.at_position(TRAVERSABILITY_SOURCE, p), Some(1.0));
+    // Soil in front of the patch is flat, hard ground: traversable by geometry.
+    let soil = terrain::grid_map::Position::new(1.8, 2.0);
+    assert!(map.at_position(TRAVERSABILITY, soil).unwrap() > 0.9);
+}
+
+#[test]
+fn stops_at_the_border_probes_and_walks_over_hard_ground_but_not_soft() {
+    let mut run = Run::new("seed-lab", AgentConfig::default());
+    // Walk to the first patch: the robot must stop at its border and request a probe.
+    assert!(
+        run.run_until(30.0, |r| !r.requests.is_empty()),
+        "no probe was requested"
+    );
+    let (request, robot) = run.requests[0].clone();
+    let half_length = run.sim.hardware().limits().body_length_m / 2.0;
+    let front = robot[0] + half_length;
+    assert!(
+        front < 2.5,
+        "the front feet ({front:.2}) must stay off the patch (x >= 2.5)"
+    );
+    assert!(
+        front > 2.0,
+        "the robot stops at the border, not far before it ({front:.2})"
+    );
+    assert!(request.target_x_m >= 2.45 && request.target_x_m <= 2.55 + 0.8);
+    // The probe runs (3 s) and reads hard ground: traversable.
+    assert!(
+        run.run_until(10.0, |r| !r.results.is_empty()),
+        "no probe result"
+    );
+    let first = run.results[0].clone();
+    assert!(
+        first.collapsibility < 0.1,
+        "hard soil: C = {}",
+        first.collapsibility
+    );
+    assert_eq!(first.verdict, protocol::Verdict::Traversable);
+    // It walks over the first patch (the path runs along the border of two of its splitting
+    // tiles, so it may probe both) and stops at the second, soft, patch.
+    let soft = |r: &Run| r.results.iter().any(|p| p.target_x_m > 5.0);
+    assert!(run.run_until(60.0, soft), "no probe of the soft patch");
+    let hard: Vec<_> = run.results.iter().filter(|p| p.target_x_m < 5.0).collect();
+    assert!(hard.iter().all(|p| p.collapsibility < 0.1), "{hard:?}");
+    let second = run.results.last().unwrap().clone();
+    assert!(
+        second.collapsibility > 0.8,
+        "soft soil: C = {}",
+        second.collapsibility
+    );
+    assert_eq!(second.verdict, protocol::Verdict::Impassable);
+    let robot_x = run.sim.hardware().odometry().x_m;
+    assert!(robot_x > 4.0, "it crossed the first patch ({robot_x:.2})");
+    // The soft patch is now impassable in the local map, and the robot does not walk into it.
+    let map = run.agent.local_map();
+    let spot = terrain::grid_map::Position::new(second.target_x_m, second.target_y_m);
+    assert_eq!(map.at_position(TRAVERSABILITY, spot).unwrap(), 0.0);
+    run.run_until(5.0, |_| false);
+    assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
+    let front = run.sim.hardware().odometry().x_m + half_length;
+    assert!(
+        front < 5.5,
+        "the robot stays off the soft patch ({front:.2})"
+    );
+}
+
+#[test]
+fn a_stale_path_or_a_lost_link_stops_the_robot() {
+    let mut run = Run::new("open-field", AgentConfig::default());
+    assert!(run.run_until(3.0, |r| r.odom.forward_speed_mps > 0.2));
+    // Paths stop coming: within the configured age (1.5 s) plus a tick, the robot stands.
+    run.send_paths = false;
+    let t0 = run.now();
+    assert!(run.run_until(3.0, |r| matches!(r.agent.mode(), Mode::Stopped)));
+    assert!(
+        run.now() - t0 <= 1.5 + 0.2,
+        "stopped after {:.2} s",
+        run.now() - t0
+    );
+    assert!(
+        run.agent.reason().contains("stale"),
+        "{}",
+        run.agent.reason()
+    );
+    run.run_until(0.5, |_| false);
+    assert_eq!(run.sim.hardware().odometry().forward_speed_mps, 0.0);
+    // Paths again: it walks; then the heartbeats stop: it stops within the link timeout (1 s).
+    run.send_paths = true;
+    assert!(run.run_until(3.0, |r| r.odom.forward_speed_mps > 0.2));
+    run.send_heartbeats = false;
+    let t0 = run.now();
+    assert!(run.run_until(3.0, |r| matches!(r.agent.mode(), Mode::Stopped)));
+    assert!(
+        run.now() - t0 <= 1.0 + 0.2,
+        "stopped after {:.2} s",
+        run.now() - t0
+    );
+    assert!(
+        run.agent.reason().contains("link"),
+        "{}",
+        run.agent.reason()
+    );
+}
+
+#[test]
+fn a_denied_probe_makes_the_region_impassable() {
+    let mut run = Run::new("seed-lab", AgentConfig::default());
+    run.approve = Some(false);
+    assert!(run.run_until(30.0, |r| !r.requests.is_empty()));
+    run.run_until(1.0, |_| false);
+    assert_eq!(run.agent.counters().probes_denied, 1);
+    let (request, _) = &run.requests[0];
+    let spot = terrain::grid_map::Position::new(request.target_x_m, request.target_y_m);
+    let t = run
+        .agent
+        .local_map()
+        .at_position(TRAVERSABILITY, spot)
+        .unwrap();
+    assert_eq!(t, 0.0);
+    run.run_until(3.0, |_| false);
+    let front = run.sim.hardware().odometry().x_m + run.sim.hardware().limits().body_length_m / 2.0;
+    assert!(front < 2.5, "{front}");
+}
+
+#[test]
+fn vision_only_walks_into_the_soft_patch() {
+    let config = AgentConfig {
+        probing: false,
+        ..AgentConfig::default()
+    };
+    let mut run = Run::new("seed-lab", config);
+    run.run_until(60.0, |r| r.sim.outcome().is_some());
+    assert!(run.requests.is_empty());
+    let outcome = run.sim.outcome().expect("the run ends");
+    assert_eq!(outcome.kind, sim::outcome::OutcomeKind::Fell, "{outcome:?}");
+}
