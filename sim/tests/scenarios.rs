@@ -118,10 +118,11 @@ fn slope_field_ramps_are_climbable_up_to_the_limit() {
     let sim = load("slope-field");
     let (w, _, grid) = sim.ground_truth().oracle_traversability(0.25);
     let at = |x: f64, y: f64| grid[(y / 0.25) as usize * w + (x / 0.25) as usize];
-    assert_eq!(at(7.0, 2.0), 1.0, "10 degrees");
-    assert_eq!(at(7.0, 6.0), 1.0, "20 degrees");
-    assert_eq!(at(7.0, 10.0), 1.0, "28 degrees");
-    assert_eq!(at(7.0, 14.0), 0.0, "40 degrees");
+    assert_eq!(at(6.0, 2.0), 1.0, "10 degrees");
+    assert_eq!(at(6.0, 6.0), 1.0, "20 degrees");
+    assert_eq!(at(8.0, 10.0), 1.0, "28 degrees, down");
+    assert_eq!(at(6.0, 14.0), 0.0, "40 degrees");
+    assert_eq!(at(8.0, 14.0), 0.0, "40 degrees, down");
 }
 
 #[test]
