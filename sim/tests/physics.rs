@@ -90,9 +90,19 @@ fn camera_sees_flat_ground_at_the_analytic_depth_within_the_noise_model() {
     assert!(mean.abs() < 0.05, "mean normalised error {mean}");
     assert!((std - 1.0).abs() < 0.08, "normalised std {std}");
     assert!(outliers < n / 1000 + 2, "{outliers} outliers");
-    // Soil colour with noise: near the default brown.
-    let mean_r = frame.rgb.iter().map(|c| f64::from(c[0])).sum::<f64>() / frame.rgb.len() as f64;
-    assert!((90.0..140.0).contains(&mean_r), "mean red {mean_r}");
+    // Soil colour (flat ground: one shade) with noise of std-dev 8 per channel.
+    for ch in 0..3 {
+        let vals: Vec<f64> = frame.rgb.iter().map(|c| f64::from(c[ch])).collect();
+        let m = vals.iter().sum::<f64>() / vals.len() as f64;
+        let sd = (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / vals.len() as f64).sqrt();
+        assert!(
+            (7.0..9.0).contains(&sd),
+            "channel {ch}: colour noise std {sd}"
+        );
+        if ch == 0 {
+            assert!((90.0..140.0).contains(&m), "mean red {m}");
+        }
+    }
 }
 
 #[test]
