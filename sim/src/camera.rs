@@ -436,7 +436,7 @@ enum FineMarch {
 
 /// The hit inside cell `(ix, iy)` between `t` (ray height above the surface `f_in > 0`) and
 /// `t_out` (`f_out <= 0`), by linear interpolation of the height difference.
-#[inline]
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn hit_in_cell(
     r: &Raster,
@@ -507,6 +507,7 @@ fn bilinear_at(r: &Raster, ix: usize, iy: usize, gx: f32, gy: f32) -> f32 {
 
 /// Walks 2 cm cells one by one (Amanatides–Woo) from `t0`, comparing the ray's height with the
 /// bilinear surface where it crosses the cell edges.
+#[inline(always)]
 fn fine_march(
     r: &Raster,
     o: [f32; 3],
