@@ -74,8 +74,9 @@ pub const TICK_S: f64 = 0.01;
 /// Options that change what is simulated, not the world.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimOptions {
-    /// Render camera frames (turn off in tests that only need the base and the probe: a frame
-    /// costs ~100x more in an unoptimised build).
+    /// Render camera frames. Turn off in tests that only need the base and the probe: a full
+    /// frame takes ~8 ms optimised but ~70 ms in an unoptimised (test) build; a workspace that
+    /// runs closed-loop tests with the camera wants `[profile.dev.package.sim] opt-level = 3`.
     pub render_camera: bool,
 }
 
