@@ -75,8 +75,8 @@ pub const TICK_S: f64 = 0.01;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimOptions {
     /// Render camera frames. Turn off in tests that only need the base and the probe: a full
-    /// frame takes ~8 ms optimised but ~70 ms in an unoptimised (test) build; a workspace that
-    /// runs closed-loop tests with the camera wants `[profile.dev.package.sim] opt-level = 3`.
+    /// frame takes ~8 ms optimised and ~70 ms unoptimised (the workspace optimises `sim` in the
+    /// test profile too, see the root `Cargo.toml`).
     pub render_camera: bool,
 }
 
