@@ -62,6 +62,8 @@ pub struct AgentConfig {
     pub perception: PerceptionConfig,
     pub follower: FollowerConfig,
     pub segmenter: ColourIndexConfig,
+    /// The method's constants; in the configuration file this is the top-level `[terrain]`.
+    #[serde(skip)]
     pub terrain: TerrainConfig,
 }
 

@@ -9,12 +9,16 @@
 //! - [`probing`]: questionable regions, verdicts on the world lattice, where to probe.
 //! - [`follower`]: pure pursuit and the look along the path ahead.
 //! - [`agent`]: the mode machine that ties them together, free of networking.
+//! - [`net`]: the Zenoh link (the only module that touches Zenoh).
+//! - [`runner`]: the simulated robot's loop, in real time or in lockstep with the base station.
 //!
 //! Invariant: nothing in this crate's perception or probing reads the simulated world; the
 //! simulator is only ever reached through the hardware traits.
 
 pub mod agent;
 pub mod follower;
+pub mod net;
 pub mod perception;
 pub mod probing;
+pub mod runner;
 pub mod segmenter;
