@@ -1,0 +1,323 @@
+//! The global map: a `terrain::GridMap` in a fixed world frame, into which every robot's local
+//! maps are fused (method.md 4), plus the two layers the base station owns:
+//!
+//! - `override`: the operator's verdicts (1 traversable, 0 impassable, NaN none). It wins over
+//!   every registration, past and future.
+//! - `planning`: what the planner reads, per cell: the override if set; else Algorithm 1's first
+//!   branch from the fused collapsibility where a probe spoke (`T = 1 - C`, 0 if `C > C_max`);
+//!   else the fused traversability; NaN where nothing is known.
+//!
+//! Invariant: the map never moves, so its storage is in logical row-major order and a cell's
+//! storage offset is `y * width + x`.
+
+use protocol::LocalMap;
+use terrain::grid_map::{Geometry, GridMap, Index, Position};
+use terrain::registration::{LayerFusion, RegistrationStats, register};
+use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
+
+use crate::config::MapConfig;
+
+pub const OVERRIDE: &str = "override";
+pub const PLANNING: &str = "planning";
+
+/// A rectangle of cells, `x0..x0 + width` by `y0..y0 + height`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CellRect {
+    pub x0: usize,
+    pub y0: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl CellRect {
+    pub fn is_empty(&self) -> bool {
+        self.width == 0 || self.height == 0
+    }
+
+    pub fn union(self, other: CellRect) -> CellRect {
+        if self.is_empty() {
+            return other;
+        }
+        if other.is_empty() {
+            return self;
+        }
+        let x0 = self.x0.min(other.x0);
+        let y0 = self.y0.min(other.y0);
+        let x1 = (self.x0 + self.width).max(other.x0 + other.width);
+        let y1 = (self.y0 + self.height).max(other.y0 + other.height);
+        CellRect { x0, y0, width: x1 - x0, height: y1 - y0 }
+    }
+
+    pub fn contains(&self, x: usize, y: usize) -> bool {
+        x >= self.x0 && x < self.x0 + self.width && y >= self.y0 && y < self.y0 + self.height
+    }
+}
+
+/// Why a local map was refused. Nothing of the map is fused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MapRefused {
+    #[error("resolution {local} m differs from the global map's {global} m")]
+    Resolution { local: f64, global: f64 },
+    #[error("origin ({x}, {y}) m is not on the {resolution} m lattice")]
+    OffLattice { x: f64, y: f64, resolution: f64 },
+    #[error("{width} x {height} cells is larger than the {max} cells allowed")]
+    TooLarge { width: u32, height: u32, max: usize },
+    #[error("lies entirely outside the global map")]
+    Outside,
+    #[error("{0}")]
+    Map(String),
+}
+
+/// What one registration did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Registered {
+    pub stats: RegistrationStats,
+    /// The cells of the global map the local map covered.
+    pub rect: CellRect,
+    /// Cells whose planning score changed by more than the threshold (or became known).
+    pub planning_changed: usize,
+}
+
+pub struct GlobalMap {
+    map: GridMap,
+    fusion: Vec<LayerFusion>,
+    max_collapsibility: f32,
+    change_threshold: f32,
+    max_local_cells: usize,
+    /// Bumped by every change (registration or override); the console's `map.seq`.
+    seq: u64,
+    /// The cells anything is known of (registrations and overrides).
+    known: CellRect,
+    /// Per cell, the `seq` at which its planning score last changed: lets a planner ask "did
+    /// anything change near my path since seq N" in time proportional to the path.
+    changed_at: Vec<u64>,
+}
+
+impl GlobalMap {
+    pub fn new(
+        config: &MapConfig,
+        fusion: Vec<LayerFusion>,
+        max_collapsibility: f64,
+    ) -> anyhow::Result<Self> {
+        let r = config.resolution_m;
+        let width = (config.size_m[0] / r).round() as usize;
+        let height = (config.size_m[1] / r).round() as usize;
+        let geometry =
+            Geometry::new(r, width, height, Position::new(config.origin_m[0], config.origin_m[1]))?;
+        let mut names: Vec<String> = Vec::new();
+        for spec in &fusion {
+            names.push(spec.layer.clone());
+            names.push(spec.global_variance_layer());
+        }
+        names.push(OVERRIDE.to_owned());
+        names.push(PLANNING.to_owned());
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        let map = GridMap::new(geometry, &refs)?;
+        Ok(Self {
+            changed_at: vec![0; map.geometry().len()],
+            map,
+            fusion,
+            max_collapsibility: max_collapsibility as f32,
+            change_threshold: config.change_threshold,
+            max_local_cells: config.max_local_cells,
+            seq: 0,
+            known: CellRect::default(),
+        })
+    }
+
+    pub fn grid(&self) -> &GridMap {
+        &self.map
+    }
+
+    pub fn geometry(&self) -> &Geometry {
+        self.map.geometry()
+    }
+
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+
+    pub fn known_rect(&self) -> CellRect {
+        self.known
+    }
+
+    /// The planning scores in row-major order (see the module invariant).
+    pub fn planning(&self) -> &[f32] {
+        let id = self.map.layer_id(PLANNING).expect("created in new");
+        self.map.storage(id)
+    }
+
+    /// The `seq` at which each cell's planning score last changed, row-major.
+    pub fn changed_at(&self) -> &[u64] {
+        &self.changed_at
+    }
+
+    pub fn index_of(&self, p: Position) -> Option<Index> {
+        self.map.geometry().index_of(p)
+    }
+
+    /// Fuses a local map. Refuses, touching nothing, a map of another resolution, off the
+    /// lattice, too large, or entirely outside.
+    pub fn register(&mut self, local: LocalMap) -> Result<Registered, MapRefused> {
+        let g = *self.map.geometry();
+        let r = g.resolution_m;
+        if (local.resolution_m - r).abs() > 1e-9 * r {
+            return Err(MapRefused::Resolution { local: local.resolution_m, global: r });
+        }
+        let cells = local.width as usize * local.height as usize;
+        if cells > self.max_local_cells {
+            return Err(MapRefused::TooLarge {
+                width: local.width,
+                height: local.height,
+                max: self.max_local_cells,
+            });
+        }
+        let off = |v: f64| ((v / r) - (v / r).round()).abs() > 1e-3;
+        if off(local.origin_x_m) || off(local.origin_y_m) {
+            return Err(MapRefused::OffLattice { x: local.origin_x_m, y: local.origin_y_m, resolution: r });
+        }
+        let lg = Geometry::new(
+            r,
+            local.width as usize,
+            local.height as usize,
+            Position::new(local.origin_x_m, local.origin_y_m),
+        )
+        .map_err(|e| MapRefused::Map(e.to_string()))?;
+        let rect = overlap(&g, &lg).ok_or(MapRefused::Outside)?;
+        let layers = local.layers.into_iter().map(|l| (l.name, l.values)).collect();
+        let local_map =
+            GridMap::from_row_major(lg, layers).map_err(|e| MapRefused::Map(e.to_string()))?;
+        let stats = register(&mut self.map, &local_map, &self.fusion, self.change_threshold)
+            .map_err(|e| MapRefused::Map(e.to_string()))?;
+        self.seq += 1;
+        self.known = self.known.union(rect);
+        let planning_changed = self.refresh_planning(rect);
+        Ok(Registered { stats, rect, planning_changed })
+    }
+
+    /// Sets the operator's verdict (`Some(T)`) on the cells whose centres lie inside `outline`
+    /// (a polygon, if it has three vertices or more) or else inside the box `min..max`. Returns
+    /// the cells touched and how many there were.
+    pub fn set_override(
+        &mut self,
+        outline: &[[f64; 2]],
+        min: Position,
+        max: Position,
+        value: f32,
+    ) -> (CellRect, usize) {
+        let g = *self.map.geometry();
+        let Some(rect) = rect_of(&g, min, max) else {
+            return (CellRect::default(), 0);
+        };
+        let id = self.map.layer_id(OVERRIDE).expect("created in new");
+        let mut count = 0;
+        for y in rect.y0..rect.y0 + rect.height {
+            for x in rect.x0..rect.x0 + rect.width {
+                let p = g.position_of(Index::new(x, y));
+                if outline.len() >= 3 && !inside_polygon(outline, p) {
+                    continue;
+                }
+                self.map.set(id, Index::new(x, y), value);
+                count += 1;
+            }
+        }
+        self.seq += 1;
+        self.known = self.known.union(rect);
+        self.refresh_planning(rect);
+        (rect, count)
+    }
+
+    /// Recomputes the planning scores over `rect`; returns how many changed.
+    fn refresh_planning(&mut self, rect: CellRect) -> usize {
+        let width = self.map.width();
+        let (Some(plan_id), Some(ov_id)) = (self.map.layer_id(PLANNING), self.map.layer_id(OVERRIDE))
+        else {
+            return 0;
+        };
+        let c_id = self.map.layer_id(COLLAPSIBILITY);
+        let t_id = self.map.layer_id(TRAVERSABILITY);
+        let (cmax, threshold, seq) = (self.max_collapsibility, self.change_threshold, self.seq);
+        let mut changed = 0;
+        let mut row = vec![f32::NAN; rect.width];
+        for y in rect.y0..rect.y0 + rect.height {
+            let base = y * width + rect.x0;
+            {
+                let ov = &self.map.storage(ov_id)[base..base + rect.width];
+                let c = c_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
+                let t = t_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
+                for (k, out) in row.iter_mut().enumerate() {
+                    let read = |layer: Option<&[f32]>| layer.map_or(f32::NAN, |v| v[k]);
+                    *out = planning_score(ov[k], read(c), read(t), cmax);
+                }
+            }
+            let plan = &mut self.map.storage_mut(plan_id)[base..base + rect.width];
+            for (k, (&new, old)) in row.iter().zip(plan.iter_mut()).enumerate() {
+                let moved = if old.is_nan() || new.is_nan() {
+                    old.is_nan() != new.is_nan()
+                } else {
+                    (new - *old).abs() > threshold
+                };
+                if moved {
+                    changed += 1;
+                    self.changed_at[base + k] = seq;
+                }
+                *old = new;
+            }
+        }
+        changed
+    }
+}
+
+/// The score the planner reads for one cell (see the module documentation).
+pub fn planning_score(override_t: f32, collapsibility: f32, traversability: f32, cmax: f32) -> f32 {
+    if !override_t.is_nan() {
+        override_t
+    } else if !collapsibility.is_nan() {
+        if collapsibility > cmax { 0.0 } else { 1.0 - collapsibility.clamp(0.0, 1.0) }
+    } else {
+        traversability
+    }
+}
+
+/// The cells of `global` that `local` covers.
+fn overlap(global: &Geometry, local: &Geometry) -> Option<CellRect> {
+    let x0 = (local.origin_cell[0] - global.origin_cell[0]).max(0);
+    let y0 = (local.origin_cell[1] - global.origin_cell[1]).max(0);
+    let x1 = (local.origin_cell[0] + local.width as i64 - global.origin_cell[0])
+        .min(global.width as i64);
+    let y1 = (local.origin_cell[1] + local.height as i64 - global.origin_cell[1])
+        .min(global.height as i64);
+    (x1 > x0 && y1 > y0).then(|| CellRect {
+        x0: x0 as usize,
+        y0: y0 as usize,
+        width: (x1 - x0) as usize,
+        height: (y1 - y0) as usize,
+    })
+}
+
+/// The cells whose centres lie in the box `a..b`, clipped to the map.
+fn rect_of(g: &Geometry, a: Position, b: Position) -> Option<CellRect> {
+    let mut it = g.rect_indices(a, b);
+    let first = it.next()?;
+    let last = it.last().unwrap_or(first);
+    Some(CellRect {
+        x0: first.x,
+        y0: first.y,
+        width: last.x - first.x + 1,
+        height: last.y - first.y + 1,
+    })
+}
+
+/// Even-odd rule.
+fn inside_polygon(polygon: &[[f64; 2]], p: Position) -> bool {
+    let mut inside = false;
+    let mut j = polygon.len() - 1;
+    for i in 0..polygon.len() {
+        let ([xi, yi], [xj, yj]) = (polygon[i], polygon[j]);
+        if (yi > p.y) != (yj > p.y) && p.x < (xj - xi) * (p.y - yi) / (yj - yi) + xi {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
+}

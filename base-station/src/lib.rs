@@ -1,0 +1,23 @@
+//! The terraprobe base station: the operator's process. It fuses every robot's local maps into
+//! one global map, plans each robot's path on it, runs mission control (goals, stop, probe
+//! approval, operator overrides), and serves the browser console.
+//!
+//! Pure core, thin adapters:
+//! - [`state`]: the core, [`state::Station`]: mission state driven by plain calls, time passed in.
+//! - [`global_map`]: the fused global map and the planning layer (method.md 4).
+//! - [`planning`]: windowed planning on the global map (method.md 6).
+//! - [`config`]: the one TOML configuration file.
+//! - [`net`]: the Zenoh adapter (subscriptions, presence, commands, heartbeat).
+//! - [`api`]: the axum adapter, the console's HTTP + WebSocket API (`docs/console-api.md`).
+//! - [`hub`]: the shared core between the adapters, and the console's update fan-out.
+//! - [`record`]: the Rerun recording.
+
+pub mod config;
+pub mod fixtures;
+pub mod api;
+pub mod global_map;
+pub mod hub;
+pub mod net;
+pub mod planning;
+pub mod record;
+pub mod state;

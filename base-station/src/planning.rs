@@ -1,0 +1,190 @@
+//! Planning on the global map: wraps `terrain::planner::{PreparedGrid, Planner}`.
+//!
+//! Speed: the global map is 1200 x 1200 cells (60 x 60 m at 0.05 m), and scoring, inflating and
+//! searching all of it at the map rate (5 Hz) would take most of the budget. We plan over a
+//! window instead: the bounding box of the known cells, the start and the goal, plus a margin
+//! (`map.planning_margin_m`). Outside the known box every cell is unknown, and unknown cells all
+//! score the same optimistic `unknown_score`, so a path through the margin is as good as one
+//! through any farther unknown ground: the window loses no path that the margin can route around
+//! a known obstacle. We keep the full resolution (rather than a coarser planning grid) because
+//! the footprint inflation and the narrow gaps between obstacles are a few cells wide; the bench
+//! (`benches/replan.rs`) shows the window meets the 20 ms budget.
+
+use terrain::grid_map::{Index, Position};
+use terrain::planner::{
+    Blocked, PlanError, Planner, PlannerConfig, PreparedGrid, TraversabilityGrid, cell_centre,
+};
+
+use crate::global_map::{CellRect, GlobalMap};
+
+/// A plan in world coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedPath {
+    /// Waypoints from the robot to the goal, with the interior points of straight runs dropped.
+    pub waypoints: Vec<[f64; 2]>,
+    pub cost: f64,
+    pub length_m: f64,
+    /// Every global cell on the path (row-major offsets), for "did the map change under it".
+    pub cells: Vec<usize>,
+    /// The cells the search expanded and the window it searched.
+    pub expanded: usize,
+    pub window: CellRect,
+}
+
+/// One robot's planner: the search's scratch buffers and the window's score buffer, kept
+/// between plans so that replanning allocates nothing once they have grown.
+#[derive(Default)]
+pub struct RobotPlanner {
+    planner: Planner,
+    window_values: Vec<f32>,
+}
+
+impl RobotPlanner {
+    /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
+    pub fn plan(
+        &mut self,
+        map: &GlobalMap,
+        config: &PlannerConfig,
+        margin_m: f64,
+        start: Position,
+        goal: Position,
+    ) -> Result<PlannedPath, String> {
+        let g = *map.geometry();
+        let start_cell = map.index_of(start).ok_or_else(|| {
+            format!("the robot at ({:.2}, {:.2}) m is outside the global map", start.x, start.y)
+        })?;
+        let goal_cell = map.index_of(goal).ok_or_else(|| {
+            format!("the goal ({:.2}, {:.2}) m is outside the global map", goal.x, goal.y)
+        })?;
+        let margin = (margin_m / g.resolution_m).ceil() as usize;
+        let point = |c: Index| CellRect { x0: c.x, y0: c.y, width: 1, height: 1 };
+        let core = map.known_rect().union(point(start_cell)).union(point(goal_cell));
+        let x0 = core.x0.saturating_sub(margin);
+        let y0 = core.y0.saturating_sub(margin);
+        let x1 = (core.x0 + core.width + margin).min(g.width);
+        let y1 = (core.y0 + core.height + margin).min(g.height);
+        let window = CellRect { x0, y0, width: x1 - x0, height: y1 - y0 };
+
+        let planning = map.planning();
+        self.window_values.clear();
+        for y in y0..y1 {
+            self.window_values.extend_from_slice(&planning[y * g.width + x0..y * g.width + x1]);
+        }
+        let grid = TraversabilityGrid {
+            width: window.width,
+            height: window.height,
+            resolution_m: g.resolution_m,
+            values: &self.window_values,
+        };
+        let prepared = PreparedGrid::new(&grid, config).map_err(|e| e.to_string())?;
+        let local = |c: Index| Index::new(c.x - x0, c.y - y0);
+        let path = self
+            .planner
+            .plan(&prepared, local(start_cell), local(goal_cell))
+            .map_err(|e| explain(e, start, goal))?;
+        let lower_left = Position::new(
+            g.origin().x + x0 as f64 * g.resolution_m,
+            g.origin().y + y0 as f64 * g.resolution_m,
+        );
+        let cells = path.cells.iter().map(|c| (c.y + y0) * g.width + c.x + x0).collect();
+        let mut waypoints = simplify(&path.cells)
+            .into_iter()
+            .map(|c| {
+                let p = cell_centre(lower_left, g.resolution_m, c);
+                [p.x, p.y]
+            })
+            .collect::<Vec<_>>();
+        // The last waypoint is the goal itself rather than its cell's centre.
+        if let Some(last) = waypoints.last_mut() {
+            *last = [goal.x, goal.y];
+        }
+        Ok(PlannedPath {
+            waypoints,
+            cost: path.cost,
+            length_m: path.length_m,
+            cells,
+            expanded: path.expanded,
+            window,
+        })
+    }
+}
+
+/// The planner's error, in world terms (its cell indices are the window's).
+fn explain(error: PlanError, start: Position, goal: Position) -> String {
+    let at = |p: Position| format!("({:.2}, {:.2}) m", p.x, p.y);
+    match error {
+        PlanError::StartBlocked { .. } => {
+            format!("the robot stands on impassable terrain at {}", at(start))
+        }
+        PlanError::GoalBlocked { reason: Blocked::Impassable, .. } => {
+            format!("the goal {} is impassable terrain", at(goal))
+        }
+        PlanError::GoalBlocked { .. } => format!(
+            "the goal {} is too close to impassable terrain for the robot's footprint",
+            at(goal)
+        ),
+        PlanError::Unreachable { .. } => format!(
+            "no traversable path from {} to the goal {}: impassable terrain, widened by the \
+             robot's footprint, separates them",
+            at(start),
+            at(goal)
+        ),
+        other => other.to_string(),
+    }
+}
+
+/// The path's corners: the first and last cells and every cell where the direction changes.
+fn simplify(cells: &[Index]) -> Vec<Index> {
+    let mut out = Vec::new();
+    let step = |a: Index, b: Index| (b.x as i64 - a.x as i64, b.y as i64 - a.y as i64);
+    for (i, &c) in cells.iter().enumerate() {
+        let corner = i == 0
+            || i + 1 == cells.len()
+            || step(cells[i - 1], c) != step(c, cells[i + 1]);
+        if corner {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Did any cell within `radius_cells` of the path change after `since_seq`?
+pub fn changed_under_path(
+    map: &GlobalMap,
+    path_cells: &[usize],
+    since_seq: u64,
+    radius_cells: usize,
+) -> bool {
+    let g = map.geometry();
+    let changed = map.changed_at();
+    let r = radius_cells as i64;
+    // Consecutive path cells are neighbours, so their neighbourhoods overlap heavily; checking
+    // every `step`-th cell with a radius grown by `step` covers the same ground for less.
+    let step = (radius_cells / 2).max(1);
+    let reach = r + step as i64;
+    path_cells.iter().step_by(step).any(|&i| {
+        let (cx, cy) = ((i % g.width) as i64, (i / g.width) as i64);
+        let (x0, x1) = ((cx - reach).max(0), (cx + reach).min(g.width as i64 - 1));
+        let (y0, y1) = ((cy - reach).max(0), (cy + reach).min(g.height as i64 - 1));
+        (y0..=y1).any(|y| {
+            let row = &changed[(y as usize) * g.width..];
+            (x0..=x1).any(|x| row[x as usize] > since_seq)
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn simplify_keeps_corners() {
+        let cells: Vec<Index> =
+            [(0, 0), (1, 0), (2, 0), (3, 1), (4, 2), (4, 3)].iter().map(|&(x, y)| Index::new(x, y)).collect();
+        let corners = simplify(&cells);
+        assert_eq!(
+            corners,
+            vec![Index::new(0, 0), Index::new(2, 0), Index::new(4, 2), Index::new(4, 3)]
+        );
+    }
+}
