@@ -219,7 +219,9 @@ fn calibrate(common: &CommonArgs, probes: usize) -> Result<()> {
     if probes == 0 {
         bail!("--probes must be at least 1");
     }
-    let mut file = FileConfig::load(common.config.as_deref())?;
+    // Calibration may create the configuration file: a missing one starts from the defaults.
+    let existing = common.config.as_deref().filter(|p| p.exists());
+    let mut file = FileConfig::load(existing)?;
     let scenario = sim::scenario::Scenario::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut sim = sim::Simulator::with_options(
         scenario,
