@@ -24,19 +24,28 @@ const R: f64 = 0.05;
 fn terrain_t(x: f64, y: f64) -> f32 {
     let h = ((x * 0.37).sin() * (y * 0.23).cos() * 0.5 + 0.5) as f32;
     let (bx, by) = ((x / 5.0).rem_euclid(1.0), (y / 5.0).rem_euclid(1.0));
-    let blob = (bx - 0.5).hypot(by - 0.5) < 0.1 && (x / 5.0).floor() as i64 % 2 == (y / 5.0).floor() as i64 % 2;
+    let blob = (bx - 0.5).hypot(by - 0.5) < 0.1
+        && (x / 5.0).floor() as i64 % 2 == (y / 5.0).floor() as i64 % 2;
     if blob { 0.0 } else { 0.5 + 0.5 * h }
 }
 
 fn map_at(seq: u64, center: [f64; 2]) -> LocalMap {
-    let origin = [((center[0] - 4.0) / R).round() * R, ((center[1] - 4.0) / R).round() * R];
+    let origin = [
+        ((center[0] - 4.0) / R).round() * R,
+        ((center[1] - 4.0) / R).round() * R,
+    ];
     local_map(
         seq,
         seq as f64 * 0.2,
         R,
         origin,
         [160, 160],
-        &["traversability", "traversability_variance", "elevation", "elevation_variance"],
+        &[
+            "traversability",
+            "traversability_variance",
+            "elevation",
+            "elevation_variance",
+        ],
         |layer, x, y| match layer {
             "traversability" => terrain_t(x, y),
             "elevation" => (x * 0.01) as f32,
@@ -61,10 +70,19 @@ fn station(tiles: &[[f64; 2]], start: [f64; 2], goal: [f64; 2]) -> (Station, Rob
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("register_and_replan");
-    group.measurement_time(Duration::from_secs(8)).sample_size(30);
+    group
+        .measurement_time(Duration::from_secs(8))
+        .sample_size(30);
 
     // A 30 x 10 m strip along y = 0, from x = -20 to 10, in 8 m tiles every 4 m.
-    let strip: Vec<[f64; 2]> = (0..8).flat_map(|i| [[-16.0 + 4.0 * i as f64, -1.0], [-16.0 + 4.0 * i as f64, 1.0]]).collect();
+    let strip: Vec<[f64; 2]> = (0..8)
+        .flat_map(|i| {
+            [
+                [-16.0 + 4.0 * i as f64, -1.0],
+                [-16.0 + 4.0 * i as f64, 1.0],
+            ]
+        })
+        .collect();
     let (mut s, id) = station(&strip, [-10.0, 0.0], [10.0, 0.5]);
     let mut seq = 1000;
     group.bench_function("strip_30x10m", |b| {
@@ -74,7 +92,9 @@ fn bench(c: &mut Criterion) {
         })
     });
 
-    let full: Vec<[f64; 2]> = (0..8).flat_map(|i| (0..8).map(move |j| [-26.0 + 7.5 * i as f64, -26.0 + 7.5 * j as f64])).collect();
+    let full: Vec<[f64; 2]> = (0..8)
+        .flat_map(|i| (0..8).map(move |j| [-26.0 + 7.5 * i as f64, -26.0 + 7.5 * j as f64]))
+        .collect();
     let (mut s, id) = station(&full, [-20.0, -20.0], [20.0, 20.0]);
     group.bench_function("full_60x60m", |b| {
         b.iter(|| {

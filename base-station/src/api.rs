@@ -69,7 +69,11 @@ pub async fn run(
     let addr = listener.local_addr()?;
     check_access(addr, token.as_deref())?;
     let (closing_tx, closing) = watch::channel(false);
-    let state = AppState { hub, token: token.filter(|t| !t.is_empty()).map(Arc::from), closing };
+    let state = AppState {
+        hub,
+        token: token.filter(|t| !t.is_empty()).map(Arc::from),
+        closing,
+    };
     tracing::info!(%addr, token = state.token.is_some(), "console on http://{addr}/");
     axum::serve(listener, router(state))
         .with_graceful_shutdown(async move {
@@ -82,10 +86,22 @@ pub async fn run(
 
 pub fn router(state: AppState) -> Router {
     Router::new()
-        .route("/", get(|| async { static_file(INDEX_HTML, "text/html; charset=utf-8") }))
-        .route("/index.html", get(|| async { static_file(INDEX_HTML, "text/html; charset=utf-8") }))
-        .route("/app.js", get(|| async { static_file(APP_JS, "text/javascript; charset=utf-8") }))
-        .route("/style.css", get(|| async { static_file(STYLE_CSS, "text/css; charset=utf-8") }))
+        .route(
+            "/",
+            get(|| async { static_file(INDEX_HTML, "text/html; charset=utf-8") }),
+        )
+        .route(
+            "/index.html",
+            get(|| async { static_file(INDEX_HTML, "text/html; charset=utf-8") }),
+        )
+        .route(
+            "/app.js",
+            get(|| async { static_file(APP_JS, "text/javascript; charset=utf-8") }),
+        )
+        .route(
+            "/style.css",
+            get(|| async { static_file(STYLE_CSS, "text/css; charset=utf-8") }),
+        )
         .route("/api/v1/health", get(health))
         .route("/api/v1/snapshot", get(snapshot))
         .route("/api/v1/map", get(map))
@@ -104,7 +120,14 @@ pub fn router(state: AppState) -> Router {
 }
 
 fn static_file(body: &'static str, content_type: &'static str) -> Response {
-    ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+    (
+        [
+            (header::CONTENT_TYPE, content_type),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        body,
+    )
+        .into_response()
 }
 
 // ----- Errors -----
@@ -118,7 +141,10 @@ pub struct ApiError {
 
 impl ApiError {
     fn new(status: StatusCode, message: impl Into<String>) -> Self {
-        Self { status, message: message.into() }
+        Self {
+            status,
+            message: message.into(),
+        }
     }
     fn bad(message: impl Into<String>) -> Self {
         Self::new(StatusCode::BAD_REQUEST, message)
@@ -160,11 +186,19 @@ fn ok(extra: Value) -> ApiResult {
 /// Compares without an early exit, so that the time taken does not tell how much of a guess
 /// was right.
 fn same_token(a: &str, b: &str) -> bool {
-    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    a.len() == b.len()
+        && a.bytes()
+            .zip(b.bytes())
+            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+            == 0
 }
 
 fn bearer(headers: &HeaderMap) -> Option<&str> {
-    headers.get(header::AUTHORIZATION)?.to_str().ok()?.strip_prefix("Bearer ")
+    headers
+        .get(header::AUTHORIZATION)?
+        .to_str()
+        .ok()?
+        .strip_prefix("Bearer ")
 }
 
 fn query_param(query: Option<&str>, name: &str) -> Vec<String> {
@@ -235,14 +269,24 @@ impl AppState {
 /// A browser's `Origin` must name this server (same host and port as `Host`); a request
 /// without one (curl, tests, the robot's tools) passes.
 fn check_origin(headers: &HeaderMap) -> Result<(), ApiError> {
-    let Some(origin) = headers.get(header::ORIGIN) else { return Ok(()) };
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        return Ok(());
+    };
     let origin = origin.to_str().unwrap_or("");
-    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
-    let origin_host = origin.split_once("://").map_or("", |(_, rest)| rest.trim_end_matches('/'));
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .unwrap_or("");
+    let origin_host = origin
+        .split_once("://")
+        .map_or("", |(_, rest)| rest.trim_end_matches('/'));
     if !host.is_empty() && origin_host.eq_ignore_ascii_case(host) {
         Ok(())
     } else {
-        Err(ApiError::new(StatusCode::FORBIDDEN, format!("origin {origin:?} is not this console's ({host})")))
+        Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!("origin {origin:?} is not this console's ({host})"),
+        ))
     }
 }
 
@@ -257,13 +301,22 @@ fn body_object(
 ) -> Result<Map<String, Value>, ApiError> {
     let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, format!("body is larger than {MAX_BODY_BYTES} bytes"))
+            ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!("body is larger than {MAX_BODY_BYTES} bytes"),
+            )
         } else {
             ApiError::bad(format!("could not read the body: {e}"))
         }
     })?;
-    let media = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
-    let is_json = media.split(';').next().is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"));
+    let media = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let is_json = media
+        .split(';')
+        .next()
+        .is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"));
     if !is_json && !(media.is_empty() && body.is_empty()) {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -273,12 +326,15 @@ fn body_object(
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(Map::new());
     }
-    let value: Value = serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("malformed JSON: {e}")))?;
+    let value: Value =
+        serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("malformed JSON: {e}")))?;
     let Value::Object(object) = value else {
         return Err(ApiError::bad("the body must be a JSON object"));
     };
     if let Some(unknown) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
-        return Err(ApiError::bad(format!("unknown field {unknown:?}; allowed: {allowed:?}")));
+        return Err(ApiError::bad(format!(
+            "unknown field {unknown:?}; allowed: {allowed:?}"
+        )));
     }
     Ok(object)
 }
@@ -290,12 +346,16 @@ fn number(body: &Map<String, Value>, field: &str) -> Result<Option<f64>, ApiErro
         None | Some(Value::Null) => Ok(None),
         Some(Value::Number(n)) => match n.as_f64() {
             Some(v) if v.is_finite() => Ok(Some(v)),
-            _ => Err(ApiError::invalid(format!("{field} must be a finite number, got {n}"))),
+            _ => Err(ApiError::invalid(format!(
+                "{field} must be a finite number, got {n}"
+            ))),
         },
-        Some(Value::String(s)) if s.trim().parse::<f64>().is_ok_and(|v| !v.is_finite()) => {
-            Err(ApiError::invalid(format!("{field} must be a finite number, got {s:?}")))
-        }
-        Some(other) => Err(ApiError::bad(format!("{field} must be a number, got {other}"))),
+        Some(Value::String(s)) if s.trim().parse::<f64>().is_ok_and(|v| !v.is_finite()) => Err(
+            ApiError::invalid(format!("{field} must be a finite number, got {s:?}")),
+        ),
+        Some(other) => Err(ApiError::bad(format!(
+            "{field} must be a number, got {other}"
+        ))),
     }
 }
 
@@ -307,12 +367,18 @@ fn string<'a>(body: &'a Map<String, Value>, field: &str) -> Result<Option<&'a st
     match body.get(field) {
         None | Some(Value::Null) => Ok(None),
         Some(Value::String(s)) => Ok(Some(s)),
-        Some(other) => Err(ApiError::bad(format!("{field} must be a string, got {other}"))),
+        Some(other) => Err(ApiError::bad(format!(
+            "{field} must be a string, got {other}"
+        ))),
     }
 }
 
 /// A short text for people: at most 256 bytes, no control characters.
-fn text<'a>(body: &'a Map<String, Value>, field: &str, default: &'a str) -> Result<&'a str, ApiError> {
+fn text<'a>(
+    body: &'a Map<String, Value>,
+    field: &str,
+    default: &'a str,
+) -> Result<&'a str, ApiError> {
     let s = string(body, field)?.unwrap_or(default);
     if s.len() > protocol::validate::MAX_TEXT_LEN || s.chars().any(char::is_control) {
         return Err(ApiError::invalid(format!(
@@ -324,13 +390,17 @@ fn text<'a>(body: &'a Map<String, Value>, field: &str, default: &'a str) -> Resu
 }
 
 fn robot_id(id: &str) -> Result<RobotId, ApiError> {
-    RobotId::new(id).map_err(|e| ApiError::new(StatusCode::NOT_FOUND, format!("unknown robot {id:?} ({e})")))
+    RobotId::new(id)
+        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, format!("unknown robot {id:?} ({e})")))
 }
 
 fn probe_id(id: &str) -> Result<ProbeId, ApiError> {
-    id.parse::<u64>()
-        .map(ProbeId)
-        .map_err(|_| ApiError::new(StatusCode::NOT_FOUND, format!("unknown probe {id:?} (probe ids are whole numbers)")))
+    id.parse::<u64>().map(ProbeId).map_err(|_| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("unknown probe {id:?} (probe ids are whole numbers)"),
+        )
+    })
 }
 
 fn optional_robot(body: &Map<String, Value>) -> Result<Option<RobotId>, ApiError> {
@@ -339,7 +409,11 @@ fn optional_robot(body: &Map<String, Value>) -> Result<Option<RobotId>, ApiError
 
 // ----- Reads -----
 
-async fn health(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): RawQuery) -> ApiResult {
+async fn health(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    RawQuery(q): RawQuery,
+) -> ApiResult {
     app.check_read(&headers, q.as_deref())?;
     let counters = app.hub.station().counters_json();
     ok(json!({
@@ -351,23 +425,40 @@ async fn health(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): Ra
     }))
 }
 
-async fn snapshot(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): RawQuery) -> ApiResult {
+async fn snapshot(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    RawQuery(q): RawQuery,
+) -> ApiResult {
     app.check_read(&headers, q.as_deref())?;
     Ok(Json(app.hub.station().snapshot_json(Instant::now())))
 }
 
 /// The global map's layers in the binary map format: the named layers (all if none), over the
 /// window `x0, y0, width, height` (cells) if given, else over the known cells.
-async fn map(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): RawQuery) -> Result<Response, ApiError> {
+async fn map(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    RawQuery(q): RawQuery,
+) -> Result<Response, ApiError> {
     app.check_read(&headers, q.as_deref())?;
     let q = q.as_deref();
     let window_param = |name: &str| -> Result<Option<usize>, ApiError> {
         query_param(q, name)
             .first()
-            .map(|v| v.parse::<usize>().map_err(|_| ApiError::bad(format!("{name} must be a whole number of cells, got {v:?}"))))
+            .map(|v| {
+                v.parse::<usize>().map_err(|_| {
+                    ApiError::bad(format!("{name} must be a whole number of cells, got {v:?}"))
+                })
+            })
             .transpose()
     };
-    let window = [window_param("x0")?, window_param("y0")?, window_param("width")?, window_param("height")?];
+    let window = [
+        window_param("x0")?,
+        window_param("y0")?,
+        window_param("width")?,
+        window_param("height")?,
+    ];
     let names = query_param(q, "layer");
     let map = tokio::task::block_in_place(|| {
         let station = app.hub.station();
@@ -382,25 +473,45 @@ async fn map(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): RawQu
                         g.width, g.height
                     )));
                 }
-                CellRect { x0, y0, width, height }
+                CellRect {
+                    x0,
+                    y0,
+                    width,
+                    height,
+                }
             }
-            [None, None, None, None] if global.known_rect().is_empty() => CellRect { x0: 0, y0: 0, width: 1, height: 1 },
+            [None, None, None, None] if global.known_rect().is_empty() => CellRect {
+                x0: 0,
+                y0: 0,
+                width: 1,
+                height: 1,
+            },
             [None, None, None, None] => global.known_rect(),
-            _ => return Err(ApiError::bad("give all of x0, y0, width and height, or none")),
+            _ => {
+                return Err(ApiError::bad(
+                    "give all of x0, y0, width and height, or none",
+                ));
+            }
         };
         let all: Vec<String> = grid.layer_names().map(str::to_owned).collect();
         let names = if names.is_empty() { all.clone() } else { names };
         let mut layers = Vec::with_capacity(names.len());
         for name in &names {
-            let id = grid
-                .layer_id(name)
-                .ok_or_else(|| ApiError::bad(format!("unknown layer {name:?}; the layers are {all:?}")))?;
+            let id = grid.layer_id(name).ok_or_else(|| {
+                ApiError::bad(format!("unknown layer {name:?}; the layers are {all:?}"))
+            })?;
             let values = grid.storage(id);
             let mut window = Vec::with_capacity(rect.width * rect.height);
             for y in rect.y0..rect.y0 + rect.height {
-                window.extend_from_slice(&values[y * g.width + rect.x0..y * g.width + rect.x0 + rect.width]);
+                window.extend_from_slice(
+                    &values[y * g.width + rect.x0..y * g.width + rect.x0 + rect.width],
+                );
             }
-            layers.push(MapLayer { name: name.clone(), quantisation: quantisation(name), values: window });
+            layers.push(MapLayer {
+                name: name.clone(),
+                quantisation: quantisation(name),
+                values: window,
+            });
         }
         let o = g.origin();
         Ok(LocalMap {
@@ -416,7 +527,14 @@ async fn map(State(app): State<AppState>, headers: HeaderMap, RawQuery(q): RawQu
         })
     })?;
     let bytes = tokio::task::block_in_place(|| protocol::encode(&map));
-    Ok(([(header::CONTENT_TYPE, "application/x-terraprobe-map"), (header::CACHE_CONTROL, "no-store")], bytes).into_response())
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/x-terraprobe-map"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 /// How precisely each layer travels to the console.
@@ -448,7 +566,15 @@ async fn ws_session(mut socket: WebSocket, mut app: AppState) {
     // Subscribe before the snapshot, so that nothing between the two is lost (a duplicate is
     // harmless: every message carries the full state of what it is about).
     let mut updates = app.hub.subscribe();
-    let snapshot = |app: &AppState| Message::Text(app.hub.station().snapshot_json(Instant::now()).to_string().into());
+    let snapshot = |app: &AppState| {
+        Message::Text(
+            app.hub
+                .station()
+                .snapshot_json(Instant::now())
+                .to_string()
+                .into(),
+        )
+    };
     if socket.send(snapshot(&app)).await.is_err() {
         return;
     }
@@ -491,10 +617,15 @@ async fn goal(
     app.check_write(&headers)?;
     let body = body_object(&headers, body, &["x_m", "y_m", "tolerance_m"])?;
     let id = robot_id(&id)?;
-    let (x_m, y_m) = (required_number(&body, "x_m")?, required_number(&body, "y_m")?);
+    let (x_m, y_m) = (
+        required_number(&body, "x_m")?,
+        required_number(&body, "y_m")?,
+    );
     let tolerance_m = number(&body, "tolerance_m")?.unwrap_or(0.3);
     if !(tolerance_m > 0.0 && tolerance_m <= 100.0) {
-        return Err(ApiError::invalid(format!("tolerance_m must be in (0, 100] m, got {tolerance_m}")));
+        return Err(ApiError::invalid(format!(
+            "tolerance_m must be in (0, 100] m, got {tolerance_m}"
+        )));
     }
     tokio::task::block_in_place(|| app.hub.apply(|s| s.set_goal(&id, x_m, y_m, tolerance_m)))?;
     let goal = app.hub.station().robot(&id).and_then(|r| r.goal.clone());
@@ -528,20 +659,37 @@ async fn resume(
     ok(json!({}))
 }
 
-async fn decide(app: AppState, headers: HeaderMap, id: String, body: Result<Bytes, BytesRejection>, approved: bool) -> ApiResult {
+async fn decide(
+    app: AppState,
+    headers: HeaderMap,
+    id: String,
+    body: Result<Bytes, BytesRejection>,
+    approved: bool,
+) -> ApiResult {
     app.check_write(&headers)?;
     let body = body_object(&headers, body, &["robot"])?;
     let probe = probe_id(&id)?;
     let robot = optional_robot(&body)?;
-    app.hub.apply(|s| s.decide_probe(robot.as_ref(), probe, approved))?;
+    app.hub
+        .apply(|s| s.decide_probe(robot.as_ref(), probe, approved))?;
     ok(json!({}))
 }
 
-async fn approve(State(app): State<AppState>, headers: HeaderMap, Path(id): Path<String>, body: Result<Bytes, BytesRejection>) -> ApiResult {
+async fn approve(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
     decide(app, headers, id, body, true).await
 }
 
-async fn deny(State(app): State<AppState>, headers: HeaderMap, Path(id): Path<String>, body: Result<Bytes, BytesRejection>) -> ApiResult {
+async fn deny(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
     decide(app, headers, id, body, false).await
 }
 
@@ -557,25 +705,43 @@ async fn override_probe(
     let verdict = match string(&body, "verdict")? {
         Some("traversable") => Verdict::Traversable,
         Some("impassable") => Verdict::Impassable,
-        Some(other) => return Err(ApiError::invalid(format!("verdict must be \"traversable\" or \"impassable\", got {other:?}"))),
+        Some(other) => {
+            return Err(ApiError::invalid(format!(
+                "verdict must be \"traversable\" or \"impassable\", got {other:?}"
+            )));
+        }
         None => return Err(ApiError::bad("verdict is missing")),
     };
     let robot = optional_robot(&body)?;
     let operator = text(&body, "operator", "operator")?;
     if operator.is_empty() || operator.len() > protocol::validate::MAX_NAME_LEN {
-        return Err(ApiError::invalid(format!("operator must be 1 to {} bytes", protocol::validate::MAX_NAME_LEN)));
+        return Err(ApiError::invalid(format!(
+            "operator must be 1 to {} bytes",
+            protocol::validate::MAX_NAME_LEN
+        )));
     }
-    tokio::task::block_in_place(|| app.hub.apply(|s| s.override_probe(robot.as_ref(), probe, verdict, operator)))?;
+    tokio::task::block_in_place(|| {
+        app.hub
+            .apply(|s| s.override_probe(robot.as_ref(), probe, verdict, operator))
+    })?;
     ok(json!({}))
 }
 
-async fn policy(State(app): State<AppState>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
+async fn policy(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
     app.check_write(&headers)?;
     let body = body_object(&headers, body, &["mode", "timeout_s"])?;
     let mode = match string(&body, "mode")? {
         Some("auto") => PolicyMode::Auto,
         Some("ask") => PolicyMode::Ask,
-        Some(other) => return Err(ApiError::invalid(format!("mode must be \"auto\" or \"ask\", got {other:?}"))),
+        Some(other) => {
+            return Err(ApiError::invalid(format!(
+                "mode must be \"auto\" or \"ask\", got {other:?}"
+            )));
+        }
         None => return Err(ApiError::bad("mode is missing")),
     };
     let timeout_s = number(&body, "timeout_s")?;
@@ -585,5 +751,8 @@ async fn policy(State(app): State<AppState>, headers: HeaderMap, body: Result<By
 
 async fn map_save(State(app): State<AppState>, headers: HeaderMap) -> ApiResult {
     app.check_write(&headers)?;
-    Err(ApiError::new(StatusCode::NOT_IMPLEMENTED, "saving the map arrives with the interoperability issue"))
+    Err(ApiError::new(
+        StatusCode::NOT_IMPLEMENTED,
+        "saving the map arrives with the interoperability issue",
+    ))
 }

@@ -28,7 +28,8 @@ pub struct BaseConfig {
 impl BaseConfig {
     /// Parses and validates a TOML text; errors name the field.
     pub fn from_toml_str(text: &str) -> anyhow::Result<Self> {
-        let config: BaseConfig = toml::from_str(text).context("invalid base-station configuration")?;
+        let config: BaseConfig =
+            toml::from_str(text).context("invalid base-station configuration")?;
         config.validate()?;
         Ok(config)
     }
@@ -93,7 +94,10 @@ impl MapConfig {
             anyhow::bail!("map.origin_m must be finite, got {:?}", self.origin_m);
         }
         if !(self.planning_margin_m.is_finite() && self.planning_margin_m >= 0.0) {
-            anyhow::bail!("map.planning_margin_m must be >= 0, got {}", self.planning_margin_m);
+            anyhow::bail!(
+                "map.planning_margin_m must be >= 0, got {}",
+                self.planning_margin_m
+            );
         }
         let cells = (self.size_m[0] / self.resolution_m) * (self.size_m[1] / self.resolution_m);
         if cells > 16.0e6 {
@@ -104,7 +108,9 @@ impl MapConfig {
 
     /// The fusion table in effect.
     pub fn fusion(&self, terrain: &TerrainConfig) -> Vec<LayerFusion> {
-        self.fusion.clone().unwrap_or_else(|| default_fusion(terrain))
+        self.fusion
+            .clone()
+            .unwrap_or_else(|| default_fusion(terrain))
     }
 }
 
@@ -117,14 +123,13 @@ impl MapConfig {
 pub fn default_fusion(terrain: &TerrainConfig) -> Vec<LayerFusion> {
     let t = &terrain.traversability;
     let e = &terrain.elevation;
-    let fusion = |layer: &str, variance_layer: Option<&str>, variance: f64, min_variance: f64| {
-        LayerFusion {
+    let fusion =
+        |layer: &str, variance_layer: Option<&str>, variance: f64, min_variance: f64| LayerFusion {
             layer: layer.to_owned(),
             variance_layer: variance_layer.map(str::to_owned),
             variance: variance as f32,
             min_variance: min_variance as f32,
-        }
-    };
+        };
     use terrain::elevation::{ELEVATION, ELEVATION_VARIANCE};
     use terrain::semantics::{PLANTS, WATER};
     use terrain::slope::{ROUGHNESS, SLOPE};
@@ -136,7 +141,12 @@ pub fn default_fusion(terrain: &TerrainConfig) -> Vec<LayerFusion> {
             t.semantic_variance,
             t.geometry_min_variance,
         ),
-        fusion(ELEVATION, Some(ELEVATION_VARIANCE), e.min_variance_m2, e.min_variance_m2),
+        fusion(
+            ELEVATION,
+            Some(ELEVATION_VARIANCE),
+            e.min_variance_m2,
+            e.min_variance_m2,
+        ),
         fusion(PLANTS, None, t.semantic_variance, t.semantic_variance * 0.1),
         fusion(WATER, None, t.semantic_variance, t.semantic_variance * 0.1),
         fusion(

@@ -30,7 +30,11 @@ pub fn local_map(
                     values.push(value(name, cx, cy));
                 }
             }
-            MapLayer { name: name.to_owned(), quantisation: Quantisation::Raw, values }
+            MapLayer {
+                name: name.to_owned(),
+                quantisation: Quantisation::Raw,
+                values,
+            }
         })
         .collect();
     LocalMap {
@@ -62,7 +66,13 @@ pub fn pose(seq: u64, stamp_s: f64, x_m: f64, y_m: f64) -> RobotPose {
 }
 
 /// A request to probe the square region `min..max`.
-pub fn probe_request(probe_id: u64, region_id: u64, stamp_s: f64, min: [f64; 2], max: [f64; 2]) -> ProbeRequest {
+pub fn probe_request(
+    probe_id: u64,
+    region_id: u64,
+    stamp_s: f64,
+    min: [f64; 2],
+    max: [f64; 2],
+) -> ProbeRequest {
     ProbeRequest {
         probe_id: ProbeId(probe_id),
         region_id: RegionId(region_id),
@@ -70,13 +80,29 @@ pub fn probe_request(probe_id: u64, region_id: u64, stamp_s: f64, min: [f64; 2],
         area_m2: (max[0] - min[0]) * (max[1] - min[1]),
         target_x_m: (min[0] + max[0]) / 2.0,
         target_y_m: (min[1] + max[1]) / 2.0,
-        bbox: BoundingBox { min_x_m: min[0], min_y_m: min[1], max_x_m: max[0], max_y_m: max[1] },
-        outline_m: vec![[min[0], min[1]], [max[0], min[1]], [max[0], max[1]], [min[0], max[1]]],
+        bbox: BoundingBox {
+            min_x_m: min[0],
+            min_y_m: min[1],
+            max_x_m: max[0],
+            max_y_m: max[1],
+        },
+        outline_m: vec![
+            [min[0], min[1]],
+            [max[0], min[1]],
+            [max[0], max[1]],
+            [min[0], max[1]],
+        ],
         stamp_s,
     }
 }
 
-pub fn probe_result(probe_id: u64, region_id: u64, stamp_s: f64, at: [f64; 2], f_ext_n: f64) -> ProbeResult {
+pub fn probe_result(
+    probe_id: u64,
+    region_id: u64,
+    stamp_s: f64,
+    at: [f64; 2],
+    f_ext_n: f64,
+) -> ProbeResult {
     let f_hard_n = 100.0;
     let c = ((f_hard_n - f_ext_n) / f_hard_n).clamp(0.0, 1.0);
     ProbeResult {
@@ -90,6 +116,10 @@ pub fn probe_result(probe_id: u64, region_id: u64, stamp_s: f64, at: [f64; 2], f
         f_ext_n,
         f_hard_n,
         collapsibility: c,
-        verdict: if c > 0.5 { Verdict::Impassable } else { Verdict::Traversable },
+        verdict: if c > 0.5 {
+            Verdict::Impassable
+        } else {
+            Verdict::Traversable
+        },
     }
 }

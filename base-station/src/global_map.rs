@@ -45,7 +45,12 @@ impl CellRect {
         let y0 = self.y0.min(other.y0);
         let x1 = (self.x0 + self.width).max(other.x0 + other.width);
         let y1 = (self.y0 + self.height).max(other.y0 + other.height);
-        CellRect { x0, y0, width: x1 - x0, height: y1 - y0 }
+        CellRect {
+            x0,
+            y0,
+            width: x1 - x0,
+            height: y1 - y0,
+        }
     }
 
     pub fn contains(&self, x: usize, y: usize) -> bool {
@@ -102,8 +107,12 @@ impl GlobalMap {
         let r = config.resolution_m;
         let width = (config.size_m[0] / r).round() as usize;
         let height = (config.size_m[1] / r).round() as usize;
-        let geometry =
-            Geometry::new(r, width, height, Position::new(config.origin_m[0], config.origin_m[1]))?;
+        let geometry = Geometry::new(
+            r,
+            width,
+            height,
+            Position::new(config.origin_m[0], config.origin_m[1]),
+        )?;
         let mut names: Vec<String> = Vec::new();
         for spec in &fusion {
             names.push(spec.layer.clone());
@@ -162,7 +171,10 @@ impl GlobalMap {
         let g = *self.map.geometry();
         let r = g.resolution_m;
         if (local.resolution_m - r).abs() > 1e-9 * r {
-            return Err(MapRefused::Resolution { local: local.resolution_m, global: r });
+            return Err(MapRefused::Resolution {
+                local: local.resolution_m,
+                global: r,
+            });
         }
         let cells = local.width as usize * local.height as usize;
         if cells > self.max_local_cells {
@@ -174,7 +186,11 @@ impl GlobalMap {
         }
         let off = |v: f64| ((v / r) - (v / r).round()).abs() > 1e-3;
         if off(local.origin_x_m) || off(local.origin_y_m) {
-            return Err(MapRefused::OffLattice { x: local.origin_x_m, y: local.origin_y_m, resolution: r });
+            return Err(MapRefused::OffLattice {
+                x: local.origin_x_m,
+                y: local.origin_y_m,
+                resolution: r,
+            });
         }
         let lg = Geometry::new(
             r,
@@ -184,15 +200,28 @@ impl GlobalMap {
         )
         .map_err(|e| MapRefused::Map(e.to_string()))?;
         let rect = overlap(&g, &lg).ok_or(MapRefused::Outside)?;
-        let layers = local.layers.into_iter().map(|l| (l.name, l.values)).collect();
+        let layers = local
+            .layers
+            .into_iter()
+            .map(|l| (l.name, l.values))
+            .collect();
         let local_map =
             GridMap::from_row_major(lg, layers).map_err(|e| MapRefused::Map(e.to_string()))?;
-        let stats = register(&mut self.map, &local_map, &self.fusion, self.change_threshold)
-            .map_err(|e| MapRefused::Map(e.to_string()))?;
+        let stats = register(
+            &mut self.map,
+            &local_map,
+            &self.fusion,
+            self.change_threshold,
+        )
+        .map_err(|e| MapRefused::Map(e.to_string()))?;
         self.seq += 1;
         self.known = self.known.union(rect);
         let planning_changed = self.refresh_planning(rect);
-        Ok(Registered { stats, rect, planning_changed })
+        Ok(Registered {
+            stats,
+            rect,
+            planning_changed,
+        })
     }
 
     /// Sets the operator's verdict (`Some(T)`) on the cells whose centres lie inside `outline`
@@ -230,7 +259,8 @@ impl GlobalMap {
     /// Recomputes the planning scores over `rect`; returns how many changed.
     fn refresh_planning(&mut self, rect: CellRect) -> usize {
         let width = self.map.width();
-        let (Some(plan_id), Some(ov_id)) = (self.map.layer_id(PLANNING), self.map.layer_id(OVERRIDE))
+        let (Some(plan_id), Some(ov_id)) =
+            (self.map.layer_id(PLANNING), self.map.layer_id(OVERRIDE))
         else {
             return 0;
         };
@@ -273,7 +303,11 @@ pub fn planning_score(override_t: f32, collapsibility: f32, traversability: f32,
     if !override_t.is_nan() {
         override_t
     } else if !collapsibility.is_nan() {
-        if collapsibility > cmax { 0.0 } else { 1.0 - collapsibility.clamp(0.0, 1.0) }
+        if collapsibility > cmax {
+            0.0
+        } else {
+            1.0 - collapsibility.clamp(0.0, 1.0)
+        }
     } else {
         traversability
     }

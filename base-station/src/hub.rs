@@ -11,8 +11,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use protocol::{
-    LocalMap, ParsedKey, ProbeRequest, ProbeResult, RobotId, RobotPose, RobotStatus, Topic,
-    decode, parse_key,
+    LocalMap, ParsedKey, ProbeRequest, ProbeResult, RobotId, RobotPose, RobotStatus, Topic, decode,
+    parse_key,
 };
 use tokio::sync::{broadcast, mpsc};
 
@@ -107,7 +107,10 @@ impl Hub {
                 match decode::<$ty>(payload) {
                     Ok(message) => {
                         if let Some(recorder) = &self.recorder {
-                            recorder.lock().unwrap_or_else(|e| e.into_inner()).message(&id, &message);
+                            recorder
+                                .lock()
+                                .unwrap_or_else(|e| e.into_inner())
+                                .message(&id, &message);
                         }
                         let mut station = self.station();
                         let out = station.$method(&id, message, now);
@@ -115,7 +118,10 @@ impl Hub {
                         self.deliver(&station, out, now, received);
                         if topic == Topic::LocalMap {
                             if let Some(recorder) = &self.recorder {
-                                recorder.lock().unwrap_or_else(|e| e.into_inner()).map(&id, &station);
+                                recorder
+                                    .lock()
+                                    .unwrap_or_else(|e| e.into_inner())
+                                    .map(&id, &station);
                             }
                         }
                     }
@@ -151,7 +157,10 @@ impl Hub {
     fn bad(&self, topic: &str, error: &str, now: Instant) {
         let log = self.station().on_bad_message(topic, error, now);
         if log {
-            tracing::warn!(topic, "dropped a bad message (further ones for 5 s are only counted): {error}");
+            tracing::warn!(
+                topic,
+                "dropped a bad message (further ones for 5 s are only counted): {error}"
+            );
         }
     }
 
@@ -165,10 +174,19 @@ impl Hub {
         self.flush(&station, now);
     }
 
-    fn deliver(&self, station: &Station, out: Outputs, now: Instant, map_received: Option<Instant>) {
+    fn deliver(
+        &self,
+        station: &Station,
+        out: Outputs,
+        now: Instant,
+        map_received: Option<Instant>,
+    ) {
         for message in out.to_robots {
             if let Some(recorder) = &self.recorder {
-                recorder.lock().unwrap_or_else(|e| e.into_inner()).command(&message.0, &message.1, station);
+                recorder
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .command(&message.0, &message.1, station);
             }
             // The receiver lives as long as the Zenoh adapter; without one (API tests) the
             // message has nowhere to go, which is what such a run wants.
@@ -198,7 +216,9 @@ impl Hub {
     /// Sends the coalesced events whose rate-limit slot has come.
     fn flush(&self, station: &Station, now: Instant) {
         let mut limiter = self.limiter.lock().unwrap_or_else(|e| e.into_inner());
-        let due = |last: Option<&Instant>, interval| last.is_none_or(|t| now.duration_since(*t) >= interval);
+        let due = |last: Option<&Instant>, interval| {
+            last.is_none_or(|t| now.duration_since(*t) >= interval)
+        };
         let ready: Vec<RobotId> = limiter
             .robot_dirty
             .iter()
@@ -224,7 +244,10 @@ impl Hub {
 
     fn send(&self, text: String, map_received: Option<Instant>) {
         // No receiver (no console connected) is not an error.
-        let _ = self.console_tx.send(ConsoleMessage { text: text.into(), map_received });
+        let _ = self.console_tx.send(ConsoleMessage {
+            text: text.into(),
+            map_received,
+        });
     }
 
     /// Called by a WebSocket task after it sent a `map` message.
@@ -238,7 +261,13 @@ impl Hub {
 
     /// Map received -> WebSocket message sent, in ms: count, median, 95th percentile, max.
     pub fn latency_json(&self) -> serde_json::Value {
-        let mut samples: Vec<f64> = self.latency_ms.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect();
+        let mut samples: Vec<f64> = self
+            .latency_ms
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .copied()
+            .collect();
         if samples.is_empty() {
             return serde_json::json!({"count": 0});
         }

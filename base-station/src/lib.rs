@@ -12,9 +12,9 @@
 //! - [`hub`]: the shared core between the adapters, and the console's update fan-out.
 //! - [`record`]: the Rerun recording.
 
+pub mod api;
 pub mod config;
 pub mod fixtures;
-pub mod api;
 pub mod global_map;
 pub mod hub;
 pub mod net;

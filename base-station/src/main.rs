@@ -14,7 +14,11 @@ use base_station::{api, net};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "base-station", version, about = "terraprobe base station: global map, planning and the operator console")]
+#[command(
+    name = "base-station",
+    version,
+    about = "terraprobe base station: global map, planning and the operator console"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -59,7 +63,9 @@ fn main() -> anyhow::Result<()> {
         .init();
     let cli = Cli::parse();
     // Zenoh needs the multi-thread runtime.
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     match cli.command {
         Command::Serve(args) => runtime.block_on(serve(args)),
     }
@@ -68,7 +74,8 @@ fn main() -> anyhow::Result<()> {
 fn load_config(args: &ServeArgs) -> anyhow::Result<BaseConfig> {
     let mut config = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
             BaseConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?
         }
         None => BaseConfig::default(),
@@ -76,13 +83,20 @@ fn load_config(args: &ServeArgs) -> anyhow::Result<BaseConfig> {
     if let Some(bind) = args.bind {
         config.http.bind = bind;
     }
-    if let Some(token) = args.token.clone().or_else(|| std::env::var("TERRAPROBE_TOKEN").ok()) {
+    if let Some(token) = args
+        .token
+        .clone()
+        .or_else(|| std::env::var("TERRAPROBE_TOKEN").ok())
+    {
         config.http.token = Some(token);
     }
     if !args.zenoh_listen.is_empty() {
         config.zenoh.listen = args.zenoh_listen.clone();
     }
-    config.zenoh.connect.extend(args.zenoh_connect.iter().cloned());
+    config
+        .zenoh
+        .connect
+        .extend(args.zenoh_connect.iter().cloned());
     Ok(config)
 }
 
@@ -91,22 +105,38 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     // Refuse a bad bind before opening anything.
     api::check_access(config.http.bind, config.http.token.as_deref())?;
     let recorder = match &args.record {
-        Some(path) => Some(Recorder::create(path).with_context(|| format!("creating the recording {}", path.display()))?),
+        Some(path) => Some(
+            Recorder::create(path)
+                .with_context(|| format!("creating the recording {}", path.display()))?,
+        ),
         None => None,
     };
-    let (http, zenoh, token) = (config.http.bind, config.zenoh.clone(), config.http.token.clone());
+    let (http, zenoh, token) = (
+        config.http.bind,
+        config.zenoh.clone(),
+        config.http.token.clone(),
+    );
     let station = Station::new(config)?;
     let (hub, to_robots) = Hub::new(station, recorder);
     let session = net::open(&zenoh).await?;
-    let listener = tokio::net::TcpListener::bind(http).await.with_context(|| format!("binding {http}"))?;
+    let listener = tokio::net::TcpListener::bind(http)
+        .await
+        .with_context(|| format!("binding {http}"))?;
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
-    let net_task = tokio::spawn(net::run(session, hub.clone(), to_robots, stopped(stop_rx.clone())));
+    let net_task = tokio::spawn(net::run(
+        session,
+        hub.clone(),
+        to_robots,
+        stopped(stop_rx.clone()),
+    ));
     let api_task = tokio::spawn(api::run(listener, hub.clone(), token, stopped(stop_rx)));
-    tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
     tracing::info!("shutting down");
     let _ = stop_tx.send(true);
     let (net_result, api_result) = (net_task.await?, api_task.await?);

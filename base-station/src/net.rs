@@ -26,25 +26,45 @@ pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 pub const TICK_PERIOD: Duration = Duration::from_millis(50);
 
 /// The robot topics the base listens to.
-pub const SUBSCRIBED: [Topic; 5] =
-    [Topic::Pose, Topic::LocalMap, Topic::ProbeRequest, Topic::ProbeResult, Topic::Status];
+pub const SUBSCRIBED: [Topic; 5] = [
+    Topic::Pose,
+    Topic::LocalMap,
+    Topic::ProbeRequest,
+    Topic::ProbeResult,
+    Topic::Status,
+];
 
 /// The Zenoh configuration: mode, endpoints, multicast scouting (off unless asked for).
 pub fn zenoh_config(config: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, key: &str, value: String| {
-        c.insert_json5(key, &value).map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
+        c.insert_json5(key, &value)
+            .map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
     };
     set(&mut c, "mode", serde_json::to_string(&config.mode)?)?;
-    set(&mut c, "listen/endpoints", serde_json::to_string(&config.listen)?)?;
-    set(&mut c, "connect/endpoints", serde_json::to_string(&config.connect)?)?;
-    set(&mut c, "scouting/multicast/enabled", config.multicast_scouting.to_string())?;
+    set(
+        &mut c,
+        "listen/endpoints",
+        serde_json::to_string(&config.listen)?,
+    )?;
+    set(
+        &mut c,
+        "connect/endpoints",
+        serde_json::to_string(&config.connect)?,
+    )?;
+    set(
+        &mut c,
+        "scouting/multicast/enabled",
+        config.multicast_scouting.to_string(),
+    )?;
     Ok(c)
 }
 
 pub async fn open(config: &ZenohConfig) -> anyhow::Result<Session> {
     let c = zenoh_config(config)?;
-    zenoh::open(c).await.map_err(|e| anyhow!("could not open the Zenoh session: {e}"))
+    zenoh::open(c)
+        .await
+        .map_err(|e| anyhow!("could not open the Zenoh session: {e}"))
 }
 
 enum Input {
@@ -105,7 +125,11 @@ pub async fn run(
         })
         .await
         .map_err(z)?;
-    let _token = session.liveliness().declare_token(BaseTopic::Alive.key()).await.map_err(z)?;
+    let _token = session
+        .liveliness()
+        .declare_token(BaseTopic::Alive.key())
+        .await
+        .map_err(z)?;
     tracing::info!(zid = %session.zid(), "zenoh session up, listening to every robot");
 
     let core_hub = hub.clone();
@@ -137,7 +161,10 @@ pub async fn run(
         let key = BaseTopic::Heartbeat.key();
         for seq in 0.. {
             interval.tick().await;
-            let beat = BaseHeartbeat { seq, stamp_s: started.elapsed().as_secs_f64() };
+            let beat = BaseHeartbeat {
+                seq,
+                stamp_s: started.elapsed().as_secs_f64(),
+            };
             debug_assert_eq!(BaseHeartbeat::TYPE_NAME, "base_heartbeat");
             if let Err(e) = heartbeat_session.put(&key, encode(&beat)).await {
                 tracing::warn!("could not publish the heartbeat: {e}");

@@ -51,24 +51,44 @@ impl RobotPlanner {
     ) -> Result<PlannedPath, String> {
         let g = *map.geometry();
         let start_cell = map.index_of(start).ok_or_else(|| {
-            format!("the robot at ({:.2}, {:.2}) m is outside the global map", start.x, start.y)
+            format!(
+                "the robot at ({:.2}, {:.2}) m is outside the global map",
+                start.x, start.y
+            )
         })?;
         let goal_cell = map.index_of(goal).ok_or_else(|| {
-            format!("the goal ({:.2}, {:.2}) m is outside the global map", goal.x, goal.y)
+            format!(
+                "the goal ({:.2}, {:.2}) m is outside the global map",
+                goal.x, goal.y
+            )
         })?;
         let margin = (margin_m / g.resolution_m).ceil() as usize;
-        let point = |c: Index| CellRect { x0: c.x, y0: c.y, width: 1, height: 1 };
-        let core = map.known_rect().union(point(start_cell)).union(point(goal_cell));
+        let point = |c: Index| CellRect {
+            x0: c.x,
+            y0: c.y,
+            width: 1,
+            height: 1,
+        };
+        let core = map
+            .known_rect()
+            .union(point(start_cell))
+            .union(point(goal_cell));
         let x0 = core.x0.saturating_sub(margin);
         let y0 = core.y0.saturating_sub(margin);
         let x1 = (core.x0 + core.width + margin).min(g.width);
         let y1 = (core.y0 + core.height + margin).min(g.height);
-        let window = CellRect { x0, y0, width: x1 - x0, height: y1 - y0 };
+        let window = CellRect {
+            x0,
+            y0,
+            width: x1 - x0,
+            height: y1 - y0,
+        };
 
         let planning = map.planning();
         self.window_values.clear();
         for y in y0..y1 {
-            self.window_values.extend_from_slice(&planning[y * g.width + x0..y * g.width + x1]);
+            self.window_values
+                .extend_from_slice(&planning[y * g.width + x0..y * g.width + x1]);
         }
         let grid = TraversabilityGrid {
             width: window.width,
@@ -86,7 +106,11 @@ impl RobotPlanner {
             g.origin().x + x0 as f64 * g.resolution_m,
             g.origin().y + y0 as f64 * g.resolution_m,
         );
-        let cells = path.cells.iter().map(|c| (c.y + y0) * g.width + c.x + x0).collect();
+        let cells = path
+            .cells
+            .iter()
+            .map(|c| (c.y + y0) * g.width + c.x + x0)
+            .collect();
         let mut waypoints = simplify(&path.cells)
             .into_iter()
             .map(|c| {
@@ -116,7 +140,10 @@ fn explain(error: PlanError, start: Position, goal: Position) -> String {
         PlanError::StartBlocked { .. } => {
             format!("the robot stands on impassable terrain at {}", at(start))
         }
-        PlanError::GoalBlocked { reason: Blocked::Impassable, .. } => {
+        PlanError::GoalBlocked {
+            reason: Blocked::Impassable,
+            ..
+        } => {
             format!("the goal {} is impassable terrain", at(goal))
         }
         PlanError::GoalBlocked { .. } => format!(
@@ -138,9 +165,8 @@ fn simplify(cells: &[Index]) -> Vec<Index> {
     let mut out = Vec::new();
     let step = |a: Index, b: Index| (b.x as i64 - a.x as i64, b.y as i64 - a.y as i64);
     for (i, &c) in cells.iter().enumerate() {
-        let corner = i == 0
-            || i + 1 == cells.len()
-            || step(cells[i - 1], c) != step(c, cells[i + 1]);
+        let corner =
+            i == 0 || i + 1 == cells.len() || step(cells[i - 1], c) != step(c, cells[i + 1]);
         if corner {
             out.push(c);
         }
@@ -179,12 +205,19 @@ mod tests {
 
     #[test]
     fn simplify_keeps_corners() {
-        let cells: Vec<Index> =
-            [(0, 0), (1, 0), (2, 0), (3, 1), (4, 2), (4, 3)].iter().map(|&(x, y)| Index::new(x, y)).collect();
+        let cells: Vec<Index> = [(0, 0), (1, 0), (2, 0), (3, 1), (4, 2), (4, 3)]
+            .iter()
+            .map(|&(x, y)| Index::new(x, y))
+            .collect();
         let corners = simplify(&cells);
         assert_eq!(
             corners,
-            vec![Index::new(0, 0), Index::new(2, 0), Index::new(4, 2), Index::new(4, 3)]
+            vec![
+                Index::new(0, 0),
+                Index::new(2, 0),
+                Index::new(4, 2),
+                Index::new(4, 3)
+            ]
         );
     }
 }

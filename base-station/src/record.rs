@@ -9,9 +9,7 @@
 //! - `robots/{id}/pose` (transform and point), `robots/{id}/path` (line strip).
 //! - `probes/{id}/{probe}/force` (scalars over the push), `log` (text).
 
-use protocol::{
-    LocalMap, Plan, ProbeRequest, ProbeResult, RobotId, RobotPose, RobotStatus,
-};
+use protocol::{LocalMap, Plan, ProbeRequest, ProbeResult, RobotId, RobotPose, RobotStatus};
 
 use crate::global_map::PLANNING;
 use crate::state::{Station, ToRobot};
@@ -27,14 +25,21 @@ pub struct Recorder {
 
 /// A decoded robot message that the recording shows.
 pub trait Recordable {
-    fn record(&self, id: &RobotId, rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()>;
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()>;
     fn stamp_s(&self) -> f64;
 }
 
 impl Recorder {
     pub fn create(path: &std::path::Path) -> anyhow::Result<Self> {
         let rec = rerun::RecordingStreamBuilder::new("terraprobe").save(path)?;
-        Ok(Self { rec, last_map_s: None })
+        Ok(Self {
+            rec,
+            last_map_s: None,
+        })
     }
 
     fn warn(result: rerun::RecordingStreamResult<()>) {
@@ -74,14 +79,17 @@ impl Recorder {
             let values = grid.storage(id);
             let mut out = Vec::with_capacity(rect.width * rect.height);
             for y in (rect.y0..rect.y0 + rect.height).rev() {
-                out.extend_from_slice(&values[y * g.width + rect.x0..y * g.width + rect.x0 + rect.width]);
+                out.extend_from_slice(
+                    &values[y * g.width + rect.x0..y * g.width + rect.x0 + rect.width],
+                );
             }
             Some(out)
         };
         for layer in [terrain::traversability::TRAVERSABILITY, PLANNING] {
             if let Some(values) = window(layer) {
                 let rgb: Vec<u8> = values.iter().flat_map(|&t| colour(t)).collect();
-                self.rec.log(format!("map/{layer}"), &rerun::Image::from_rgb24(rgb, size))?;
+                self.rec
+                    .log(format!("map/{layer}"), &rerun::Image::from_rgb24(rgb, size))?;
             }
         }
         if let Some(values) = window(terrain::elevation::ELEVATION) {
@@ -89,7 +97,10 @@ impl Recorder {
             self.rec.log("map/elevation", &image)?;
         }
         let o = g.origin();
-        let (x0, y0) = (o.x + rect.x0 as f64 * g.resolution_m, o.y + rect.y0 as f64 * g.resolution_m);
+        let (x0, y0) = (
+            o.x + rect.x0 as f64 * g.resolution_m,
+            o.y + rect.y0 as f64 * g.resolution_m,
+        );
         let text = format!(
             "known window: x [{x0:.2}, {:.2}] m, y [{y0:.2}, {:.2}] m, {} x {} cells, map seq {}",
             x0 + rect.width as f64 * g.resolution_m,
@@ -108,31 +119,50 @@ impl Recorder {
         let result = match message {
             ToRobot::Path(update) => match &update.plan {
                 Plan::Planned { waypoints, .. } => {
-                    let strip: Vec<[f32; 3]> =
-                        waypoints.iter().map(|&[x, y]| [x as f32, y as f32, 0.05]).collect();
-                    self.rec.log(format!("robots/{id}/path"), &rerun::LineStrips3D::new([strip]))
+                    let strip: Vec<[f32; 3]> = waypoints
+                        .iter()
+                        .map(|&[x, y]| [x as f32, y as f32, 0.05])
+                        .collect();
+                    self.rec.log(
+                        format!("robots/{id}/path"),
+                        &rerun::LineStrips3D::new([strip]),
+                    )
                 }
                 Plan::NoPath { reason } => self
                     .rec
                     .log(format!("robots/{id}/path"), &rerun::Clear::flat())
                     .and_then(|()| {
-                        self.rec.log("log", &rerun::TextLog::new(format!("no path for {id}: {reason}")).with_level(rerun::TextLogLevel::WARN))
+                        self.rec.log(
+                            "log",
+                            &rerun::TextLog::new(format!("no path for {id}: {reason}"))
+                                .with_level(rerun::TextLogLevel::WARN),
+                        )
                     }),
                 _ => Ok(()),
             },
             ToRobot::Goal(goal) => self.rec.log(
                 format!("robots/{id}/goal"),
-                &rerun::Points3D::new([[goal.x_m as f32, goal.y_m as f32, 0.0]]).with_radii([goal.tolerance_m as f32]),
+                &rerun::Points3D::new([[goal.x_m as f32, goal.y_m as f32, 0.0]])
+                    .with_radii([goal.tolerance_m as f32]),
             ),
-            ToRobot::Stop(stop) => self.rec.log("log", &rerun::TextLog::new(format!("{id}: stop = {} ({})", stop.stop, stop.reason))),
+            ToRobot::Stop(stop) => self.rec.log(
+                "log",
+                &rerun::TextLog::new(format!("{id}: stop = {} ({})", stop.stop, stop.reason)),
+            ),
             ToRobot::Decision(d) => self.rec.log(
                 "log",
-                &rerun::TextLog::new(format!("{id}: probe {} approved = {} by {:?}", d.probe_id, d.approved, d.decided_by)),
+                &rerun::TextLog::new(format!(
+                    "{id}: probe {} approved = {} by {:?}",
+                    d.probe_id, d.approved, d.decided_by
+                )),
             ),
             ToRobot::Override(o) => self.rec.log(
                 "log",
-                &rerun::TextLog::new(format!("{id}: {} overrode region {}: {:?}", o.operator, o.region_id, o.verdict))
-                    .with_level(rerun::TextLogLevel::WARN),
+                &rerun::TextLog::new(format!(
+                    "{id}: {} overrode region {}: {:?}",
+                    o.operator, o.region_id, o.verdict
+                ))
+                .with_level(rerun::TextLogLevel::WARN),
             ),
         };
         Self::warn(result);
@@ -166,12 +196,28 @@ impl Recordable for RobotPose {
         self.stamp_s
     }
 
-    fn record(&self, id: &RobotId, rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
-        let rotation = rerun::RotationAxisAngle::new((0.0, 0.0, 1.0), rerun::Angle::from_radians(self.heading_rad as f32));
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()> {
+        let rotation = rerun::RotationAxisAngle::new(
+            (0.0, 0.0, 1.0),
+            rerun::Angle::from_radians(self.heading_rad as f32),
+        );
         let translation = [self.x_m as f32, self.y_m as f32, self.z_m as f32];
-        rec.log(format!("robots/{id}/pose"), &rerun::Transform3D::from_translation_rotation(translation, rotation))?;
-        rec.log(format!("robots/{id}/position"), &rerun::Points3D::new([translation]))?;
-        rec.log(format!("robots/{id}/speed_mps"), &rerun::Scalars::single(self.forward_speed_mps))
+        rec.log(
+            format!("robots/{id}/pose"),
+            &rerun::Transform3D::from_translation_rotation(translation, rotation),
+        )?;
+        rec.log(
+            format!("robots/{id}/position"),
+            &rerun::Points3D::new([translation]),
+        )?;
+        rec.log(
+            format!("robots/{id}/speed_mps"),
+            &rerun::Scalars::single(self.forward_speed_mps),
+        )
     }
 }
 
@@ -191,17 +237,34 @@ impl Recordable for ProbeRequest {
         self.stamp_s
     }
 
-    fn record(&self, id: &RobotId, rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
-        let mut outline: Vec<[f32; 3]> = self.outline_m.iter().map(|&[x, y]| [x as f32, y as f32, 0.02]).collect();
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()> {
+        let mut outline: Vec<[f32; 3]> = self
+            .outline_m
+            .iter()
+            .map(|&[x, y]| [x as f32, y as f32, 0.02])
+            .collect();
         if let Some(&first) = outline.first() {
             outline.push(first);
         }
-        rec.log(format!("probes/{id}/{}/region", self.probe_id), &rerun::LineStrips3D::new([outline]))?;
+        rec.log(
+            format!("probes/{id}/{}/region", self.probe_id),
+            &rerun::LineStrips3D::new([outline]),
+        )?;
         rec.log(
             format!("probes/{id}/{}/target", self.probe_id),
             &rerun::Points3D::new([[self.target_x_m as f32, self.target_y_m as f32, 0.0]]),
         )?;
-        rec.log("log", &rerun::TextLog::new(format!("{id} requests probe {} of region {} ({:?}, {:.2} m2)", self.probe_id, self.region_id, self.class, self.area_m2)))
+        rec.log(
+            "log",
+            &rerun::TextLog::new(format!(
+                "{id} requests probe {} of region {} ({:?}, {:.2} m2)",
+                self.probe_id, self.region_id, self.class, self.area_m2
+            )),
+        )
     }
 }
 
@@ -211,7 +274,11 @@ impl Recordable for ProbeResult {
     }
 
     /// The force profile as a time series over the push, ending at the result's stamp.
-    fn record(&self, id: &RobotId, rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()> {
         let path = format!("probes/{id}/{}/force_n", self.probe_id);
         let n = self.force_samples_n.len();
         for (i, &f) in self.force_samples_n.iter().enumerate() {
@@ -220,7 +287,10 @@ impl Recordable for ProbeResult {
             rec.log(path.as_str(), &rerun::Scalars::single(f64::from(f)))?;
         }
         rec.set_duration_secs(TIMELINE, self.stamp_s);
-        rec.log(format!("probes/{id}/{}/f_hard_n", self.probe_id), &rerun::Scalars::single(self.f_hard_n))?;
+        rec.log(
+            format!("probes/{id}/{}/f_hard_n", self.probe_id),
+            &rerun::Scalars::single(self.f_hard_n),
+        )?;
         rec.log(
             "log",
             &rerun::TextLog::new(format!(
@@ -236,7 +306,14 @@ impl Recordable for RobotStatus {
         self.stamp_s
     }
 
-    fn record(&self, id: &RobotId, rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
-        rec.log(format!("robots/{id}/status"), &rerun::TextDocument::new(format!("{:?}: {}", self.mode, self.reason)))
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()> {
+        rec.log(
+            format!("robots/{id}/status"),
+            &rerun::TextDocument::new(format!("{:?}: {}", self.mode, self.reason)),
+        )
     }
 }

@@ -240,7 +240,10 @@ impl Station {
             config.terrain.traversability.max_collapsibility,
         )?;
         Ok(Self {
-            policy: Policy { mode: config.mission.approval, timeout_s: config.mission.timeout_s },
+            policy: Policy {
+                mode: config.mission.approval,
+                timeout_s: config.mission.timeout_s,
+            },
             config,
             map,
             robots: BTreeMap::new(),
@@ -294,7 +297,11 @@ impl Station {
             "warn" | "error" => tracing::warn!(time_s, "{text}"),
             _ => tracing::info!(time_s, "{text}"),
         }
-        let event = LogEvent { time_s, level, text };
+        let event = LogEvent {
+            time_s,
+            level,
+            text,
+        };
         out.console.push(ConsoleEvent::Json(event_json(&event)));
         if self.log.len() == LOG_LEN {
             self.log.pop_front();
@@ -303,7 +310,9 @@ impl Station {
     }
 
     fn robot_entry(&mut self, id: &RobotId) -> &mut Robot {
-        self.robots.entry(id.clone()).or_insert_with(|| Robot::new(id.clone()))
+        self.robots
+            .entry(id.clone())
+            .or_insert_with(|| Robot::new(id.clone()))
     }
 
     // ----- Presence (wall clock) -----
@@ -316,7 +325,11 @@ impl Station {
             robot.last_heard = Some(now);
         }
         let mut out = Outputs::default();
-        let reason = if alive { "" } else { "liveliness token gone (session closed)" };
+        let reason = if alive {
+            ""
+        } else {
+            "liveliness token gone (session closed)"
+        };
         self.update_online(id, now, reason, &mut out);
         out
     }
@@ -332,7 +345,9 @@ impl Station {
     }
 
     fn update_online(&mut self, id: &RobotId, now: Instant, why: &str, out: &mut Outputs) {
-        let Some(robot) = self.robots.get_mut(id) else { return };
+        let Some(robot) = self.robots.get_mut(id) else {
+            return;
+        };
         let silent_for = robot.last_heard.map(|t| now.saturating_duration_since(t));
         let fresh = silent_for.is_some_and(|d| d < SILENCE_OFFLINE);
         let online = robot.token && fresh;
@@ -347,7 +362,10 @@ impl Station {
         } else if !robot.token {
             "no liveliness token".to_owned()
         } else {
-            format!("silent for {:.1} s", silent_for.unwrap_or_default().as_secs_f64())
+            format!(
+                "silent for {:.1} s",
+                silent_for.unwrap_or_default().as_secs_f64()
+            )
         };
         let time_s = robot.time_s;
         let text = if online {
@@ -390,7 +408,10 @@ impl Station {
         let robot = self.robot_entry(id);
         let changed = robot.status.as_ref().map(|s| (s.mode, s.reason.clone()))
             != Some((status.mode, status.reason.clone()));
-        let (time_s, text) = (robot.time_s, format!("robot {id}: {:?} {}", status.mode, status.reason));
+        let (time_s, text) = (
+            robot.time_s,
+            format!("robot {id}: {:?} {}", status.mode, status.reason),
+        );
         robot.status = Some(status);
         out.console.push(ConsoleEvent::Robot(id.clone()));
         if changed {
@@ -420,7 +441,10 @@ impl Station {
                     updates = registered.stats.updates, changed = registered.planning_changed,
                     took_ms = started.elapsed().as_secs_f64() * 1e3, "map registered"
                 );
-                out.console.push(ConsoleEvent::Map { seq: self.map.seq(), bbox: registered.rect });
+                out.console.push(ConsoleEvent::Map {
+                    seq: self.map.seq(),
+                    bbox: registered.rect,
+                });
                 self.replan(id, true, "map", &mut out);
                 if registered.planning_changed > 0 {
                     self.replan_others(id, &mut out);
@@ -432,14 +456,28 @@ impl Station {
                 self.counters.maps_refused += 1;
                 self.counters.last_error = Some(format!("map/local from {id}: {refused}"));
                 let time_s = self.robot_entry(id).time_s;
-                let level = if matches!(refused, MapRefused::Outside) { "info" } else { "warn" };
-                self.event(&mut out, time_s, level, format!("local map {seq} from {id} refused: {refused}"));
+                let level = if matches!(refused, MapRefused::Outside) {
+                    "info"
+                } else {
+                    "warn"
+                };
+                self.event(
+                    &mut out,
+                    time_s,
+                    level,
+                    format!("local map {seq} from {id} refused: {refused}"),
+                );
             }
         }
         out
     }
 
-    pub fn on_probe_request(&mut self, id: &RobotId, request: ProbeRequest, now: Instant) -> Outputs {
+    pub fn on_probe_request(
+        &mut self,
+        id: &RobotId,
+        request: ProbeRequest,
+        now: Instant,
+    ) -> Outputs {
         let mut out = Outputs::default();
         self.heard(id, request.stamp_s, now, &mut out);
         let key = (id.clone(), request.probe_id);
@@ -454,7 +492,14 @@ impl Station {
                     ProbeState::TimedOut => DecidedBy::Timeout,
                     _ => DecidedBy::Policy,
                 };
-                out.robot(id, ToRobot::Decision(ProbeDecision { probe_id: request.probe_id, approved, decided_by }));
+                out.robot(
+                    id,
+                    ToRobot::Decision(ProbeDecision {
+                        probe_id: request.probe_id,
+                        approved,
+                        decided_by,
+                    }),
+                );
             }
             return out;
         }
@@ -465,7 +510,11 @@ impl Station {
         };
         let text = format!(
             "robot {id} asks to probe region {} ({:?}, {:.2} m2) at ({:.2}, {:.2}) m",
-            request.region_id, request.class, request.area_m2, request.target_x_m, request.target_y_m
+            request.region_id,
+            request.class,
+            request.area_m2,
+            request.target_x_m,
+            request.target_y_m
         );
         let entry = ProbeEntry {
             robot: id.clone(),
@@ -482,7 +531,8 @@ impl Station {
         if self.policy.mode == PolicyMode::Auto {
             self.decide(&key, true, DecidedBy::Policy, &mut out);
         } else if let Some(entry) = self.probes.get(&key) {
-            out.console.push(ConsoleEvent::Json(probe_request_json(entry)));
+            out.console
+                .push(ConsoleEvent::Json(probe_request_json(entry)));
         }
         out
     }
@@ -496,21 +546,29 @@ impl Station {
         let key = (id.clone(), result.probe_id);
         let text = format!(
             "robot {id} probed region {}: F_ext {:.1} N of F_hard {:.1} N, C = {:.2}, {:?}",
-            result.region_id, result.f_ext_n, result.f_hard_n, result.collapsibility, result.verdict
+            result.region_id,
+            result.f_ext_n,
+            result.f_hard_n,
+            result.collapsibility,
+            result.verdict
         );
-        let entry = self.probes.entry(key.clone()).or_insert_with(|| ProbeEntry {
-            robot: id.clone(),
-            probe_id: result.probe_id,
-            region_id: result.region_id,
-            request: None,
-            // A result without a request we saw: the robot probed, so it was approved somewhere.
-            state: ProbeState::Approved,
-            deadline_s: None,
-            result: None,
-            override_verdict: None,
-        });
+        let entry = self
+            .probes
+            .entry(key.clone())
+            .or_insert_with(|| ProbeEntry {
+                robot: id.clone(),
+                probe_id: result.probe_id,
+                region_id: result.region_id,
+                request: None,
+                // A result without a request we saw: the robot probed, so it was approved somewhere.
+                state: ProbeState::Approved,
+                deadline_s: None,
+                result: None,
+                override_verdict: None,
+            });
         entry.result = Some(result);
-        out.console.push(ConsoleEvent::Json(probe_result_json(entry)));
+        out.console
+            .push(ConsoleEvent::Json(probe_result_json(entry)));
         self.event(&mut out, time_s, "info", text);
         self.trim_probes();
         out
@@ -554,16 +612,32 @@ impl Station {
         }
     }
 
-    fn decide(&mut self, key: &(RobotId, ProbeId), approved: bool, by: DecidedBy, out: &mut Outputs) {
-        let Some(entry) = self.probes.get_mut(key) else { return };
+    fn decide(
+        &mut self,
+        key: &(RobotId, ProbeId),
+        approved: bool,
+        by: DecidedBy,
+        out: &mut Outputs,
+    ) {
+        let Some(entry) = self.probes.get_mut(key) else {
+            return;
+        };
         entry.state = match (approved, by) {
             (true, _) => ProbeState::Approved,
             (false, DecidedBy::Timeout) => ProbeState::TimedOut,
             (false, _) => ProbeState::Denied,
         };
         entry.deadline_s = None;
-        out.robot(&key.0, ToRobot::Decision(ProbeDecision { probe_id: key.1, approved, decided_by: by }));
-        out.console.push(ConsoleEvent::Json(probe_request_json(entry)));
+        out.robot(
+            &key.0,
+            ToRobot::Decision(ProbeDecision {
+                probe_id: key.1,
+                approved,
+                decided_by: by,
+            }),
+        );
+        out.console
+            .push(ConsoleEvent::Json(probe_request_json(entry)));
         let who = match by {
             DecidedBy::Operator => "the operator",
             DecidedBy::Policy => "the policy",
@@ -586,7 +660,9 @@ impl Station {
         let due: Vec<_> = self
             .probes
             .range((id.clone(), ProbeId(0))..=(id.clone(), ProbeId(u64::MAX)))
-            .filter(|(_, e)| e.state == ProbeState::Pending && e.deadline_s.is_some_and(|d| time_s >= d))
+            .filter(|(_, e)| {
+                e.state == ProbeState::Pending && e.deadline_s.is_some_and(|d| time_s >= d)
+            })
             .map(|(k, _)| k.clone())
             .collect();
         for key in due {
@@ -595,7 +671,11 @@ impl Station {
     }
 
     /// The one probe that `probe_id` (and `robot`, when given) names.
-    fn find_probe(&self, robot: Option<&RobotId>, probe_id: ProbeId) -> Result<(RobotId, ProbeId), MissionError> {
+    fn find_probe(
+        &self,
+        robot: Option<&RobotId>,
+        probe_id: ProbeId,
+    ) -> Result<(RobotId, ProbeId), MissionError> {
         let mut found = self
             .probes
             .keys()
@@ -613,7 +693,12 @@ impl Station {
     }
 
     /// The operator approves or denies a pending request.
-    pub fn decide_probe(&mut self, robot: Option<&RobotId>, probe_id: ProbeId, approved: bool) -> Result<Outputs, MissionError> {
+    pub fn decide_probe(
+        &mut self,
+        robot: Option<&RobotId>,
+        probe_id: ProbeId,
+        approved: bool,
+    ) -> Result<Outputs, MissionError> {
         let key = self.find_probe(robot, probe_id)?;
         let state = self.probes[&key].state;
         if state != ProbeState::Pending {
@@ -653,7 +738,11 @@ impl Station {
                     Position::new(res.target_x_m + h, res.target_y_m + h),
                 )
             }
-            (None, None) => return Err(MissionError::NotFound(format!("probe {probe_id} has no region"))),
+            (None, None) => {
+                return Err(MissionError::NotFound(format!(
+                    "probe {probe_id} has no region"
+                )));
+            }
         };
         let region_id = entry.region_id;
         let value = match verdict {
@@ -674,14 +763,23 @@ impl Station {
         let mut out = Outputs::default();
         out.robot(
             &key.0,
-            ToRobot::Override(OperatorOverride { region_id, verdict, stamp_s: time_s, operator: operator.to_owned() }),
+            ToRobot::Override(OperatorOverride {
+                region_id,
+                verdict,
+                stamp_s: time_s,
+                operator: operator.to_owned(),
+            }),
         );
         out.console.push(ConsoleEvent::Json(override_json(&record)));
-        out.console.push(ConsoleEvent::Map { seq: self.map.seq(), bbox: rect });
+        out.console.push(ConsoleEvent::Map {
+            seq: self.map.seq(),
+            bbox: rect,
+        });
         if let Some(entry) = self.probes.get_mut(&key) {
             entry.override_verdict = Some(verdict);
             if entry.result.is_some() {
-                out.console.push(ConsoleEvent::Json(probe_result_json(entry)));
+                out.console
+                    .push(ConsoleEvent::Json(probe_result_json(entry)));
             }
         }
         self.overrides.push(record);
@@ -694,7 +792,11 @@ impl Station {
         Ok(out)
     }
 
-    pub fn set_policy(&mut self, mode: PolicyMode, timeout_s: Option<f64>) -> Result<Outputs, MissionError> {
+    pub fn set_policy(
+        &mut self,
+        mode: PolicyMode,
+        timeout_s: Option<f64>,
+    ) -> Result<Outputs, MissionError> {
         let timeout_s = timeout_s.unwrap_or(self.policy.timeout_s);
         if !(timeout_s.is_finite() && (0.0..=MAX_TIMEOUT_S).contains(&timeout_s)) {
             return Err(MissionError::Invalid(format!(
@@ -703,9 +805,16 @@ impl Station {
         }
         self.policy = Policy { mode, timeout_s };
         let mut out = Outputs::default();
-        out.console.push(ConsoleEvent::Json(json!({"type": "policy", "policy": policy_json(self.policy)})));
+        out.console.push(ConsoleEvent::Json(
+            json!({"type": "policy", "policy": policy_json(self.policy)}),
+        ));
         let time_s = self.time_s();
-        self.event(&mut out, time_s, "info", format!("approval policy: {mode:?}, timeout {timeout_s} s"));
+        self.event(
+            &mut out,
+            time_s,
+            "info",
+            format!("approval policy: {mode:?}, timeout {timeout_s} s"),
+        );
         // Switching to automatic approves what is waiting; new deadlines apply to new requests.
         if mode == PolicyMode::Auto {
             let pending: Vec<_> = self
@@ -731,7 +840,13 @@ impl Station {
         }
     }
 
-    pub fn set_goal(&mut self, id: &RobotId, x_m: f64, y_m: f64, tolerance_m: f64) -> Result<Outputs, MissionError> {
+    pub fn set_goal(
+        &mut self,
+        id: &RobotId,
+        x_m: f64,
+        y_m: f64,
+        tolerance_m: f64,
+    ) -> Result<Outputs, MissionError> {
         self.known_robot(id)?;
         let g = self.map.geometry();
         if !g.is_inside(Position::new(x_m, y_m)) {
@@ -744,22 +859,43 @@ impl Station {
                 o.y + h
             )));
         }
-        let goal = Goal { goal_id: GoalId(self.next_goal_id), x_m, y_m, tolerance_m };
+        let goal = Goal {
+            goal_id: GoalId(self.next_goal_id),
+            x_m,
+            y_m,
+            tolerance_m,
+        };
         self.next_goal_id += 1;
         let mut out = Outputs::default();
         out.robot(id, ToRobot::Goal(goal.clone()));
         let robot = self.robot_entry(id);
         robot.goal = Some(goal);
         let time_s = robot.time_s;
-        self.event(&mut out, time_s, "info", format!("goal of robot {id}: ({x_m:.2}, {y_m:.2}) m"));
+        self.event(
+            &mut out,
+            time_s,
+            "info",
+            format!("goal of robot {id}: ({x_m:.2}, {y_m:.2}) m"),
+        );
         self.replan(id, false, "goal", &mut out);
         Ok(out)
     }
 
-    pub fn set_stopped(&mut self, id: &RobotId, stop: bool, reason: &str) -> Result<Outputs, MissionError> {
+    pub fn set_stopped(
+        &mut self,
+        id: &RobotId,
+        stop: bool,
+        reason: &str,
+    ) -> Result<Outputs, MissionError> {
         self.known_robot(id)?;
         let mut out = Outputs::default();
-        out.robot(id, ToRobot::Stop(StopCommand { stop, reason: reason.to_owned() }));
+        out.robot(
+            id,
+            ToRobot::Stop(StopCommand {
+                stop,
+                reason: reason.to_owned(),
+            }),
+        );
         let robot = self.robot_entry(id);
         robot.stopped = stop;
         let time_s = robot.time_s;
@@ -779,7 +915,12 @@ impl Station {
     // ----- Planning -----
 
     fn replan_all(&mut self, reason: &str, out: &mut Outputs) {
-        let ids: Vec<RobotId> = self.robots.iter().filter(|(_, r)| r.goal.is_some()).map(|(k, _)| k.clone()).collect();
+        let ids: Vec<RobotId> = self
+            .robots
+            .iter()
+            .filter(|(_, r)| r.goal.is_some())
+            .map(|(k, _)| k.clone())
+            .collect();
         for id in ids {
             self.replan(&id, false, reason, out);
         }
@@ -794,7 +935,8 @@ impl Station {
             .iter()
             .filter(|(k, r)| *k != source && r.goal.is_some())
             .filter(|(_, r)| {
-                r.no_path.is_some() || changed_under_path(&self.map, &r.path_cells, r.planned_at_map_seq, radius)
+                r.no_path.is_some()
+                    || changed_under_path(&self.map, &r.path_cells, r.planned_at_map_seq, radius)
             })
             .map(|(k, _)| k.clone())
             .collect();
@@ -804,7 +946,9 @@ impl Station {
     }
 
     fn inflation_cells(&self) -> usize {
-        (self.config.terrain.planner.inflation_radius_m / self.map.geometry().resolution_m).ceil() as usize + 1
+        (self.config.terrain.planner.inflation_radius_m / self.map.geometry().resolution_m).ceil()
+            as usize
+            + 1
     }
 
     /// Plans for one robot and publishes the result. `answer_map`: this answers a local map, so
@@ -813,9 +957,16 @@ impl Station {
         let radius = self.inflation_cells();
         let planner_config = self.config.terrain.planner;
         let margin_m = self.config.map.planning_margin_m;
-        let Some(robot) = self.robots.get_mut(id) else { return };
+        let Some(robot) = self.robots.get_mut(id) else {
+            return;
+        };
         let under_path = !robot.path_cells.is_empty()
-            && changed_under_path(&self.map, &robot.path_cells, robot.planned_at_map_seq, radius);
+            && changed_under_path(
+                &self.map,
+                &robot.path_cells,
+                robot.planned_at_map_seq,
+                radius,
+            );
         let Some(goal) = robot.goal.clone() else {
             if answer_map {
                 robot.path_seq += 1;
@@ -824,7 +975,9 @@ impl Station {
                     stamp_s: robot.time_s,
                     map_seq: robot.last_map_seq.unwrap_or(0),
                     goal_id: None,
-                    plan: Plan::NoPath { reason: "no goal set".to_owned() },
+                    plan: Plan::NoPath {
+                        reason: "no goal set".to_owned(),
+                    },
                 };
                 out.robot(id, ToRobot::Path(update));
             }
@@ -861,9 +1014,18 @@ impl Station {
                 let had_no_path = robot.no_path.take();
                 if had_no_path.is_some() {
                     let time_s = robot.time_s;
-                    self.event(out, time_s, "info", format!("robot {id}: a path exists again"));
+                    self.event(
+                        out,
+                        time_s,
+                        "info",
+                        format!("robot {id}: a path exists again"),
+                    );
                 }
-                Plan::Planned { waypoints: path.waypoints, cost: path.cost, length_m: path.length_m }
+                Plan::Planned {
+                    waypoints: path.waypoints,
+                    cost: path.cost,
+                    length_m: path.length_m,
+                }
             }
             Err(why) => {
                 robot.path = None;
@@ -872,12 +1034,19 @@ impl Station {
                 robot.no_path = Some(why.clone());
                 if !repeated {
                     let time_s = robot.time_s;
-                    self.event(out, time_s, "error", format!("no path for robot {id}: {why}"));
+                    self.event(
+                        out,
+                        time_s,
+                        "error",
+                        format!("no path for robot {id}: {why}"),
+                    );
                 }
                 Plan::NoPath { reason: why }
             }
         };
-        let Some(robot) = self.robots.get_mut(id) else { return };
+        let Some(robot) = self.robots.get_mut(id) else {
+            return;
+        };
         let update = PathUpdate {
             seq: robot.path_seq,
             stamp_s: robot.time_s,
@@ -944,8 +1113,18 @@ impl Station {
 
     /// The whole state: the WebSocket's first message and `GET /api/v1/snapshot`.
     pub fn snapshot_json(&self, now: Instant) -> Value {
-        let pending: Vec<Value> = self.probes.values().filter(|e| e.request.is_some()).map(probe_request_json).collect();
-        let results: Vec<Value> = self.probes.values().filter(|e| e.result.is_some()).map(probe_result_json).collect();
+        let pending: Vec<Value> = self
+            .probes
+            .values()
+            .filter(|e| e.request.is_some())
+            .map(probe_request_json)
+            .collect();
+        let results: Vec<Value> = self
+            .probes
+            .values()
+            .filter(|e| e.result.is_some())
+            .map(probe_result_json)
+            .collect();
         json!({
             "type": "snapshot",
             "time_s": self.time_s(),
@@ -992,7 +1171,9 @@ pub fn probe_request_json(e: &ProbeEntry) -> Value {
 }
 
 pub fn probe_result_json(e: &ProbeEntry) -> Value {
-    let Some(r) = &e.result else { return Value::Null };
+    let Some(r) = &e.result else {
+        return Value::Null;
+    };
     json!({
         "type": "probe_result",
         "robot": e.robot,

@@ -31,9 +31,21 @@ fn id(name: &str) -> RobotId {
 
 /// An 8 x 8 m traversability map from (1, 1) with `t(x, y)` per cell and a fixed variance.
 fn t_map(seq: u64, stamp_s: f64, t: impl Fn(f64, f64) -> f32) -> protocol::LocalMap {
-    local_map(seq, stamp_s, R, [1.0, 1.0], [160, 160], &["traversability", "traversability_variance"], |layer, x, y| {
-        if layer == "traversability" { t(x, y) } else { 0.01 }
-    })
+    local_map(
+        seq,
+        stamp_s,
+        R,
+        [1.0, 1.0],
+        [160, 160],
+        &["traversability", "traversability_variance"],
+        |layer, x, y| {
+            if layer == "traversability" {
+                t(x, y)
+            } else {
+                0.01
+            }
+        },
+    )
 }
 
 fn paths(out: &Outputs) -> Vec<&PathUpdate> {
@@ -74,15 +86,27 @@ fn registration_of_streamed_maps_matches_the_closed_form() {
     // inverse-variance weighted mean, its variance the harmonic combination.
     let zs = [(0.9_f32, 0.02_f32), (0.5, 0.01), (0.7, 0.04)];
     for (k, &(z, v)) in zs.iter().enumerate() {
-        let map = local_map(k as u64, k as f64, R, [2.0, 3.0], [40, 20], &["traversability", "traversability_variance", WATER], |layer, _, _| match layer {
-            "traversability" => z,
-            "traversability_variance" => v,
-            _ => 0.25 * k as f32,
-        });
+        let map = local_map(
+            k as u64,
+            k as f64,
+            R,
+            [2.0, 3.0],
+            [40, 20],
+            &["traversability", "traversability_variance", WATER],
+            |layer, _, _| match layer {
+                "traversability" => z,
+                "traversability_variance" => v,
+                _ => 0.25 * k as f32,
+            },
+        );
         s.on_local_map(&a, map, now);
     }
     let w: f64 = zs.iter().map(|&(_, v)| 1.0 / f64::from(v)).sum();
-    let mu: f64 = zs.iter().map(|&(z, v)| f64::from(z) / f64::from(v)).sum::<f64>() / w;
+    let mu: f64 = zs
+        .iter()
+        .map(|&(z, v)| f64::from(z) / f64::from(v))
+        .sum::<f64>()
+        / w;
     let grid = s.map().grid();
     let cell = s.map().index_of(Position::new(2.5, 3.5)).unwrap();
     let fused = f64::from(grid.at("traversability", cell).unwrap());
@@ -92,9 +116,16 @@ fn registration_of_streamed_maps_matches_the_closed_form() {
     // Constant-variance layer (water): equal weights, so the plain mean of 0, 0.25, 0.5.
     assert!((grid.at(WATER, cell).unwrap() - 0.25).abs() < 1e-6);
     // The planning layer is the fused traversability where no probe or override spoke.
-    assert_eq!(grid.at(crate::global_map::PLANNING, cell), grid.at("traversability", cell));
+    assert_eq!(
+        grid.at(crate::global_map::PLANNING, cell),
+        grid.at("traversability", cell)
+    );
     // Outside the local maps nothing is known.
-    assert!(grid.at("traversability", Index::new(0, 0)).unwrap().is_nan());
+    assert!(
+        grid.at("traversability", Index::new(0, 0))
+            .unwrap()
+            .is_nan()
+    );
     assert_eq!(s.robot(&a).unwrap().maps_registered, 3);
 }
 
@@ -104,11 +135,22 @@ fn every_map_is_answered_with_its_map_seq_and_a_wall_under_the_path_replans() {
     let now = Instant::now();
     let a = walking(&mut s, now);
     // The first map sees only x < 4.5; the straight path runs on through unknown ground.
-    let out = s.on_local_map(&a, t_map(7, 1.1, |x, _| if x < 4.5 { 1.0 } else { f32::NAN }), now);
+    let out = s.on_local_map(
+        &a,
+        t_map(7, 1.1, |x, _| if x < 4.5 { 1.0 } else { f32::NAN }),
+        now,
+    );
     let p = paths(&out);
     assert_eq!(p.len(), 1);
     assert_eq!(p[0].map_seq, 7);
-    let Plan::Planned { waypoints, length_m, .. } = &p[0].plan else { panic!("{:?}", p[0].plan) };
+    let Plan::Planned {
+        waypoints,
+        length_m,
+        ..
+    } = &p[0].plan
+    else {
+        panic!("{:?}", p[0].plan)
+    };
     assert!((length_m - 6.0).abs() < 0.2, "{length_m}");
     assert_eq!(waypoints.len(), 2, "a straight line: {waypoints:?}");
     assert_eq!(waypoints.last(), Some(&[8.0, 5.0]));
@@ -117,12 +159,25 @@ fn every_map_is_answered_with_its_map_seq_and_a_wall_under_the_path_replans() {
 
     // The next map sees a wall across y in [3, 7] at x = 5, under the straight path: the new
     // plan goes round it.
-    let wall = |x: f64, y: f64| if (4.9..5.1).contains(&x) && (3.0..7.0).contains(&y) { 0.0 } else { 1.0 };
+    let wall = |x: f64, y: f64| {
+        if (4.9..5.1).contains(&x) && (3.0..7.0).contains(&y) {
+            0.0
+        } else {
+            1.0
+        }
+    };
     let out = s.on_local_map(&a, t_map(8, 1.2, wall), now);
     let p = paths(&out);
     assert_eq!((p.len(), p[0].map_seq), (1, 8));
     assert!(p[0].seq > seq);
-    let Plan::Planned { waypoints, length_m, .. } = &p[0].plan else { panic!("{:?}", p[0].plan) };
+    let Plan::Planned {
+        waypoints,
+        length_m,
+        ..
+    } = &p[0].plan
+    else {
+        panic!("{:?}", p[0].plan)
+    };
     assert_ne!(waypoints, &straight);
     assert!(*length_m > 6.5, "{length_m}");
 
@@ -131,21 +186,44 @@ fn every_map_is_answered_with_its_map_seq_and_a_wall_under_the_path_replans() {
     // The wall cells come with a small variance, so that they outweigh the free ground fused
     // there before (registration is a Kalman filter, not an overwrite).
     let on_wall = |x: f64| (4.9..5.1).contains(&x);
-    let full = local_map(9, 1.3, R, [0.0, 0.0], [200, 200], &["traversability", "traversability_variance"], |layer, x, _| {
-        match (layer, on_wall(x)) {
-            ("traversability", wall) => if wall { 0.0 } else { 1.0 },
-            (_, wall) => if wall { 1e-4 } else { 0.01 },
-        }
-    });
+    let full = local_map(
+        9,
+        1.3,
+        R,
+        [0.0, 0.0],
+        [200, 200],
+        &["traversability", "traversability_variance"],
+        |layer, x, _| match (layer, on_wall(x)) {
+            ("traversability", wall) => {
+                if wall {
+                    0.0
+                } else {
+                    1.0
+                }
+            }
+            (_, wall) => {
+                if wall {
+                    1e-4
+                } else {
+                    0.01
+                }
+            }
+        },
+    );
     let out = s.on_local_map(&a, full, now);
     let p = paths(&out);
     assert_eq!(p[0].map_seq, 9);
-    let Plan::NoPath { reason } = &p[0].plan else { panic!("{:?}", p[0].plan) };
+    let Plan::NoPath { reason } = &p[0].plan else {
+        panic!("{:?}", p[0].plan)
+    };
     assert!(reason.contains("no traversable path"), "{reason}");
     let robot = s.robot(&a).unwrap();
     assert_eq!(robot.no_path.as_deref(), Some(reason.as_str()));
     assert!(robot.path.is_none());
-    assert!(s.log().any(|e| e.level == "error" && e.text.contains("no path")));
+    assert!(
+        s.log()
+            .any(|e| e.level == "error" && e.text.contains("no path"))
+    );
     let snapshot = s.snapshot_json(now);
     assert_eq!(snapshot["robots"][0]["no_path"], serde_json::json!(reason));
 }
@@ -173,15 +251,41 @@ fn another_robots_map_replans_only_when_it_changes_under_the_path() {
     let b = id("bravo");
     s.on_presence(&b, true, now);
     // Bravo maps far from alpha's path (y < 2): alpha is not replanned.
-    let away = local_map(1, 1.0, R, [1.0, 0.0], [100, 30], &["traversability"], |_, _, _| 0.0);
+    let away = local_map(
+        1,
+        1.0,
+        R,
+        [1.0, 0.0],
+        [100, 30],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
     let out = s.on_local_map(&b, away, now);
-    assert!(out.to_robots.iter().all(|(r, _)| r == &b), "{:?}", out.to_robots);
+    assert!(
+        out.to_robots.iter().all(|(r, _)| r == &b),
+        "{:?}",
+        out.to_robots
+    );
     // Bravo sees an obstacle on alpha's path: alpha is replanned (map_seq stays alpha's).
-    let under = local_map(2, 1.1, R, [4.8, 4.0], [10, 40], &["traversability"], |_, _, _| 0.0);
+    let under = local_map(
+        2,
+        1.1,
+        R,
+        [4.8, 4.0],
+        [10, 40],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
     let out = s.on_local_map(&b, under, now);
-    let alpha_paths: Vec<_> = out.to_robots.iter().filter(|(r, m)| r == &a && matches!(m, ToRobot::Path(_))).collect();
+    let alpha_paths: Vec<_> = out
+        .to_robots
+        .iter()
+        .filter(|(r, m)| r == &a && matches!(m, ToRobot::Path(_)))
+        .collect();
     assert_eq!(alpha_paths.len(), 1);
-    let ToRobot::Path(p) = &alpha_paths[0].1 else { unreachable!() };
+    let ToRobot::Path(p) = &alpha_paths[0].1 else {
+        unreachable!()
+    };
     assert_eq!(p.map_seq, 1);
 }
 
@@ -191,10 +295,42 @@ fn refused_maps_change_nothing_and_are_counted() {
     let now = Instant::now();
     let a = walking(&mut s, now);
     let before = s.map().seq();
-    let coarse = local_map(1, 1.0, 0.1, [1.0, 1.0], [10, 10], &["traversability"], |_, _, _| 0.0);
-    let off = local_map(2, 1.0, R, [1.013, 1.0], [10, 10], &["traversability"], |_, _, _| 0.0);
-    let huge = local_map(3, 1.0, R, [0.0, 0.0], [600, 600], &["traversability"], |_, _, _| 0.0);
-    let outside = local_map(4, 1.0, R, [50.0, 50.0], [10, 10], &["traversability"], |_, _, _| 0.0);
+    let coarse = local_map(
+        1,
+        1.0,
+        0.1,
+        [1.0, 1.0],
+        [10, 10],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
+    let off = local_map(
+        2,
+        1.0,
+        R,
+        [1.013, 1.0],
+        [10, 10],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
+    let huge = local_map(
+        3,
+        1.0,
+        R,
+        [0.0, 0.0],
+        [600, 600],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
+    let outside = local_map(
+        4,
+        1.0,
+        R,
+        [50.0, 50.0],
+        [10, 10],
+        &["traversability"],
+        |_, _, _| 0.0,
+    );
     for map in [coarse, off, huge, outside] {
         let out = s.on_local_map(&a, map, now);
         assert!(paths(&out).is_empty());
@@ -202,7 +338,10 @@ fn refused_maps_change_nothing_and_are_counted() {
     assert_eq!(s.map().seq(), before);
     assert_eq!(s.counters().maps_refused, 4);
     assert_eq!(s.robot(&a).unwrap().maps_refused, 4);
-    assert!(s.log().any(|e| e.text.contains("differs from the global map")));
+    assert!(
+        s.log()
+            .any(|e| e.text.contains("differs from the global map"))
+    );
 }
 
 #[test]
@@ -216,7 +355,10 @@ fn auto_policy_approves_at_once() {
     assert!(d[0].approved);
     assert_eq!(d[0].decided_by, DecidedBy::Policy);
     // Approving it again: no longer pending.
-    assert!(matches!(s.decide_probe(None, ProbeId(1), true), Err(MissionError::Conflict(_))));
+    assert!(matches!(
+        s.decide_probe(None, ProbeId(1), true),
+        Err(MissionError::Conflict(_))
+    ));
 }
 
 #[test]
@@ -225,7 +367,11 @@ fn ask_policy_waits_for_the_operator_and_denies_on_timeout() {
     let now = Instant::now();
     let a = id("alpha");
     for probe in 1..=3 {
-        let out = s.on_probe_request(&a, probe_request(probe, probe, 10.0, [3.0, 3.0], [4.0, 4.0]), now);
+        let out = s.on_probe_request(
+            &a,
+            probe_request(probe, probe, 10.0, [3.0, 3.0], [4.0, 4.0]),
+            now,
+        );
         assert!(decisions(&out).is_empty());
     }
     let out = s.decide_probe(None, ProbeId(1), true).unwrap();
@@ -233,14 +379,23 @@ fn ask_policy_waits_for_the_operator_and_denies_on_timeout() {
     assert!(decisions(&out)[0].approved);
     let out = s.decide_probe(Some(&a), ProbeId(2), false).unwrap();
     assert!(!decisions(&out)[0].approved);
-    assert!(matches!(s.decide_probe(None, ProbeId(9), true), Err(MissionError::NotFound(_))));
-    assert!(matches!(s.decide_probe(Some(&id("bravo")), ProbeId(3), true), Err(MissionError::NotFound(_))));
+    assert!(matches!(
+        s.decide_probe(None, ProbeId(9), true),
+        Err(MissionError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.decide_probe(Some(&id("bravo")), ProbeId(3), true),
+        Err(MissionError::NotFound(_))
+    ));
     // The robot's clock reaches the deadline (10 + 5 s): probe 3 is denied by timeout.
     let out = s.on_pose(&a, pose(1, 14.9, 0.0, 0.0), now);
     assert!(decisions(&out).is_empty());
     let out = s.on_pose(&a, pose(2, 15.0, 0.0, 0.0), now);
     let d = decisions(&out);
-    assert_eq!((d.len(), d[0].probe_id, d[0].approved, d[0].decided_by), (1, ProbeId(3), false, DecidedBy::Timeout));
+    assert_eq!(
+        (d.len(), d[0].probe_id, d[0].approved, d[0].decided_by),
+        (1, ProbeId(3), false, DecidedBy::Timeout)
+    );
     let err = s.decide_probe(None, ProbeId(3), true).unwrap_err();
     assert!(err.to_string().contains("timed_out"), "{err}");
     // Switching to auto approves whatever waits.
@@ -260,32 +415,59 @@ fn an_override_wins_over_the_probe_and_later_registrations() {
     s.on_probe_result(&a, probe_result(1, 5, 1.5, [5.0, 5.0], 10.0), now);
     let in_region = |x: f64| (4.5..5.5).contains(&x);
     let soft = |seq, stamp| {
-        local_map(seq, stamp, R, [0.0, 0.0], [200, 200], &["traversability", "collapsibility"], move |layer, x, _| {
-            match (layer, in_region(x)) {
+        local_map(
+            seq,
+            stamp,
+            R,
+            [0.0, 0.0],
+            [200, 200],
+            &["traversability", "collapsibility"],
+            move |layer, x, _| match (layer, in_region(x)) {
                 ("collapsibility", true) => 0.9,
                 ("collapsibility", false) => f32::NAN,
                 (_, true) => 0.0,
                 _ => 1.0,
-            }
-        })
+            },
+        )
     };
     let out = s.on_local_map(&a, soft(1, 2.0), now);
     assert!(matches!(paths(&out)[0].plan, Plan::NoPath { .. }));
     // The operator knows better: traversable. The override is sent, logged with its time, and
     // the robot replanned.
-    let out = s.override_probe(None, ProbeId(1), Verdict::Traversable, "ops").unwrap();
-    let sent: Vec<_> = out.to_robots.iter().filter_map(|(_, m)| match m { ToRobot::Override(o) => Some(o), _ => None }).collect();
-    assert_eq!((sent[0].region_id, sent[0].verdict, sent[0].stamp_s), (protocol::RegionId(5), Verdict::Traversable, 2.0));
+    let out = s
+        .override_probe(None, ProbeId(1), Verdict::Traversable, "ops")
+        .unwrap();
+    let sent: Vec<_> = out
+        .to_robots
+        .iter()
+        .filter_map(|(_, m)| match m {
+            ToRobot::Override(o) => Some(o),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        (sent[0].region_id, sent[0].verdict, sent[0].stamp_s),
+        (protocol::RegionId(5), Verdict::Traversable, 2.0)
+    );
     assert!(matches!(paths(&out)[0].plan, Plan::Planned { .. }));
     assert_eq!(s.overrides()[0].time_s, 2.0);
     assert!(s.log().any(|e| e.text.contains("overrode region 5")));
     // A later map that contradicts the override does not win.
     let out = s.on_local_map(&a, soft(2, 3.0), now);
-    assert!(matches!(paths(&out)[0].plan, Plan::Planned { .. }), "{:?}", paths(&out)[0].plan);
+    assert!(
+        matches!(paths(&out)[0].plan, Plan::Planned { .. }),
+        "{:?}",
+        paths(&out)[0].plan
+    );
     let cell = s.map().index_of(Position::new(5.0, 5.0)).unwrap();
-    assert_eq!(s.map().grid().at(crate::global_map::PLANNING, cell), Some(1.0));
+    assert_eq!(
+        s.map().grid().at(crate::global_map::PLANNING, cell),
+        Some(1.0)
+    );
     // And the other way: impassable blocks the path again.
-    let out = s.override_probe(Some(&a), ProbeId(1), Verdict::Impassable, "ops").unwrap();
+    let out = s
+        .override_probe(Some(&a), ProbeId(1), Verdict::Impassable, "ops")
+        .unwrap();
     assert!(matches!(paths(&out)[0].plan, Plan::NoPath { .. }));
     let snapshot = s.snapshot_json(now);
     assert_eq!(snapshot["probes"]["results"][0]["override"], "impassable");
@@ -296,13 +478,26 @@ fn collapsibility_outranks_traversability_in_the_planning_layer() {
     let mut s = station(PolicyMode::Auto);
     let now = Instant::now();
     let a = id("alpha");
-    let map = local_map(1, 1.0, R, [1.0, 1.0], [20, 20], &["traversability", "collapsibility"], |layer, x, _| match layer {
-        "traversability" => 0.8,
-        _ if x < 1.5 => 0.3,
-        _ => f32::NAN,
-    });
+    let map = local_map(
+        1,
+        1.0,
+        R,
+        [1.0, 1.0],
+        [20, 20],
+        &["traversability", "collapsibility"],
+        |layer, x, _| match layer {
+            "traversability" => 0.8,
+            _ if x < 1.5 => 0.3,
+            _ => f32::NAN,
+        },
+    );
     s.on_local_map(&a, map, now);
-    let plan = |x: f64| s.map().grid().at_position(crate::global_map::PLANNING, Position::new(x, 1.2)).unwrap();
+    let plan = |x: f64| {
+        s.map()
+            .grid()
+            .at_position(crate::global_map::PLANNING, Position::new(x, 1.2))
+            .unwrap()
+    };
     assert!((plan(1.2) - 0.7).abs() < 1e-6);
     assert!((plan(1.8) - 0.8).abs() < 1e-6);
 }
@@ -334,12 +529,26 @@ fn goals_and_commands_are_validated() {
     let mut s = station(PolicyMode::Auto);
     let now = Instant::now();
     let a = walking(&mut s, now);
-    assert!(matches!(s.set_goal(&id("nobody"), 1.0, 1.0, 0.3), Err(MissionError::NotFound(_))));
-    assert!(matches!(s.set_goal(&a, 11.0, 1.0, 0.3), Err(MissionError::Invalid(_))));
+    assert!(matches!(
+        s.set_goal(&id("nobody"), 1.0, 1.0, 0.3),
+        Err(MissionError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.set_goal(&a, 11.0, 1.0, 0.3),
+        Err(MissionError::Invalid(_))
+    ));
     let out = s.set_stopped(&a, true, "operator").unwrap();
-    assert!(out.to_robots.iter().any(|(_, m)| matches!(m, ToRobot::Stop(c) if c.stop)));
+    assert!(
+        out.to_robots
+            .iter()
+            .any(|(_, m)| matches!(m, ToRobot::Stop(c) if c.stop))
+    );
     assert!(s.robot(&a).unwrap().stopped);
     let out = s.set_stopped(&a, false, "").unwrap();
-    assert!(out.to_robots.iter().any(|(_, m)| matches!(m, ToRobot::Stop(c) if !c.stop)));
+    assert!(
+        out.to_robots
+            .iter()
+            .any(|(_, m)| matches!(m, ToRobot::Stop(c) if !c.stop))
+    );
     assert_eq!(paths(&out).len(), 1);
 }
