@@ -317,7 +317,7 @@ fn body_object(
         .split(';')
         .next()
         .is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"));
-    if !is_json && !(media.is_empty() && body.is_empty()) {
+    if !(is_json || media.is_empty() && body.is_empty()) {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             format!("Content-Type must be application/json, got {media:?}"),

@@ -233,12 +233,12 @@ impl Hub {
                 self.send(message.to_string(), None);
             }
         }
-        if limiter.map_pending.is_some() && due(limiter.map_sent.as_ref(), MAP_EVENT_INTERVAL) {
-            if let Some((seq, bbox, received)) = limiter.map_pending.take() {
-                limiter.map_sent = Some(now);
-                let message = serde_json::json!({"type": "map", "seq": seq, "bbox": bbox});
-                self.send(message.to_string(), received);
-            }
+        if due(limiter.map_sent.as_ref(), MAP_EVENT_INTERVAL)
+            && let Some((seq, bbox, received)) = limiter.map_pending.take()
+        {
+            limiter.map_sent = Some(now);
+            let message = serde_json::json!({"type": "map", "seq": seq, "bbox": bbox});
+            self.send(message.to_string(), received);
         }
     }
 

@@ -1,6 +1,9 @@
 //! The console API over real HTTP and WebSocket on loopback: every write validated with its
 //! 4xx, the token enforced beyond loopback, the snapshot-then-updates WebSocket, the map route.
 
+// Tests may unwrap: a panic is the failure report.
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use std::net::SocketAddr;

@@ -1,6 +1,9 @@
 //! The base station over real Zenoh sessions on loopback: the planner in the loop, the probe
 //! policies, presence, and bad input. Each test has its own port and scouting is off.
 
+// Tests may unwrap: a panic is the failure report.
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use std::time::{Duration, Instant};
@@ -287,21 +290,22 @@ async fn malformed_payloads_on_every_key_are_dropped_and_counted() {
             == 12
     })
     .await;
-    let station = base.hub.station();
-    let counters = station.counters();
-    for topic in topics {
-        assert!(
-            counters.bad_messages[topic.suffix()] >= 2,
-            "{topic}: {counters:?}"
-        );
+    {
+        let station = base.hub.station();
+        let counters = station.counters();
+        for topic in topics {
+            assert!(
+                counters.bad_messages[topic.suffix()] >= 2,
+                "{topic}: {counters:?}"
+            );
+        }
+        // State unharmed: the pose is the good one, no map, no probe, no unknown robot.
+        let robot_state = station.robot(&id).unwrap();
+        let p = robot_state.pose.as_ref().unwrap();
+        assert_eq!((p.x_m, p.y_m), (2.0, 2.0));
+        assert_eq!(station.map().seq(), 0);
+        assert_eq!(station.probes().count(), 0);
+        assert_eq!(station.robots().count(), 1);
     }
-    // State unharmed: the pose is the good one, no map, no probe, no unknown robot.
-    let robot_state = station.robot(&id).unwrap();
-    let p = robot_state.pose.as_ref().unwrap();
-    assert_eq!((p.x_m, p.y_m), (2.0, 2.0));
-    assert_eq!(station.map().seq(), 0);
-    assert_eq!(station.probes().count(), 0);
-    assert_eq!(station.robots().count(), 1);
-    drop(station);
     base.shutdown().await;
 }
