@@ -822,26 +822,37 @@ impl Agent {
     }
 }
 
-/// The local map's layers on the wire, each with the quantisation its meaning allows.
+/// The local map's layers on the wire, each quantised as finely as its meaning needs and no
+/// finer: the noise of what is measured sets the step (depth noise is >= 1 cm at 1 m, so 5 mm
+/// steps lose nothing), and the bytes of a noisy layer grow with every bit kept below its noise.
 pub fn wire_map(map: &GridMap, seq: u64, stamp_s: f64, odom: &Odometry) -> LocalMap {
     use terrain::{elevation, semantics, slope, traversability};
     let layers: [(&str, Quantisation); 10] = [
-        (elevation::ELEVATION, Quantisation::ELEVATION),
-        (elevation::ELEVATION_VARIANCE, Quantisation::VARIANCE),
-        (traversability::TRAVERSABILITY, Quantisation::UNIT_INTERVAL),
+        (elevation::ELEVATION, Quantisation::Linear { step: 0.005 }),
+        (
+            elevation::ELEVATION_VARIANCE,
+            Quantisation::Log { rel_error: 0.1 },
+        ),
+        (
+            traversability::TRAVERSABILITY,
+            Quantisation::Linear { step: 0.01 },
+        ),
         (
             traversability::TRAVERSABILITY_VARIANCE,
-            Quantisation::VARIANCE,
+            Quantisation::Log { rel_error: 0.1 },
         ),
         (
             traversability::TRAVERSABILITY_SOURCE,
             Quantisation::Linear { step: 1.0 },
         ),
-        (traversability::COLLAPSIBILITY, Quantisation::UNIT_INTERVAL),
-        (semantics::PLANTS, Quantisation::UNIT_INTERVAL),
-        (semantics::WATER, Quantisation::UNIT_INTERVAL),
-        (slope::SLOPE, Quantisation::Linear { step: 0.001 }),
-        (slope::ROUGHNESS, Quantisation::Linear { step: 0.001 }),
+        (
+            traversability::COLLAPSIBILITY,
+            Quantisation::Linear { step: 0.01 },
+        ),
+        (semantics::PLANTS, Quantisation::Linear { step: 0.01 }),
+        (semantics::WATER, Quantisation::Linear { step: 0.01 }),
+        (slope::SLOPE, Quantisation::Linear { step: 0.01 }),
+        (slope::ROUGHNESS, Quantisation::Linear { step: 0.002 }),
     ];
     let g = map.geometry();
     let origin = g.origin();
