@@ -17,6 +17,7 @@ use base_station::fixtures::{local_map, pose};
 use base_station::state::Station;
 use criterion::{Criterion, criterion_group, criterion_main};
 use protocol::{LocalMap, RobotId};
+use terrain::planner::Algorithm;
 
 const R: f64 = 0.05;
 
@@ -56,7 +57,18 @@ fn map_at(seq: u64, center: [f64; 2]) -> LocalMap {
 
 /// A station whose map already holds the given tiles, with the robot at `start` and a goal.
 fn station(tiles: &[[f64; 2]], start: [f64; 2], goal: [f64; 2]) -> (Station, RobotId) {
-    let mut s = Station::new(BaseConfig::default()).expect("default config");
+    station_with(Algorithm::Dijkstra, tiles, start, goal)
+}
+
+fn station_with(
+    algorithm: Algorithm,
+    tiles: &[[f64; 2]],
+    start: [f64; 2],
+    goal: [f64; 2],
+) -> (Station, RobotId) {
+    let mut config = BaseConfig::default();
+    config.terrain.planner.algorithm = algorithm;
+    let mut s = Station::new(config).expect("default config");
     let id = RobotId::new("bench").expect("valid id");
     let now = Instant::now();
     s.on_presence(&id, true, now);
@@ -97,6 +109,21 @@ fn bench(c: &mut Criterion) {
         .collect();
     let (mut s, id) = station(&full, [-20.0, -20.0], [20.0, 20.0]);
     group.bench_function("full_60x60m", |b| {
+        b.iter(|| {
+            seq += 1;
+            black_box(s.on_local_map(&id, map_at(seq, [-18.0, -18.0]), Instant::now()))
+        })
+    });
+    // The same two with A* (same cost as Dijkstra, fewer cells expanded).
+    let (mut s, id) = station_with(Algorithm::AStar, &strip, [-10.0, 0.0], [10.0, 0.5]);
+    group.bench_function("strip_30x10m_astar", |b| {
+        b.iter(|| {
+            seq += 1;
+            black_box(s.on_local_map(&id, map_at(seq, [-8.0, 0.0]), Instant::now()))
+        })
+    });
+    let (mut s, id) = station_with(Algorithm::AStar, &full, [-20.0, -20.0], [20.0, 20.0]);
+    group.bench_function("full_60x60m_astar", |b| {
         b.iter(|| {
             seq += 1;
             black_box(s.on_local_map(&id, map_at(seq, [-18.0, -18.0]), Instant::now()))
