@@ -17,7 +17,8 @@ pub struct FollowerConfig {
     pub lookahead_m: f64,
     /// How far along the path the footprint is checked against the local map.
     pub check_distance_m: f64,
-    /// Extra clearance around the footprint when checking.
+    /// Extra clearance ahead of and behind the footprint when checking (a stride's overshoot).
+    /// Sideways the feet stand at the body's corners, so the body's width is the check.
     pub footprint_margin_m: f64,
     /// Speed is limited so that the robot can stop this far short of a blocking cell.
     pub stop_margin_m: f64,
@@ -133,8 +134,12 @@ fn samples_ahead(path: &[[f64; 2]], from: [f64; 2], step_m: f64, distance_m: f64
     out
 }
 
-/// Walks the footprint along the path ahead and reports the first blocker, if any. The check
-/// starts at the robot's own pose, so a robot standing next to a blocker sees `free_m = 0`.
+/// Walks the footprint along the path ahead and reports the first blocker, if any.
+///
+/// Cells under the footprint where the robot stands now are not blockers: the robot is there
+/// already, and stopping would only keep it there (a smeared border cell, or a map that changed
+/// under it). What blocks is ground the footprint has not yet covered, so a path that leads away
+/// from a bad spot can always be followed out of it.
 pub fn first_blocker(
     path: &[[f64; 2]],
     robot: Pose2,
@@ -154,23 +159,28 @@ pub fn first_blocker(
         config.check_distance_m,
     ));
     let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
-    let half_w = limits.body_width_m / 2.0 + config.footprint_margin_m;
+    let half_w = limits.body_width_m / 2.0;
+    let footprint = |pose: &Pose2| {
+        let (s, c) = pose.heading_rad.sin_cos();
+        let r = half_l.hypot(half_w);
+        g.circle_indices(Position::new(pose.x_m, pose.y_m), r)
+            .filter(move |&index| {
+                let p = g.position_of(index);
+                let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
+                let along = dx * c + dy * s;
+                let across = -dx * s + dy * c;
+                along.abs() <= half_l && across.abs() <= half_w
+            })
+            .collect::<Vec<_>>()
+    };
+    let under_robot: std::collections::HashSet<_> = footprint(&robot).into_iter().collect();
     let mut travelled = 0.0;
     let mut prev = [robot.x_m, robot.y_m];
-    for (k, pose) in poses.iter().enumerate() {
-        if k > 0 {
-            travelled += (pose.x_m - prev[0]).hypot(pose.y_m - prev[1]);
-        }
+    for pose in poses.iter().skip(1) {
+        travelled += (pose.x_m - prev[0]).hypot(pose.y_m - prev[1]);
         prev = [pose.x_m, pose.y_m];
-        let (s, c) = pose.heading_rad.sin_cos();
-        // Cells whose centres lie inside the footprint rectangle at this pose.
-        let r = half_l.hypot(half_w);
-        for index in g.circle_indices(Position::new(pose.x_m, pose.y_m), r) {
-            let p = g.position_of(index);
-            let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
-            let along = dx * c + dy * s;
-            let across = -dx * s + dy * c;
-            if along.abs() > half_l || across.abs() > half_w {
+        for index in footprint(pose) {
+            if under_robot.contains(&index) {
                 continue;
             }
             if let Some(region_id) = probing.region_at(index) {
@@ -349,8 +359,8 @@ mod tests {
             ..FollowerConfig::default()
         };
         let b = first_blocker(&path, robot, &map, &probing, &limits(), &cfg).unwrap();
-        // The wall's cell centre is at x = 3.025; the footprint's front edge reaches it when the
-        // body centre is 0.325 + 0.05 short of it.
+        // The wall's cell centre is at x = 3.025; the footprint's front edge (with its margin)
+        // reaches it when the body centre is 0.325 + 0.05 short of it.
         let expected = 3.025 - (0.325 + 0.05) - 0.5;
         match b {
             Blocker::Impassable { free_m } => {
@@ -358,6 +368,35 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_robot_beside_or_on_bad_ground_can_follow_a_path_away_from_it() {
+        let g = Geometry::new(0.05, 100, 100, Position::new(0.0, 0.0)).unwrap();
+        let mut map = GridMap::new(g, &[TRAVERSABILITY]).unwrap();
+        let t = map.layer_id(TRAVERSABILITY).unwrap();
+        for y in 0..100 {
+            for x in 0..100 {
+                // Impassable west of x = 2.2 m and east of x = 2.7 m.
+                let bad = !(44..54).contains(&x);
+                map.set(t, Index::new(x, y), if bad { 0.0 } else { 1.0 });
+            }
+        }
+        let probing = ProbingMap::new();
+        let cfg = FollowerConfig::default();
+        // Beside the eastern ground, walking south along it: free.
+        let robot = Pose2 { x_m: 2.53, y_m: 2.5, heading_rad: -std::f64::consts::FRAC_PI_2 };
+        let south = [[2.53, 2.5], [2.53, 0.5]];
+        assert_eq!(first_blocker(&south, robot, &map, &probing, &limits(), &cfg), None);
+        // Turning into it is blocked.
+        let facing = Pose2 { heading_rad: 0.0, ..robot };
+        let east = [[2.53, 2.5], [4.0, 2.5]];
+        assert!(first_blocker(&east, facing, &map, &probing, &limits(), &cfg).is_some());
+        // Standing with its rear over the western ground (the map changed under it), walking
+        // east away from it: the cells under the robot do not hold it there.
+        let rear = Pose2 { x_m: 2.45, y_m: 2.5, heading_rad: 0.0 };
+        let short = [[2.45, 2.5], [2.5, 2.5]];
+        assert_eq!(first_blocker(&short, rear, &map, &probing, &limits(), &cfg), None);
     }
 
     #[test]
