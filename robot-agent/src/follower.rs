@@ -152,12 +152,32 @@ pub fn first_blocker(
     let t_layer = map.layer_id(TRAVERSABILITY);
     let step = g.resolution_m;
     let mut poses = vec![robot];
-    poses.extend(samples_ahead(
+    // Each footprint faces along the path's direction over the next `SMOOTH_M`, not along the
+    // one segment it sits on: a planner's path on a grid jogs by a cell here and there, and a
+    // footprint turned 90 degrees for a 5 cm jog would see ground the robot never crosses.
+    const SMOOTH_M: f64 = 0.3;
+    let ahead = samples_ahead(
         path,
         [robot.x_m, robot.y_m],
         step,
-        config.check_distance_m,
-    ));
+        config.check_distance_m + SMOOTH_M,
+    );
+    let reach = (SMOOTH_M / step).round().max(1.0) as usize;
+    let last = path.last().copied().unwrap_or([robot.x_m, robot.y_m]);
+    let max_samples = (config.check_distance_m / step).round() as usize + 1;
+    for (k, p) in ahead.iter().enumerate().take(max_samples) {
+        let q = ahead.get(k + reach).map_or(last, |q| [q.x_m, q.y_m]);
+        let (dx, dy) = (q[0] - p.x_m, q[1] - p.y_m);
+        let heading_rad = if dx.hypot(dy) > step / 2.0 {
+            dy.atan2(dx)
+        } else {
+            p.heading_rad
+        };
+        poses.push(Pose2 {
+            heading_rad,
+            ..*p
+        });
+    }
     let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
     let half_w = limits.body_width_m / 2.0;
     let footprint = |pose: &Pose2| {
