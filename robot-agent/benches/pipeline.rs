@@ -54,7 +54,7 @@ fn bench_pipeline(c: &mut Criterion) {
             i += 1;
             let stats =
                 perception.process(black_box(frame), &odom.world_from_body(), &mount, ground_z);
-            probing.update(perception.map_mut(), &terrain);
+            probing.update(perception.map_mut(), &terrain, 0.5);
             perception.update_traversability().unwrap();
             black_box(stats)
         })

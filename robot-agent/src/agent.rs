@@ -55,6 +55,10 @@ pub struct AgentConfig {
     pub status_rate_hz: f64,
     /// The robot stops this far (along the path) before an unprobed region's border.
     pub probe_border_gap_m: f64,
+    /// A cell counts as questionable (to be probed before it is stepped on) once its plants or
+    /// water evidence reaches this, below the probability at which Algorithm 1 takes the class
+    /// as known: ground that is only probably vegetation is probed, not walked into.
+    pub questionable_probability: f32,
     /// Probe spots lie at least this far inside a region (its border cells are the least sure).
     pub probe_inset_m: f64,
     /// After a probe, the robot stands this long before walking on (the map catches up).
@@ -79,6 +83,7 @@ impl Default for AgentConfig {
             status_rate_hz: 2.0,
             probe_border_gap_m: 0.1,
             probe_inset_m: 0.15,
+            questionable_probability: 0.5,
             resume_pause_s: 0.5,
             perception: PerceptionConfig::default(),
             follower: FollowerConfig::default(),
@@ -206,6 +211,16 @@ impl Agent {
             Position::new(start.x_m, start.y_m),
         )?;
         perception.follow(start.x_m, start.y_m, start.heading_rad);
+        let stand_radius = limits.body_length_m.hypot(limits.body_width_m) / 2.0 + 0.3;
+        perception.seed_ground(
+            start.x_m,
+            start.y_m,
+            stand_radius,
+            start.z_m - limits.body_height_m,
+        );
+        perception
+            .update_traversability()
+            .map_err(|e| terrain::grid_map::GridMapError::InvalidGeometry(e.to_string()))?;
         Ok(Self {
             perception,
             probing: ProbingMap::new(),
@@ -412,7 +427,9 @@ impl Agent {
 
     fn refresh_map(&mut self) {
         let terrain = self.perception.terrain().clone();
-        self.probing.update(self.perception.map_mut(), &terrain);
+        let questionable = self.config.questionable_probability;
+        self.probing
+            .update(self.perception.map_mut(), &terrain, questionable);
         if let Err(e) = self.perception.update_traversability() {
             warn!(error = %e, "traversability update failed");
         }

@@ -173,10 +173,7 @@ pub fn first_blocker(
         } else {
             p.heading_rad
         };
-        poses.push(Pose2 {
-            heading_rad,
-            ..*p
-        });
+        poses.push(Pose2 { heading_rad, ..*p });
     }
     let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
     let half_w = limits.body_width_m / 2.0;
@@ -209,8 +206,9 @@ pub fn first_blocker(
                     free_m: travelled,
                 });
             }
+            // Unknown cells (NaN) do not block: behind every canopy lies a shadow the camera
+            // never sees from the robot's height, and what is questionable shows as a region.
             if let Some(t) = t_layer.and_then(|id| map.get(id, index))
-                && t.is_finite()
                 && (t as f64) <= config.impassable_threshold
             {
                 return Some(Blocker::Impassable { free_m: travelled });
@@ -405,18 +403,35 @@ mod tests {
         let probing = ProbingMap::new();
         let cfg = FollowerConfig::default();
         // Beside the eastern ground, walking south along it: free.
-        let robot = Pose2 { x_m: 2.53, y_m: 2.5, heading_rad: -std::f64::consts::FRAC_PI_2 };
+        let robot = Pose2 {
+            x_m: 2.53,
+            y_m: 2.5,
+            heading_rad: -std::f64::consts::FRAC_PI_2,
+        };
         let south = [[2.53, 2.5], [2.53, 0.5]];
-        assert_eq!(first_blocker(&south, robot, &map, &probing, &limits(), &cfg), None);
+        assert_eq!(
+            first_blocker(&south, robot, &map, &probing, &limits(), &cfg),
+            None
+        );
         // Turning into it is blocked.
-        let facing = Pose2 { heading_rad: 0.0, ..robot };
+        let facing = Pose2 {
+            heading_rad: 0.0,
+            ..robot
+        };
         let east = [[2.53, 2.5], [4.0, 2.5]];
         assert!(first_blocker(&east, facing, &map, &probing, &limits(), &cfg).is_some());
         // Standing with its rear over the western ground (the map changed under it), walking
         // east away from it: the cells under the robot do not hold it there.
-        let rear = Pose2 { x_m: 2.45, y_m: 2.5, heading_rad: 0.0 };
+        let rear = Pose2 {
+            x_m: 2.45,
+            y_m: 2.5,
+            heading_rad: 0.0,
+        };
         let short = [[2.45, 2.5], [2.5, 2.5]];
-        assert_eq!(first_blocker(&short, rear, &map, &probing, &limits(), &cfg), None);
+        assert_eq!(
+            first_blocker(&short, rear, &map, &probing, &limits(), &cfg),
+            None
+        );
     }
 
     #[test]

@@ -121,6 +121,23 @@ impl Perception {
         &self.terrain
     }
 
+    /// Marks the ground under and around a robot standing at `(x, y)` as known flat ground at
+    /// `ground_z_m`: it stands there, and its camera cannot see its own feet. Real measurements
+    /// fuse over this prior as soon as they come.
+    pub fn seed_ground(&mut self, x_m: f64, y_m: f64, radius_m: f64, ground_z_m: f64) {
+        let (h, v) = ElevationMapper::layers(&mut self.map);
+        let cells: Vec<_> = self
+            .map
+            .geometry()
+            .circle_indices(Position::new(x_m, y_m), radius_m)
+            .collect();
+        for index in cells {
+            self.map.set(h, index, ground_z_m as f32);
+            // About the sensor's variance at 1 m: a prior, not a certainty.
+            self.map.set(v, index, 1e-4);
+        }
+    }
+
     /// Moves the robot-centric map to follow the robot at `(x, y)` facing `heading_rad`.
     pub fn follow(&mut self, x_m: f64, y_m: f64, heading_rad: f64) {
         let ahead = self.config.map_center_ahead_m;

@@ -83,9 +83,15 @@ impl ProbingMap {
     }
 
     /// Writes every verdict into the map's collapsibility layer (growing each record over the
-    /// touching cells of its class and tile), then clusters what is left into regions.
-    pub fn update(&mut self, map: &mut GridMap, config: &TerrainConfig) {
-        let known = config.semantics.known_probability;
+    /// touching cells of its class and tile), then clusters what is left into regions: cells
+    /// whose plants or water evidence reaches `questionable_probability`.
+    pub fn update(
+        &mut self,
+        map: &mut GridMap,
+        config: &TerrainConfig,
+        questionable_probability: f32,
+    ) {
+        let known = questionable_probability;
         let tile_cells = config.regions.tile_cells(map.resolution_m());
         let c_id = map.ensure_layer(COLLAPSIBILITY);
         let g = *map.geometry();
@@ -288,7 +294,7 @@ mod tests {
         let config = TerrainConfig::default();
         let mut map = plants_map(1.0, 2.0);
         let mut probing = ProbingMap::new();
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         assert_eq!(probing.regions().len(), 1);
         let (id, region) = probing.regions()[0].clone();
         assert_eq!(region.class, SemanticClass::Plants);
@@ -301,7 +307,7 @@ mod tests {
             region.centroid,
             0.84
         ));
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         assert!(
             probing.regions().is_empty(),
             "the probed region is no longer questionable"
@@ -323,14 +329,14 @@ mod tests {
                 }
             }
         }
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         assert_eq!(
             map.at_position(COLLAPSIBILITY, Position::new(1.5, 1.0)),
             Some(0.84)
         );
         // Overrides change what the map is told.
         assert!(probing.override_region(id, true));
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         assert_eq!(
             map.at_position(COLLAPSIBILITY, Position::new(1.5, 1.0)),
             Some(0.0)
@@ -349,12 +355,12 @@ mod tests {
         };
         let mut map = plants_map(0.0, 4.0);
         let mut probing = ProbingMap::new();
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         let first = probing.regions().len();
         assert!(first >= 4, "{first}");
         let (id, r) = probing.regions()[0].clone();
         probing.record(&map, &config, 1, id, RecordKind::Probed, r.centroid, 0.1);
-        probing.update(&mut map, &config);
+        probing.update(&mut map, &config, 0.7);
         assert_eq!(probing.regions().len(), first - 1);
     }
 }

@@ -19,7 +19,8 @@ pub trait Segmenter: Send {
 pub struct ColourIndexConfig {
     /// Vegetation where `(2g - r - b) / (r + g + b)` exceeds this.
     pub excess_green_min: f32,
-    /// ... and the green channel is at least this bright (dark pixels have no reliable hue).
+    /// ... and the green channel is at least this bright (in near-black pixels the hue is noise;
+    /// a shaded canopy edge is dark but still green).
     pub green_min: u8,
     /// Water where `b - max(r, g)` exceeds this ...
     pub blue_dominance_min: i32,
@@ -31,7 +32,7 @@ impl Default for ColourIndexConfig {
     fn default() -> Self {
         Self {
             excess_green_min: 0.3,
-            green_min: 40,
+            green_min: 20,
             blue_dominance_min: 15,
             water_brightness_max: 260,
         }

@@ -303,3 +303,64 @@ fn vision_only_walks_into_the_soft_patch() {
     let outcome = run.sim.outcome().expect("the run ends");
     assert_eq!(outcome.kind, sim::outcome::OutcomeKind::Fell, "{outcome:?}");
 }
+
+#[test]
+#[ignore]
+fn debug_seed_simulation() {
+    let name = std::env::var("DEBUG_SCENARIO").unwrap_or("seed-simulation".into());
+    let mut run = Run::new(&name, AgentConfig::default());
+    for _ in 0..30 {
+        run.run_until(1.0, |r| r.sim.outcome().is_some());
+        eprintln!(
+            "t={:.1} {:.2},{:.2} {:?} {}",
+            run.now(),
+            run.odom.x_m,
+            run.odom.y_m,
+            run.agent.mode(),
+            run.agent.reason()
+        );
+    }
+    eprintln!(
+        "outcome {:?} requests {} odom {:.2},{:.2} mode {:?} {}",
+        run.sim.outcome(),
+        run.requests.len(),
+        run.odom.x_m,
+        run.odom.y_m,
+        run.agent.mode(),
+        run.agent.reason()
+    );
+    let map = run.agent.local_map();
+    for name in [TRAVERSABILITY, PLANTS] {
+        eprintln!("{name}");
+        let mut y = 6.6;
+        while y > 5.4 {
+            let mut row = String::new();
+            let mut x = 6.5;
+            while x < 9.5 {
+                let v = map
+                    .at_position(name, terrain::grid_map::Position::new(x, y))
+                    .unwrap_or(f32::NAN);
+                row.push(if v.is_nan() {
+                    '?'
+                } else if v <= 0.05 {
+                    '#'
+                } else if v < 0.7 {
+                    'o'
+                } else if v < 0.95 {
+                    'p'
+                } else {
+                    '.'
+                });
+                x += 0.05;
+            }
+            eprintln!("{y:.2} {row}");
+            y -= 0.05;
+        }
+    }
+    for (id, r) in run.agent.probing().regions() {
+        eprintln!(
+            "region {id} area {:.2} bbox {:?} {:?}",
+            r.area_m2, r.bbox_min, r.bbox_max
+        );
+    }
+}
