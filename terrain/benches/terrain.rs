@@ -40,7 +40,11 @@ fn cloud() -> Vec<[f32; 3]> {
         for col in 0..640 {
             let lateral = (col as f64 / 639.0 - 0.5) * d * 1.8;
             let noise = (rng.next_f32() - 0.5) as f64 * 0.02 * d * d;
-            points.push([d as f32, lateral as f32, (ground(d, lateral) + noise) as f32]);
+            points.push([
+                d as f32,
+                lateral as f32,
+                (ground(d, lateral) + noise) as f32,
+            ]);
         }
     }
     points
@@ -85,7 +89,11 @@ fn filled_map() -> GridMap {
     for y in 0..g.height {
         for x in 0..g.width {
             let p = g.position_of(Index::new(x, y));
-            map.set(h, Index::new(x, y), ground(p.x, p.y) as f32 + 0.01 * rng.next_f32());
+            map.set(
+                h,
+                Index::new(x, y),
+                ground(p.x, p.y) as f32 + 0.01 * rng.next_f32(),
+            );
             map.set(v, Index::new(x, y), 1e-4);
         }
     }

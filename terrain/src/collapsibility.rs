@@ -145,7 +145,10 @@ mod tests {
     fn eq5_at_hand_computed_forces() {
         let check = |f_ext: f64, expected: f64| {
             let c = collapsibility(f_ext, 100.0);
-            assert!((c - expected).abs() < 1e-12, "C({f_ext}) = {c}, expected {expected}");
+            assert!(
+                (c - expected).abs() < 1e-12,
+                "C({f_ext}) = {c}, expected {expected}"
+            );
         };
         check(0.0, 1.0); // nothing holds
         check(50.0, 0.5); // half of hard ground

@@ -60,7 +60,10 @@ impl TerrainConfig {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(invalid(field, format!("must be a positive number, got {v}")))
+                Err(invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ))
             }
         };
         let e = &self.elevation;
@@ -171,24 +174,45 @@ mod tests {
     #[test]
     fn the_written_template_reads_back() {
         let c = TerrainConfig::default();
-        assert_eq!(TerrainConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
+        assert_eq!(
+            TerrainConfig::from_toml_str(&c.to_toml_string()).unwrap(),
+            c
+        );
     }
 
     #[test]
     fn errors_name_the_field() {
         let check = |text: &str, expected: &str| {
             let err = TerrainConfig::from_toml_str(text).unwrap_err().to_string();
-            assert!(err.contains(expected), "{err:?} should mention {expected:?}");
+            assert!(
+                err.contains(expected),
+                "{err:?} should mention {expected:?}"
+            );
         };
-        check("[traversability]\nmax_collapsibilty = 0.3", "max_collapsibilty");
-        check("[traversability]\nmax_collapsibility = \"high\"", "max_collapsibility");
-        check("[traversability]\nmax_collapsibility = 1.5", "traversability.max_collapsibility");
+        check(
+            "[traversability]\nmax_collapsibilty = 0.3",
+            "max_collapsibilty",
+        );
+        check(
+            "[traversability]\nmax_collapsibility = \"high\"",
+            "max_collapsibility",
+        );
+        check(
+            "[traversability]\nmax_collapsibility = 1.5",
+            "traversability.max_collapsibility",
+        );
         check(
             "[traversability]\nroughness_weight = 0.9",
             "traversability.roughness_weight",
         );
-        check("[collapsibility]\nf_hard_n = -1.0", "collapsibility.f_hard_n");
-        check("[semantics]\nknown_probability = 0.4", "semantics.known_probability");
+        check(
+            "[collapsibility]\nf_hard_n = -1.0",
+            "collapsibility.f_hard_n",
+        );
+        check(
+            "[semantics]\nknown_probability = 0.4",
+            "semantics.known_probability",
+        );
         check("[planner]\ncost_weight_k = -2.0", "cost_weight_k");
         check("[elevation]\nmin_range_m = 9.0", "elevation.min_range_m");
         check("[wheels]\ncount = 4", "wheels");

@@ -133,8 +133,8 @@ impl ElevationMapper {
             sensor_origin[1] as f32,
             sensor_origin[2] as f32,
         );
-        let inv_k2 = (1.0 / (self.config.sensor_noise_per_m2 * self.config.sensor_noise_per_m2))
-            as f32;
+        let inv_k2 =
+            (1.0 / (self.config.sensor_noise_per_m2 * self.config.sensor_noise_per_m2)) as f32;
         let max_weight = (1.0 / self.config.min_variance_m2) as f32;
         let min_var = self.config.min_variance_m2 as f32;
         let gate2 = (self.config.mahalanobis_gate * self.config.mahalanobis_gate) as f32;
@@ -256,7 +256,11 @@ mod tests {
             .sum::<f64>()
             / inv;
         assert!((h as f64 - mean).abs() < 1e-6, "{h} vs {mean}");
-        assert!(((v as f64) - 1.0 / inv).abs() < 1e-9, "{v} vs {}", 1.0 / inv);
+        assert!(
+            ((v as f64) - 1.0 / inv).abs() < 1e-9,
+            "{v} vs {}",
+            1.0 / inv
+        );
     }
 
     #[test]
@@ -265,8 +269,12 @@ mod tests {
         let mut m = map();
         mapper.integrate(&mut m, [0.0, 0.0, 1.0], &[[0.51, 0.01, 0.0]]);
         mapper.integrate(&mut m, [-3.0, 0.0, 1.0], &[[-0.51, 0.01, 0.0]]);
-        let near = m.at_position(ELEVATION_VARIANCE, Position::new(0.51, 0.01)).unwrap();
-        let far = m.at_position(ELEVATION_VARIANCE, Position::new(-0.51, 0.01)).unwrap();
+        let near = m
+            .at_position(ELEVATION_VARIANCE, Position::new(0.51, 0.01))
+            .unwrap();
+        let far = m
+            .at_position(ELEVATION_VARIANCE, Position::new(-0.51, 0.01))
+            .unwrap();
         // r^2 = 1.2602 vs 7.2002: the variance scales with r^4.
         let expected = (7.2002_f32 / 1.2602).powi(2);
         assert!((far / near / expected - 1.0).abs() < 1e-3, "{near} {far}");
@@ -293,15 +301,23 @@ mod tests {
         // Two points in one cell, at slightly different ranges from one sensor origin.
         let mut batch = ElevationMapper::new(ElevationConfig::default());
         let mut m2 = map();
-        let s2 = batch.integrate(&mut m2, [0.015, 0.015, 1.0], &[[0.01, 0.01, 0.01], [0.02, 0.02, 0.03]]);
+        let s2 = batch.integrate(
+            &mut m2,
+            [0.015, 0.015, 1.0],
+            &[[0.01, 0.01, 0.01], [0.02, 0.02, 0.03]],
+        );
         assert_eq!(s2.fused, 2);
-        let h = m2.at_position(ELEVATION, Position::new(0.01, 0.01)).unwrap();
+        let h = m2
+            .at_position(ELEVATION, Position::new(0.01, 0.01))
+            .unwrap();
         let r2a = 0.005_f64.powi(2) * 2.0 + 0.99_f64.powi(2);
         let r2b = 0.005_f64.powi(2) * 2.0 + 0.97_f64.powi(2);
         let (wa, wb) = (1.0 / (1e-4 * r2a * r2a), 1.0 / (1e-4 * r2b * r2b));
         let expected = (wa * 0.01 + wb * 0.03) / (wa + wb);
         assert!((h as f64 - expected).abs() < 1e-6, "{h} vs {expected}");
-        let v = m2.at_position(ELEVATION_VARIANCE, Position::new(0.01, 0.01)).unwrap();
+        let v = m2
+            .at_position(ELEVATION_VARIANCE, Position::new(0.01, 0.01))
+            .unwrap();
         assert!((v as f64 - 1.0 / (wa + wb)).abs() < 1e-9);
     }
 
@@ -343,9 +359,13 @@ mod tests {
         let mut mapper = ElevationMapper::new(ElevationConfig::default());
         let mut m = map();
         mapper.integrate(&mut m, [0.0, 0.0, 1.0], &[[0.1, 0.1, 0.0]]);
-        let before = m.at_position(ELEVATION_VARIANCE, Position::new(0.1, 0.1)).unwrap();
+        let before = m
+            .at_position(ELEVATION_VARIANCE, Position::new(0.1, 0.1))
+            .unwrap();
         mapper.predict(&mut m, 2.0);
-        let after = m.at_position(ELEVATION_VARIANCE, Position::new(0.1, 0.1)).unwrap();
+        let after = m
+            .at_position(ELEVATION_VARIANCE, Position::new(0.1, 0.1))
+            .unwrap();
         assert!((after - before - 2e-5).abs() < 1e-9);
         assert!(m.at(ELEVATION_VARIANCE, Index::new(0, 0)).unwrap().is_nan());
     }

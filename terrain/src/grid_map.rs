@@ -270,8 +270,16 @@ impl Geometry {
         let step = [dx.signum() as i64, dy.signum() as i64];
         // Parametric distance along the segment to the next vertical / horizontal cell border.
         let t_delta = [
-            if dx != 0.0 { 1.0 / dx.abs() } else { f64::INFINITY },
-            if dy != 0.0 { 1.0 / dy.abs() } else { f64::INFINITY },
+            if dx != 0.0 {
+                1.0 / dx.abs()
+            } else {
+                f64::INFINITY
+            },
+            if dy != 0.0 {
+                1.0 / dy.abs()
+            } else {
+                f64::INFINITY
+            },
         ];
         let first = |p: f64, c: i64, d: f64| {
             if d > 0.0 {
@@ -506,7 +514,10 @@ impl GridMap {
 
     /// Two layers at once, one mutable, for loops that read one layer and write another.
     pub fn storage_pair_mut(&mut self, read: LayerId, write: LayerId) -> (&[f32], &mut [f32]) {
-        assert_ne!(read.0, write.0, "storage_pair_mut needs two distinct layers");
+        assert_ne!(
+            read.0, write.0,
+            "storage_pair_mut needs two distinct layers"
+        );
         if read.0 < write.0 {
             let (a, b) = self.layers.split_at_mut(write.0);
             (&a[read.0].data, &mut b[0].data)
@@ -776,8 +787,7 @@ mod tests {
             map.add_layer("elevation", 0.0),
             Err(GridMapError::DuplicateLayer("elevation".into()))
         );
-        map.set_by_name("elevation", Index::new(1, 2), 3.5)
-            .unwrap();
+        map.set_by_name("elevation", Index::new(1, 2), 3.5).unwrap();
         assert_eq!(
             map.at_position("elevation", Position::new(0.15, 0.25)),
             Some(3.5)
@@ -873,13 +883,13 @@ mod tests {
             [g.origin_cell[0] + 2, g.origin_cell[1] + 1]
         );
         let sa = sub.layer_id("a").unwrap();
-        assert_eq!(
-            sub.get(sa, Index::new(1, 2)),
-            map.get(a, Index::new(3, 3))
-        );
+        assert_eq!(sub.get(sa, Index::new(1, 2)), map.get(a, Index::new(3, 3)));
         assert!(map.submap(Index::new(6, 0), 1, 1).is_none());
         let by_position = map
-            .submap_at(g.position_of(Index::new(1, 1)), g.position_of(Index::new(2, 3)))
+            .submap_at(
+                g.position_of(Index::new(1, 1)),
+                g.position_of(Index::new(2, 3)),
+            )
             .unwrap();
         assert_eq!((by_position.width(), by_position.height()), (2, 3));
     }

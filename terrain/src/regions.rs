@@ -136,11 +136,15 @@ pub fn cluster(
     // First pass: plain connected components; second, per component, split if too large.
     let mut seen = vec![false; w * h];
     for start in 0..w * h {
-        let Some(class) = classes[start] else { continue };
+        let Some(class) = classes[start] else {
+            continue;
+        };
         if seen[start] {
             continue;
         }
-        let cells = flood(start, w, h, &mut seen, &mut queue, |i| classes[i] == Some(class));
+        let cells = flood(start, w, h, &mut seen, &mut queue, |i| {
+            classes[i] == Some(class)
+        });
         components.push((class, cells));
     }
     let mut in_piece = vec![false; w * h];
@@ -257,7 +261,8 @@ fn neighbours8(i: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
     .into_iter()
     .filter_map(move |(dx, dy)| {
         let (nx, ny) = (x + dx, y + dy);
-        (nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64).then(|| ny as usize * w + nx as usize)
+        (nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64)
+            .then(|| ny as usize * w + nx as usize)
     })
 }
 
@@ -421,7 +426,11 @@ mod tests {
     /// Builds a class grid from an ASCII picture: `P` plants, `W` water, `.` nothing. The first
     /// line is the top row (highest y).
     fn grid(picture: &str) -> (Vec<Option<SemanticClass>>, Geometry) {
-        let rows: Vec<&str> = picture.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+        let rows: Vec<&str> = picture
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect();
         let (w, h) = (rows[0].len(), rows.len());
         let g = Geometry::new(0.1, w, h, Position::new(0.0, 0.0)).unwrap();
         let mut classes = vec![None; w * h];
@@ -476,10 +485,18 @@ mod tests {
         // Diagonal touching joins (8-connectivity); plants and water never join.
         assert_eq!(labels.labels.iter().filter(|&&l| l != 0).count(), 13);
         assert_eq!(regions.len(), 4);
-        let water: Vec<_> = regions.iter().filter(|r| r.class == SemanticClass::Water).collect();
+        let water: Vec<_> = regions
+            .iter()
+            .filter(|r| r.class == SemanticClass::Water)
+            .collect();
         assert_eq!(water.len(), 2);
-        let big = regions.iter().find(|r| r.cells.len() == 4 && r.class == SemanticClass::Plants);
-        assert!(big.is_some(), "the lower plants and the diagonal cell form one region");
+        let big = regions
+            .iter()
+            .find(|r| r.cells.len() == 4 && r.class == SemanticClass::Plants);
+        assert!(
+            big.is_some(),
+            "the lower plants and the diagonal cell form one region"
+        );
         let r = &regions[2];
         assert!((r.area_m2 - 0.03).abs() < 1e-12);
     }
@@ -516,7 +533,10 @@ mod tests {
             .iter()
             .map(|p| ((p.x * 10.0).round() as i64, (p.y * 10.0).round() as i64))
             .collect();
-        assert_eq!(corners, vec![(1, 1), (4, 1), (4, 2), (2, 2), (2, 3), (1, 3)]);
+        assert_eq!(
+            corners,
+            vec![(1, 1), (4, 1), (4, 2), (2, 2), (2, 3), (1, 3)]
+        );
         assert!((r.bbox_min.x - 0.1).abs() < 1e-12 && (r.bbox_max.y - 0.3).abs() < 1e-12);
         assert!((r.centroid.x - (0.15 + 0.15 + 0.25 + 0.35) / 4.0).abs() < 1e-12);
     }
@@ -589,6 +609,13 @@ mod tests {
         }
         map.set(c, Index::new(1, 0), 0.2);
         let q = questionable_cells(&map, 0.7);
-        assert_eq!(q, vec![Some(SemanticClass::Plants), None, Some(SemanticClass::Plants)]);
+        assert_eq!(
+            q,
+            vec![
+                Some(SemanticClass::Plants),
+                None,
+                Some(SemanticClass::Plants)
+            ]
+        );
     }
 }

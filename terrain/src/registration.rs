@@ -249,12 +249,23 @@ mod tests {
         let stats = register(&mut global, &local, &[spec(Some("tv"))], 0.0).unwrap();
         assert_eq!(stats.overlap_cells, 4);
         assert_eq!(global.at("traversability", Index::new(0, 8)), Some(0.5));
-        assert_eq!(global.at("traversability_variance", Index::new(1, 9)), Some(0.01));
-        assert!(global.at("traversability", Index::new(2, 8)).unwrap().is_nan());
+        assert_eq!(
+            global.at("traversability_variance", Index::new(1, 9)),
+            Some(0.01)
+        );
+        assert!(
+            global
+                .at("traversability", Index::new(2, 8))
+                .unwrap()
+                .is_nan()
+        );
         // A second pass with the same values changes nothing beyond the threshold.
         let again = register(&mut global, &local, &[spec(Some("tv"))], 1e-6).unwrap();
         assert_eq!(again.changed, 0);
-        assert_eq!(global.at("traversability_variance", Index::new(1, 9)), Some(0.005));
+        assert_eq!(
+            global.at("traversability_variance", Index::new(1, 9)),
+            Some(0.005)
+        );
         // Disjoint maps: nothing happens.
         let far = GridMap::new(
             Geometry::new(0.1, 4, 4, Position::new(5.0, 5.0)).unwrap(),
@@ -273,15 +284,24 @@ mod tests {
         let mut global = GridMap::new(g, &[]).unwrap();
         let mut local = GridMap::new(g, &["traversability"]).unwrap();
         let t = local.layer_id("traversability").unwrap();
-        let vision = LayerFusion { min_variance: 0.01, ..spec(None) };
+        let vision = LayerFusion {
+            min_variance: 0.01,
+            ..spec(None)
+        };
         local.set(t, Index::new(0, 0), 0.8);
         for _ in 0..100 {
             register(&mut global, &local, &[vision.clone()], 0.0).unwrap();
         }
-        assert_eq!(global.at("traversability_variance", Index::new(0, 0)), Some(0.01));
+        assert_eq!(
+            global.at("traversability_variance", Index::new(0, 0)),
+            Some(0.01)
+        );
         // Now the probe says 0.16 with variance 1e-4: the fused value follows the probe.
         local.set(t, Index::new(0, 0), 0.16);
-        let probe = LayerFusion { variance: 1e-4, ..vision };
+        let probe = LayerFusion {
+            variance: 1e-4,
+            ..vision
+        };
         register(&mut global, &local, &[probe], 0.0).unwrap();
         let fused = global.at("traversability", Index::new(0, 0)).unwrap();
         assert!((fused - 0.16).abs() < 0.01, "{fused}");

@@ -213,7 +213,11 @@ mod tests {
         let w = m.at_position(WATER, Position::new(0.55, 0.55)).unwrap();
         assert!((w - sigmoid(-0.8)).abs() < 1e-6);
         // Unobserved cells stay unknown.
-        assert!(m.at_position(PLANTS, Position::new(0.05, 0.05)).unwrap().is_nan());
+        assert!(
+            m.at_position(PLANTS, Position::new(0.05, 0.05))
+                .unwrap()
+                .is_nan()
+        );
     }
 
     #[test]
@@ -226,8 +230,12 @@ mod tests {
         let w = m.at_position(WATER, Position::new(0.55, 0.55)).unwrap();
         assert!((w - sigmoid(4.0)).abs() < 1e-5);
         let mut frames = 0;
-        while known_class(0.0, m.at_position(WATER, Position::new(0.55, 0.55)).unwrap(), 0.7)
-            .is_some()
+        while known_class(
+            0.0,
+            m.at_position(WATER, Position::new(0.55, 0.55)).unwrap(),
+            0.7,
+        )
+        .is_some()
         {
             fusion.integrate(&mut m, &frame(Label::Other, 5));
             frames += 1;

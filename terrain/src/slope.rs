@@ -14,8 +14,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::grid_map::{GridMap, GridMapError};
 use crate::elevation::ELEVATION;
+use crate::grid_map::{GridMap, GridMapError};
 
 pub const SLOPE: &str = "slope";
 pub const ROUGHNESS: &str = "roughness";
@@ -77,7 +77,14 @@ impl SlopeEstimator {
         let mut roughness = std::mem::take(&mut self.roughness);
         slope.resize(w * h, f32::NAN);
         roughness.resize(w * h, f32::NAN);
-        self.compute(&heights, w, h, map.resolution_m(), &mut slope, &mut roughness);
+        self.compute(
+            &heights,
+            w,
+            h,
+            map.resolution_m(),
+            &mut slope,
+            &mut roughness,
+        );
         map.write_row_major(slope_id, &slope)?;
         map.write_row_major(rough_id, &roughness)?;
         self.heights = heights;
@@ -113,7 +120,9 @@ impl SlopeEstimator {
         let z_ref = sum / count as f64;
         self.build_integral(heights, width, height, z_ref);
 
-        let r = (self.config.window_radius_m / resolution_m).round().max(1.0) as usize;
+        let r = (self.config.window_radius_m / resolution_m)
+            .round()
+            .max(1.0) as usize;
         let min_known = self.config.min_known_cells.max(4) as f64;
         let stride = width + 1;
         let ii = &self.integral;
@@ -280,7 +289,9 @@ mod tests {
         // Tilted along a diagonal direction, so that both gradient components matter.
         let (cx, cy) = (30.0_f64.to_radians().cos(), 30.0_f64.to_radians().sin());
         let mut map = map_from(60, 50, |x, y| (grad * (cx * x + cy * y)) as f32 + 1.5);
-        SlopeEstimator::new(SlopeConfig::default()).update(&mut map).unwrap();
+        SlopeEstimator::new(SlopeConfig::default())
+            .update(&mut map)
+            .unwrap();
         let slope = map.layer_id(SLOPE).unwrap();
         let rough = map.layer_id(ROUGHNESS).unwrap();
         for y in 3..47 {
@@ -297,11 +308,15 @@ mod tests {
     fn noise_on_a_flat_plane_gives_its_standard_deviation_as_roughness() {
         for sigma in [0.005, 0.02, 0.05] {
             let mut gauss = Gauss(42);
-            let noise: Vec<f32> = (0..80 * 80).map(|_| (sigma * gauss.sample()) as f32).collect();
+            let noise: Vec<f32> = (0..80 * 80)
+                .map(|_| (sigma * gauss.sample()) as f32)
+                .collect();
             let mut map = map_from(80, 80, |_, _| 0.0);
             let id = map.layer_id(ELEVATION).unwrap();
             map.write_row_major(id, &noise).unwrap();
-            SlopeEstimator::new(SlopeConfig::default()).update(&mut map).unwrap();
+            SlopeEstimator::new(SlopeConfig::default())
+                .update(&mut map)
+                .unwrap();
             let rough = map.to_row_major(map.layer_id(ROUGHNESS).unwrap());
             // The mean over interior cells: each cell's estimate scatters, their mean must not.
             let interior: Vec<f64> = (3..77)
@@ -357,7 +372,9 @@ mod tests {
     #[test]
     fn a_step_is_steep_and_rough() {
         let mut map = map_from(40, 40, |x, _| if x < 1.0 { 0.0 } else { 0.3 });
-        SlopeEstimator::new(SlopeConfig::default()).update(&mut map).unwrap();
+        SlopeEstimator::new(SlopeConfig::default())
+            .update(&mut map)
+            .unwrap();
         let at_edge = map.at(SLOPE, Index::new(20, 20)).unwrap().to_degrees();
         let far = map.at(SLOPE, Index::new(5, 20)).unwrap().to_degrees();
         assert!(at_edge > 30.0, "{at_edge}");

@@ -301,10 +301,31 @@ mod tests {
     #[test]
     fn branch_collapsibility_known() {
         // Soft but within capability: T = 1 - C.
-        close(value(CellInputs { collapsibility: 0.3, ..inputs() }), 0.7, Source::Probe);
-        close(value(CellInputs { collapsibility: 0.5, ..inputs() }), 0.5, Source::Probe);
+        close(
+            value(CellInputs {
+                collapsibility: 0.3,
+                ..inputs()
+            }),
+            0.7,
+            Source::Probe,
+        );
+        close(
+            value(CellInputs {
+                collapsibility: 0.5,
+                ..inputs()
+            }),
+            0.5,
+            Source::Probe,
+        );
         // Beyond C_max = 0.5: untraversable.
-        close(value(CellInputs { collapsibility: 0.84, ..inputs() }), 0.0, Source::Probe);
+        close(
+            value(CellInputs {
+                collapsibility: 0.84,
+                ..inputs()
+            }),
+            0.0,
+            Source::Probe,
+        );
         // Hard ground under plants on a rough patch: the probe wins over semantics and geometry.
         close(
             value(CellInputs {
@@ -322,7 +343,10 @@ mod tests {
     #[test]
     fn branch_semantic_known() {
         close(
-            value(CellInputs { semantic: Some(SemanticClass::Plants), ..inputs() }),
+            value(CellInputs {
+                semantic: Some(SemanticClass::Plants),
+                ..inputs()
+            }),
             0.8,
             Source::Semantic,
         );
@@ -343,44 +367,78 @@ mod tests {
         let deg = |d: f64| d.to_radians();
         // Flat and smooth: 1.
         close(
-            value(CellInputs { roughness_m: 0.0, slope_rad: 0.0, ..inputs() }),
+            value(CellInputs {
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                ..inputs()
+            }),
             1.0,
             Source::Geometry,
         );
         // 1 - (0.5 * 0.02 / 0.05 + 0.5 * 15 / 30) = 1 - (0.2 + 0.25) = 0.55.
         close(
-            value(CellInputs { roughness_m: 0.02, slope_rad: deg(15.0), ..inputs() }),
+            value(CellInputs {
+                roughness_m: 0.02,
+                slope_rad: deg(15.0),
+                ..inputs()
+            }),
             0.55,
             Source::Geometry,
         );
         // Exactly at the critical values: not above, so the weighted formula gives 0.
         close(
-            value(CellInputs { roughness_m: 0.05, slope_rad: deg(30.0) - 1e-12, ..inputs() }),
+            value(CellInputs {
+                roughness_m: 0.05,
+                slope_rad: deg(30.0) - 1e-12,
+                ..inputs()
+            }),
             0.0,
             Source::Geometry,
         );
         // Too rough, or too steep, alone is enough.
         close(
-            value(CellInputs { roughness_m: 0.051, slope_rad: 0.0, ..inputs() }),
+            value(CellInputs {
+                roughness_m: 0.051,
+                slope_rad: 0.0,
+                ..inputs()
+            }),
             0.0,
             Source::Geometry,
         );
         close(
-            value(CellInputs { roughness_m: 0.0, slope_rad: deg(31.0), ..inputs() }),
+            value(CellInputs {
+                roughness_m: 0.0,
+                slope_rad: deg(31.0),
+                ..inputs()
+            }),
             0.0,
             Source::Geometry,
         );
         // Nothing known: nothing said.
         assert_eq!(value(inputs()), None);
-        assert_eq!(value(CellInputs { roughness_m: 0.01, ..inputs() }), None);
+        assert_eq!(
+            value(CellInputs {
+                roughness_m: 0.01,
+                ..inputs()
+            }),
+            None
+        );
     }
 
     #[test]
     fn variances_rank_probe_over_geometry_over_semantics() {
         let cfg = TraversabilityConfig::default();
-        let probe = cfg.cell(&CellInputs { collapsibility: 0.1, ..inputs() }).unwrap();
+        let probe = cfg
+            .cell(&CellInputs {
+                collapsibility: 0.1,
+                ..inputs()
+            })
+            .unwrap();
         let sem = cfg
-            .cell(&CellInputs { semantic: Some(SemanticClass::Plants), ..inputs() })
+            .cell(&CellInputs {
+                semantic: Some(SemanticClass::Plants),
+                ..inputs()
+            })
             .unwrap();
         let geo = cfg
             .cell(&CellInputs {
@@ -408,11 +466,24 @@ mod tests {
     fn validation_names_the_field() {
         let ok = TraversabilityConfig::default();
         assert!(ok.validate().is_ok());
-        let bad = TraversabilityConfig { roughness_weight: 0.7, ..ok.clone() };
-        assert!(bad.validate().unwrap_err().contains("roughness_weight + slope_weight"));
-        let bad = TraversabilityConfig { max_collapsibility: 1.5, ..ok.clone() };
+        let bad = TraversabilityConfig {
+            roughness_weight: 0.7,
+            ..ok.clone()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .contains("roughness_weight + slope_weight")
+        );
+        let bad = TraversabilityConfig {
+            max_collapsibility: 1.5,
+            ..ok.clone()
+        };
         assert!(bad.validate().unwrap_err().contains("max_collapsibility"));
-        let bad = TraversabilityConfig { critical_slope_deg: -1.0, ..ok };
+        let bad = TraversabilityConfig {
+            critical_slope_deg: -1.0,
+            ..ok
+        };
         assert!(bad.validate().unwrap_err().contains("critical_slope_deg"));
     }
 }
