@@ -6,9 +6,11 @@
 //! standard deviation of the heights from the plane, `sqrt(RSS / (n - 3))` (the unbiased
 //! estimate: three parameters were fitted).
 //!
-//! Fitting from scratch costs `O(window)` per cell. Instead, every sum the normal equations need
-//! (`n, Σx, Σy, Σxx, Σxy, Σyy, Σz, Σxz, Σyz, Σzz` over known cells) comes from an integral image
-//! in four look-ups, so the whole map costs `O(cells)` whatever the window. Sums run in `f64`
+//! Fitting from scratch costs `O(window)` per cell. Instead, the sums the normal equations need
+//! over known cells (`n, Σz, Σxz, Σyz, Σzz`) come from integral images in four look-ups each, so
+//! the whole map costs `O(cells)` whatever the window; the coordinate moments (`Σu, Σuu, ...`)
+//! of a full window are constants, and only windows with unknown cells sum them directly. Sums
+//! run in `f64`
 //! with heights taken relative to the map's mean height, because `Σzz - n·mean²` cancels badly
 //! in `f32` at centimetre roughness.
 
@@ -49,7 +51,8 @@ pub struct SlopeEstimator {
     roughness: Vec<f32>,
 }
 
-const CHANNELS: usize = 10;
+/// Integral-image channels: count, and the sums of z, x z, y z and z^2.
+const CHANNELS: usize = 5;
 
 impl SlopeEstimator {
     pub fn new(config: SlopeConfig) -> Self {
@@ -126,7 +129,12 @@ impl SlopeEstimator {
         let min_known = self.config.min_known_cells.max(4) as f64;
         let stride = width + 1;
         let ii = &self.integral;
-        let mut box_sum = [0.0_f64; CHANNELS];
+        // A full window's coordinate moments about its centre are constants: sum(u) = sum(v) =
+        // sum(uv) = 0 and sum(u^2) = sum(v^2) = n r (r + 1) / 3. Only windows with unknown cells
+        // need their moments summed from the cells themselves.
+        let side = (2 * r + 1) as f64;
+        let full = side * side;
+        let full_uu = full * (r * (r + 1)) as f64 / 3.0;
         for y in 0..height {
             let y0 = y.saturating_sub(r);
             let y1 = (y + r + 1).min(height);
@@ -143,16 +151,51 @@ impl SlopeEstimator {
                 let b = (y0 * stride + x1) * CHANNELS;
                 let c = (y1 * stride + x0) * CHANNELS;
                 let d = (y0 * stride + x0) * CHANNELS;
+                let mut z = [0.0_f64; CHANNELS];
                 for k in 0..CHANNELS {
-                    box_sum[k] = ii[a + k] - ii[b + k] - ii[c + k] + ii[d + k];
+                    z[k] = ii[a + k] - ii[b + k] - ii[c + k] + ii[d + k];
                 }
-                let n = box_sum[0];
+                // z = [n, sum z, sum x z, sum y z, sum z^2] with x, y the map's cell indices.
+                let n = z[0];
                 if n < min_known {
                     slope_rad[out] = f32::NAN;
                     roughness_m[out] = f32::NAN;
                     continue;
                 }
-                let (g, rss) = fit_plane(&box_sum);
+                let (fx, fy) = (x as f64, y as f64);
+                // Moments about the window's centre cell (u = x' - x, v = y' - y).
+                let (su, sv, suu, suv, svv) = if n == full {
+                    (0.0, 0.0, full_uu, 0.0, full_uu)
+                } else {
+                    let mut m = [0.0_f64; 5];
+                    for yy in y0..y1 {
+                        let v = yy as f64 - fy;
+                        for xx in x0..x1 {
+                            if heights[yy * width + xx].is_finite() {
+                                let u = xx as f64 - fx;
+                                m[0] += u;
+                                m[1] += v;
+                                m[2] += u * u;
+                                m[3] += u * v;
+                                m[4] += v * v;
+                            }
+                        }
+                    }
+                    (m[0], m[1], m[2], m[3], m[4])
+                };
+                let sums = [
+                    n,
+                    su,
+                    sv,
+                    suu,
+                    suv,
+                    svv,
+                    z[1],
+                    z[2] - fx * z[1],
+                    z[3] - fy * z[1],
+                    z[4],
+                ];
+                let (g, rss) = fit_plane(&sums);
                 match g {
                     Some((gx, gy)) => {
                         // Gradients are per cell; divide by the resolution for metres per metre.
@@ -181,19 +224,7 @@ impl SlopeEstimator {
                 let z = heights[y * width + x];
                 if z.is_finite() {
                     let z = z as f64 - z_ref;
-                    let fx = x as f64;
-                    let v = [
-                        1.0,
-                        fx,
-                        fy,
-                        fx * fx,
-                        fx * fy,
-                        fy * fy,
-                        z,
-                        fx * z,
-                        fy * z,
-                        z * z,
-                    ];
+                    let v = [1.0, z, x as f64 * z, fy * z, z * z];
                     for k in 0..CHANNELS {
                         row[k] += v[k];
                     }
@@ -228,7 +259,7 @@ fn atan_non_negative(x: f64) -> f64 {
 
 /// Solves the least-squares plane from the window sums; returns the gradient (per cell) and the
 /// residual sum of squares, or no gradient when the known cells are collinear.
-fn fit_plane(s: &[f64; CHANNELS]) -> (Option<(f64, f64)>, f64) {
+fn fit_plane(s: &[f64; 10]) -> (Option<(f64, f64)>, f64) {
     let n = s[0];
     let (mx, my, mz) = (s[1] / n, s[2] / n, s[6] / n);
     // Centred second moments (sums, not means).

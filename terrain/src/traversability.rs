@@ -238,31 +238,66 @@ impl TraversabilityConfig {
         let mut var = vec![f32::NAN; n];
         let mut src = vec![f32::NAN; n];
         {
-            // Every layer is read in storage order; the outputs are in storage order too.
-            let layer = |name: &str| map.layer_id(name).map(|id| map.storage(id));
+            // Every layer is read in storage order; the outputs are in storage order too. A
+            // missing layer reads as all unknown, so the loop below has no per-cell lookups:
+            // this is Algorithm 1 of `cell`, written out in f32 for speed (the unit tests check
+            // `cell`, and `update_map_matches_cell` checks that the two agree).
+            let unknown = vec![f32::NAN; n];
+            let layer = |name: &str| {
+                map.layer_id(name)
+                    .map_or(unknown.as_slice(), |id| map.storage(id))
+            };
             let collapsibility = layer(COLLAPSIBILITY);
             let plants = layer(PLANTS);
             let water = layer(WATER);
             let roughness = layer(ROUGHNESS);
             let slope = layer(SLOPE);
             let elevation_variance = layer(ELEVATION_VARIANCE);
-            let read = |l: Option<&[f32]>, i: usize| l.map_or(f32::NAN, |v| v[i]);
+            let c_max = self.max_collapsibility as f32;
+            let inv_c1 = (1.0 / self.critical_roughness_m) as f32;
+            let inv_c2 = (1.0 / self.critical_slope_deg.to_radians()) as f32;
+            let (w1, w2) = (self.roughness_weight as f32, self.slope_weight as f32);
+            let inv_c1_sq = inv_c1 * inv_c1;
+            let geo_min = self.geometry_min_variance as f32;
+            let (probe_var, sem_var) = (self.probe_variance as f32, self.semantic_variance as f32);
+            let (plants_score, water_score) = (self.plants_score as f32, self.water_score as f32);
             for i in 0..n {
-                let input = CellInputs {
-                    collapsibility: read(collapsibility, i) as f64,
-                    semantic: known_class(read(plants, i), read(water, i), known_probability),
-                    roughness_m: read(roughness, i) as f64,
-                    slope_rad: read(slope, i) as f64,
-                    elevation_variance_m2: read(elevation_variance, i) as f64,
-                };
-                match self.cell(&input) {
-                    Some(cell) => {
-                        t[i] = cell.value as f32;
-                        var[i] = cell.variance as f32;
-                        src[i] = cell.source.code();
-                    }
-                    None => {}
+                let c = collapsibility[i];
+                if c.is_finite() {
+                    let c = c.clamp(0.0, 1.0);
+                    t[i] = if c > c_max { 0.0 } else { 1.0 - c };
+                    var[i] = probe_var;
+                    src[i] = Source::Probe.code();
+                    continue;
                 }
+                let (p, w) = (plants[i], water[i]);
+                if p >= known_probability || w >= known_probability {
+                    let water_wins = w >= known_probability && !(p >= known_probability && p >= w);
+                    t[i] = if water_wins {
+                        water_score
+                    } else {
+                        plants_score
+                    };
+                    var[i] = sem_var;
+                    src[i] = Source::Semantic.code();
+                    continue;
+                }
+                let (g1, g2) = (roughness[i] * inv_c1, slope[i] * inv_c2);
+                if !(g1.is_finite() && g2.is_finite()) {
+                    continue;
+                }
+                t[i] = if g1 > 1.0 || g2 > 1.0 {
+                    0.0
+                } else {
+                    (1.0 - (w1 * g1 + w2 * g2)).clamp(0.0, 1.0)
+                };
+                let ev = elevation_variance[i];
+                var[i] = if ev.is_finite() {
+                    (ev * inv_c1_sq).max(geo_min)
+                } else {
+                    geo_min
+                };
+                src[i] = Source::Geometry.code();
             }
         }
         map.storage_mut(t_id).copy_from_slice(&t);
@@ -450,6 +485,75 @@ mod tests {
             .unwrap();
         assert!((geo.variance - 0.04).abs() < 1e-12);
         assert!(probe.variance < geo.variance && geo.variance < sem.variance);
+    }
+
+    #[test]
+    fn update_map_matches_cell() {
+        use crate::grid_map::{Geometry, GridMap, Index, Position};
+        let cfg = TraversabilityConfig::default();
+        let g = Geometry::new(0.1, 7, 1, Position::default()).unwrap();
+        let mut map = GridMap::new(
+            g,
+            &[
+                COLLAPSIBILITY,
+                PLANTS,
+                WATER,
+                ROUGHNESS,
+                SLOPE,
+                ELEVATION_VARIANCE,
+            ],
+        )
+        .unwrap();
+        let cases: [[f32; 6]; 7] = [
+            [0.3, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4],
+            [0.9, 0.9, f32::NAN, 0.01, 0.1, 1e-4],
+            [f32::NAN, 0.9, 0.8, 0.2, 1.0, 1e-4],
+            [f32::NAN, 0.75, 0.8, 0.0, 0.0, 1e-4],
+            [f32::NAN, 0.1, 0.1, 0.02, 0.26, 1e-4],
+            [f32::NAN, f32::NAN, f32::NAN, 0.06, 0.0, f32::NAN],
+            [f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.1, 1e-4],
+        ];
+        let names = [
+            COLLAPSIBILITY,
+            PLANTS,
+            WATER,
+            ROUGHNESS,
+            SLOPE,
+            ELEVATION_VARIANCE,
+        ];
+        for (x, case) in cases.iter().enumerate() {
+            for (name, v) in names.iter().zip(case) {
+                map.set_by_name(name, Index::new(x, 0), *v).unwrap();
+            }
+        }
+        cfg.update_map(&mut map, 0.7).unwrap();
+        for (x, case) in cases.iter().enumerate() {
+            let expected = cfg.cell(&CellInputs {
+                collapsibility: case[0] as f64,
+                semantic: known_class(case[1], case[2], 0.7),
+                roughness_m: case[3] as f64,
+                slope_rad: case[4] as f64,
+                elevation_variance_m2: case[5] as f64,
+            });
+            let got = map.at(TRAVERSABILITY, Index::new(x, 0)).unwrap();
+            match expected {
+                Some(e) => {
+                    assert!(
+                        (got as f64 - e.value).abs() < 1e-5,
+                        "case {x}: {got} vs {}",
+                        e.value
+                    );
+                    let v = map.at(TRAVERSABILITY_VARIANCE, Index::new(x, 0)).unwrap();
+                    assert!(
+                        (v as f64 - e.variance).abs() < 1e-6 * (1.0 + e.variance),
+                        "case {x}"
+                    );
+                    let s = map.at(TRAVERSABILITY_SOURCE, Index::new(x, 0)).unwrap();
+                    assert_eq!(Source::from_code(s), Some(e.source), "case {x}");
+                }
+                None => assert!(got.is_nan(), "case {x}: {got}"),
+            }
+        }
     }
 
     #[test]
