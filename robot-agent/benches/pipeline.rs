@@ -3,6 +3,7 @@
 //! roughness and traversability; and the encoding of the local map for the wire.
 //!
 //! `cargo bench -p robot-agent --bench pipeline`
+#![allow(clippy::unwrap_used)] // Benchmarks and tests: a failed unwrap is a failed run.
 
 use std::hint::black_box;
 use std::path::PathBuf;

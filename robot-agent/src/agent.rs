@@ -35,7 +35,7 @@ use tracing::{info, warn};
 
 use crate::follower::{Blocker, FollowerConfig, Pose2, first_blocker, pursue};
 use crate::perception::{FrameStats, Perception, PerceptionConfig};
-use crate::probing::{ProbingMap, RecordKind, choose_probe_spot};
+use crate::probing::{ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
 use crate::segmenter::{ColourIndexConfig, ColourIndexSegmenter};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -412,11 +412,13 @@ impl Agent {
         self.probing.record(
             self.perception.map(),
             self.perception.terrain(),
-            pending.probe_id,
-            pending.region_id,
-            RecordKind::Denied,
-            pending.spot,
-            1.0,
+            RegionVerdict {
+                probe_id: pending.probe_id,
+                region_id: pending.region_id,
+                kind: RecordKind::Denied,
+                spot: pending.spot,
+                collapsibility: 1.0,
+            },
         );
         self.refresh_map();
         self.mode = Mode::Resuming {
@@ -494,11 +496,13 @@ impl Agent {
                 self.probing.record(
                     self.perception.map(),
                     self.perception.terrain(),
-                    pending.probe_id,
-                    pending.region_id,
-                    RecordKind::Probed,
-                    pending.spot,
-                    verdict.collapsibility,
+                    RegionVerdict {
+                        probe_id: pending.probe_id,
+                        region_id: pending.region_id,
+                        kind: RecordKind::Probed,
+                        spot: pending.spot,
+                        collapsibility: verdict.collapsibility,
+                    },
                 );
                 self.refresh_map();
                 self.counters.probes_completed += 1;

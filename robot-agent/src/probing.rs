@@ -27,6 +27,16 @@ pub enum RecordKind {
     Denied,
 }
 
+/// A verdict on a region, as the probing state machine reports it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RegionVerdict {
+    pub probe_id: u64,
+    pub region_id: u64,
+    pub kind: RecordKind,
+    pub spot: Position,
+    pub collapsibility: f64,
+}
+
 /// A verdict and the ground it speaks for.
 #[derive(Clone, Debug)]
 pub struct ProbeRecord {
@@ -155,17 +165,21 @@ impl ProbingMap {
         self.labels = Some(labels);
     }
 
-    /// Records a verdict for the current region `region_id` (its cells, as they are now).
+    /// Records a verdict for the current region `verdict.region_id` (its cells, as they are
+    /// now).
     pub fn record(
         &mut self,
         map: &GridMap,
         config: &TerrainConfig,
-        probe_id: u64,
-        region_id: u64,
-        kind: RecordKind,
-        spot: Position,
-        collapsibility: f64,
+        verdict: RegionVerdict,
     ) -> bool {
+        let RegionVerdict {
+            probe_id,
+            region_id,
+            kind,
+            spot,
+            collapsibility,
+        } = verdict;
         let Some(region) = self.region(region_id).cloned() else {
             return false;
         };
@@ -298,15 +312,14 @@ mod tests {
         assert_eq!(probing.regions().len(), 1);
         let (id, region) = probing.regions()[0].clone();
         assert_eq!(region.class, SemanticClass::Plants);
-        assert!(probing.record(
-            &map,
-            &config,
-            7,
-            id,
-            RecordKind::Probed,
-            region.centroid,
-            0.84
-        ));
+        let verdict = RegionVerdict {
+            probe_id: 7,
+            region_id: id,
+            kind: RecordKind::Probed,
+            spot: region.centroid,
+            collapsibility: 0.84,
+        };
+        assert!(probing.record(&map, &config, verdict));
         probing.update(&mut map, &config, 0.7);
         assert!(
             probing.regions().is_empty(),
@@ -359,7 +372,17 @@ mod tests {
         let first = probing.regions().len();
         assert!(first >= 4, "{first}");
         let (id, r) = probing.regions()[0].clone();
-        probing.record(&map, &config, 1, id, RecordKind::Probed, r.centroid, 0.1);
+        probing.record(
+            &map,
+            &config,
+            RegionVerdict {
+                probe_id: 1,
+                region_id: id,
+                kind: RecordKind::Probed,
+                spot: r.centroid,
+                collapsibility: 0.1,
+            },
+        );
         probing.update(&mut map, &config, 0.7);
         assert_eq!(probing.regions().len(), first - 1);
     }

@@ -1,6 +1,7 @@
 //! The agent on simulated frames: perception, the probing state machine and the follower, driven
 //! by the simulator through the hardware traits. The base station is stood in for by the test: it
 //! sends a straight path to the goal, heartbeats, and answers probe requests.
+#![allow(clippy::unwrap_used)] // Benchmarks and tests: a failed unwrap is a failed run.
 
 use std::path::PathBuf;
 
@@ -303,4 +304,3 @@ fn vision_only_walks_into_the_soft_patch() {
     let outcome = run.sim.outcome().expect("the run ends");
     assert_eq!(outcome.kind, sim::outcome::OutcomeKind::Fell, "{outcome:?}");
 }
-

@@ -1,6 +1,7 @@
 //! Benchmarks of the per-frame terrain pipeline and of registration (figures in BENCHMARKS.md).
 //!
 //! `cargo bench -p terrain --bench terrain`
+#![allow(clippy::unwrap_used)] // Benchmarks and tests: a failed unwrap is a failed run.
 
 use std::hint::black_box;
 

@@ -139,8 +139,8 @@ pub fn register(
                     let g = g_row + g_cols[(x as i64 + dx) as usize];
                     let (mu, var) = kalman_update(g_val[g], g_var[g], z, var_m);
                     let old = g_val[g];
-                    // NaN old values compare false: a newly known cell counts as changed.
-                    if !((mu - old).abs() <= change_threshold) {
+                    // A newly known cell (old NaN) counts as changed.
+                    if old.is_nan() || (mu - old).abs() > change_threshold {
                         stats.changed += 1;
                     }
                     g_val[g] = mu;
@@ -290,7 +290,7 @@ mod tests {
         };
         local.set(t, Index::new(0, 0), 0.8);
         for _ in 0..100 {
-            register(&mut global, &local, &[vision.clone()], 0.0).unwrap();
+            register(&mut global, &local, std::slice::from_ref(&vision), 0.0).unwrap();
         }
         assert_eq!(
             global.at("traversability_variance", Index::new(0, 0)),

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::elevation::ELEVATION_VARIANCE;
 use crate::grid_map::{GridMap, GridMapError};
-use crate::semantics::{PLANTS, SemanticClass, WATER, known_class};
+use crate::semantics::{PLANTS, SemanticClass, WATER};
 use crate::slope::{ROUGHNESS, SLOPE};
 
 pub const TRAVERSABILITY: &str = "traversability";
@@ -82,9 +82,9 @@ impl Source {
 
     pub fn from_code(code: f32) -> Option<Source> {
         match code {
-            c if c == 0.0 => Some(Source::Geometry),
-            c if c == 1.0 => Some(Source::Semantic),
-            c if c == 2.0 => Some(Source::Probe),
+            0.0 => Some(Source::Geometry),
+            1.0 => Some(Source::Semantic),
+            2.0 => Some(Source::Probe),
             _ => None,
         }
     }
@@ -310,6 +310,7 @@ impl TraversabilityConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::semantics::known_class;
 
     fn inputs() -> CellInputs {
         CellInputs {

@@ -1,4 +1,5 @@
 //! Property tests of the grid map's geometry: index <-> position round trips and `move_to`.
+#![allow(clippy::unwrap_used)] // A test: a failed unwrap is a failed test.
 
 use proptest::prelude::*;
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
