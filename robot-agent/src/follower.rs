@@ -18,8 +18,10 @@ pub struct FollowerConfig {
     /// How far along the path the footprint is checked against the local map.
     pub check_distance_m: f64,
     /// Extra clearance ahead of and behind the footprint when checking (a stride's overshoot).
-    /// Sideways the feet stand at the body's corners, so the body's width is the check.
     pub footprint_margin_m: f64,
+    /// Extra clearance beside the footprint: the feet stand at the body's corners, and a cell is
+    /// checked by its centre, so half a cell plus a foot's size.
+    pub footprint_side_margin_m: f64,
     /// Speed is limited so that the robot can stop this far short of a blocking cell.
     pub stop_margin_m: f64,
     /// Deceleration used to slow down towards a blocking cell or the goal.
@@ -38,6 +40,7 @@ impl Default for FollowerConfig {
             lookahead_m: 0.45,
             check_distance_m: 1.5,
             footprint_margin_m: 0.05,
+            footprint_side_margin_m: 0.045,
             stop_margin_m: 0.08,
             decel_mps2: 0.8,
             turn_in_place_deg: 40.0,
@@ -176,7 +179,7 @@ pub fn first_blocker(
         poses.push(Pose2 { heading_rad, ..*p });
     }
     let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
-    let half_w = limits.body_width_m / 2.0;
+    let half_w = limits.body_width_m / 2.0 + config.footprint_side_margin_m;
     let footprint = |pose: &Pose2| {
         let (s, c) = pose.heading_rad.sin_cos();
         let r = half_l.hypot(half_w);
@@ -404,11 +407,11 @@ mod tests {
         let cfg = FollowerConfig::default();
         // Beside the eastern ground, walking south along it: free.
         let robot = Pose2 {
-            x_m: 2.53,
+            x_m: 2.5,
             y_m: 2.5,
             heading_rad: -std::f64::consts::FRAC_PI_2,
         };
-        let south = [[2.53, 2.5], [2.53, 0.5]];
+        let south = [[2.5, 2.5], [2.5, 0.5]];
         assert_eq!(
             first_blocker(&south, robot, &map, &probing, &limits(), &cfg),
             None
@@ -418,7 +421,7 @@ mod tests {
             heading_rad: 0.0,
             ..robot
         };
-        let east = [[2.53, 2.5], [4.0, 2.5]];
+        let east = [[2.5, 2.5], [4.0, 2.5]];
         assert!(first_blocker(&east, facing, &map, &probing, &limits(), &cfg).is_some());
         // Standing with its rear over the western ground (the map changed under it), walking
         // east away from it: the cells under the robot do not hold it there.

@@ -12,7 +12,9 @@
 //! - Points labelled `plants` do not enter the elevation map: depth hits the canopy, which is not
 //!   what bears a foot. Their cells are judged by semantics and the probe (Algorithm 1 puts both
 //!   above geometry), and the soil around a patch keeps a flat geometry instead of a false 0.2 m
-//!   step that would wall every patch off.
+//!   step that would wall every patch off. For the same reason cells whose plants evidence
+//!   reaches `canopy_mask_probability` take no part in the slope and roughness fit (canopy pixels
+//!   the segmenter misses would otherwise bring the canopy's height back in).
 //! - Water pixels without a depth return (about 30 % on water) are projected along their ray onto
 //!   the local ground plane, so that the water is seen where depth fails.
 
@@ -36,6 +38,10 @@ pub struct PerceptionConfig {
     pub map_center_ahead_m: f64,
     /// Use every n-th pixel in each direction (1: all).
     pub pixel_stride: usize,
+    /// Cells whose plants evidence reaches this take no part in the slope and roughness fit:
+    /// their heights are the canopy's (canopy pixels the segmenter missed), not the support's,
+    /// and would make the soil around every patch look like the foot of a wall.
+    pub canopy_mask_probability: f32,
 }
 
 impl Default for PerceptionConfig {
@@ -45,6 +51,7 @@ impl Default for PerceptionConfig {
             resolution_m: 0.05,
             map_center_ahead_m: 1.5,
             pixel_stride: 1,
+            canopy_mask_probability: 0.5,
         }
     }
 }
@@ -73,6 +80,8 @@ pub struct Perception {
     labels: Vec<Label>,
     points: Vec<[f32; 3]>,
     labelled: Vec<([f32; 2], Label)>,
+    heights: Vec<f32>,
+    scratch: Vec<f32>,
     last_stamp_s: Option<f64>,
 }
 
@@ -104,6 +113,8 @@ impl Perception {
             labels: Vec::new(),
             points: Vec::new(),
             labelled: Vec::new(),
+            heights: Vec::new(),
+            scratch: Vec::new(),
             last_stamp_s: None,
         })
     }
@@ -235,7 +246,41 @@ impl Perception {
     /// Recomputes slope, roughness and traversability (call after the probing planner has
     /// written its collapsibility for this frame).
     pub fn update_traversability(&mut self) -> Result<(), terrain::grid_map::GridMapError> {
-        self.slope.update(&mut self.map)?;
+        use terrain::elevation::ELEVATION;
+        use terrain::semantics::PLANTS;
+        use terrain::slope::{ROUGHNESS, SLOPE};
+        let (w, h) = (self.map.width(), self.map.height());
+        let elevation = self.map.require_layer(ELEVATION)?;
+        let mut heights = std::mem::take(&mut self.heights);
+        heights.resize(w * h, f32::NAN);
+        self.map.copy_row_major(elevation, &mut heights);
+        if let Some(plants) = self.map.layer_id(PLANTS) {
+            let threshold = self.config.canopy_mask_probability;
+            let mut evidence = std::mem::take(&mut self.scratch);
+            evidence.resize(w * h, f32::NAN);
+            self.map.copy_row_major(plants, &mut evidence);
+            for (z, p) in heights.iter_mut().zip(&evidence) {
+                if *p >= threshold {
+                    *z = f32::NAN;
+                }
+            }
+            self.scratch = evidence;
+        }
+        let mut slope = vec![f32::NAN; w * h];
+        let mut roughness = vec![f32::NAN; w * h];
+        self.slope.compute(
+            &heights,
+            w,
+            h,
+            self.map.resolution_m(),
+            &mut slope,
+            &mut roughness,
+        );
+        self.heights = heights;
+        let slope_id = self.map.ensure_layer(SLOPE);
+        let rough_id = self.map.ensure_layer(ROUGHNESS);
+        self.map.write_row_major(slope_id, &slope)?;
+        self.map.write_row_major(rough_id, &roughness)?;
         self.terrain
             .traversability
             .update_map(&mut self.map, self.terrain.semantics.known_probability)
