@@ -13,7 +13,7 @@ use hardware::{ArmGeometry, ArmJoints, RigidTransform};
 use serde::{Deserialize, Serialize};
 use terrain::config::TerrainConfig;
 use terrain::grid_map::{GridMap, Index, Position};
-use terrain::regions::{Region, RegionLabels, cluster, questionable_cells, tile_of};
+use terrain::regions::{NEIGHBOURS_8, Region, RegionLabels, cluster, questionable_cells, tile_of};
 use terrain::semantics::SemanticClass;
 use terrain::traversability::COLLAPSIBILITY;
 
@@ -120,7 +120,7 @@ impl ProbingMap {
                 }
             }
             while let Some(at) = queue.pop_front() {
-                for (dx, dy) in NEIGHBOURS {
+                for (dx, dy) in NEIGHBOURS_8 {
                     let (nx, ny) = (at.x as i64 + dx, at.y as i64 + dy);
                     if nx < 0 || ny < 0 || nx >= g.width as i64 || ny >= g.height as i64 {
                         continue;
@@ -217,17 +217,6 @@ impl ProbingMap {
         found
     }
 }
-
-const NEIGHBOURS: [(i64, i64); 8] = [
-    (-1, -1),
-    (0, -1),
-    (1, -1),
-    (-1, 0),
-    (1, 0),
-    (-1, 1),
-    (0, 1),
-    (1, 1),
-];
 
 /// Where to probe a region from where the robot stands: the region's cell within the arm's reach
 /// nearest to the robot (method.md 5: "pick the candidate nearest to the robot"), with the joint

@@ -246,20 +246,21 @@ fn flood_set(
     cells
 }
 
+/// The offsets of a cell's eight neighbours (regions are 8-connected).
+pub const NEIGHBOURS_8: [(i64, i64); 8] = [
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
+
 fn neighbours8(i: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
     let (x, y) = ((i % w) as i64, (i / w) as i64);
-    [
-        (-1, -1),
-        (0, -1),
-        (1, -1),
-        (-1, 0),
-        (1, 0),
-        (-1, 1),
-        (0, 1),
-        (1, 1),
-    ]
-    .into_iter()
-    .filter_map(move |(dx, dy)| {
+    NEIGHBOURS_8.into_iter().filter_map(move |(dx, dy)| {
         let (nx, ny) = (x + dx, y + dy);
         (nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64)
             .then(|| ny as usize * w + nx as usize)
