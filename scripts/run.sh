@@ -22,6 +22,14 @@ for arg in "$@"; do
 done
 [ -f "$scenario" ] || { echo "error: no scenario file $scenario" >&2; exit 1; }
 
+# What the script itself needs besides cargo: curl (to talk to the console's API) and Python
+# 3.11+ (its TOML reader gives the scenario's goal).
+if ! command -v curl >/dev/null 2>&1; then
+    echo "==> installing curl"
+    if [ "$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq curl; else sudo apt-get update -qq && sudo apt-get install -y -qq curl; fi
+fi
+python3 -c 'import tomllib' 2>/dev/null || { echo "error: needs Python 3.11 or newer (python3 with tomllib)" >&2; exit 1; }
+
 echo "==> building (release; the first build compiles Zenoh and Rerun, about 15 minutes)"
 cargo build --release --locked -p base-station -p robot-agent
 bin="$CARGO_TARGET_DIR/release"
