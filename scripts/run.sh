@@ -16,7 +16,7 @@ policy="ask"
 for arg in "$@"; do
     case "$arg" in
         --auto-approve) policy="auto" ;;
-        -h|--help) sed -n '2,8p' "$0" | cut -c3-; exit 0 ;;
+        -h|--help) sed -n '2,9p' "$0" | cut -c3-; exit 0 ;;
         *) scenario="$arg" ;;
     esac
 done
