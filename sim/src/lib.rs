@@ -535,25 +535,19 @@ impl Simulator {
         base.state.y_m = y_m;
         base.state.heading_rad = heading_rad;
         base.settle(&self.world);
-        let world_from_camera = base
-            .state
-            .world_from_body()
-            .compose(&self.camera.mount.body_from_camera);
-        self.camera.render(
-            &self.world,
-            &world_from_camera,
-            self.seed,
-            u64::MAX,
-            self.time_s,
-        )
+        self.render_from(&base.state)
     }
 
     /// Renders a frame from the current pose now, outside the 6 Hz schedule (for pictures and
     /// benchmarks); it does not reach the agent.
     pub fn render_frame_now(&self) -> RgbdFrame {
-        let world_from_camera = self
-            .base
-            .state
+        self.render_from(&self.base.state)
+    }
+
+    /// An out-of-schedule frame from the body pose `state` (frame number `u64::MAX`, so its
+    /// noise never repeats a frame the agent received).
+    fn render_from(&self, state: &BaseState) -> RgbdFrame {
+        let world_from_camera = state
             .world_from_body()
             .compose(&self.camera.mount.body_from_camera);
         self.camera.render(
