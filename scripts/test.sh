@@ -16,6 +16,9 @@ if ! command -v cargo >/dev/null 2>&1; then
     exit 1
 fi
 
+step "build the binaries the multi-process tests start (tests/ looks for them in target/debug)"
+cargo build --locked -p base-station -p robot-agent
+
 step "build and run every test (unit, crate-level, property tests; benchmarks once each)"
 cargo test --workspace --all-targets --locked
 
