@@ -1,0 +1,250 @@
+// Drives the real console in headless Chromium over the DevTools protocol, against a real base
+// station with a simulated robot: the browser half of `tests/tests/console_browser.rs`, which
+// starts the processes and checks the other side through the API. No npm packages.
+//
+//   node web/dev/console_e2e.mjs --url http://127.0.0.1:8080/ \
+//       --out DIR --goal 9.3,2.0 [--robot robot-1] [--ready-file FILE] [--timeout-s 100]
+//
+// Steps: load the console and see its WebSocket open and its map canvas drawn; write
+// --ready-file (the test starts the robot then); when the robot comes online, click the map at
+// --goal and see the base station echo the goal; see the robot's map drawn (known cells, not
+// blank); wait for a pending probe request in the queue and click its Approve; see it leave the
+// queue and the robot's probe result arrive. Screenshots (PNG) go to DIR: console-loaded.png,
+// probe-pending.png, console.png (the end), failure.png (on a failure); a summary goes to
+// DIR/console_e2e.json. Exits non-zero with a message naming the failed step. Node 18 or later
+// (it talks to Chromium over a pipe, no WebSocket needed); $CHROMIUM chooses the browser
+// (default /usr/bin/chromium).
+
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import path from 'node:path';
+
+function args() {
+  const out = { robot: 'robot-1', timeoutS: 100 };
+  const argv = process.argv.slice(2);
+  for (let i = 0; i < argv.length; i++) {
+    const a = argv[i];
+    const v = () => {
+      if (i + 1 >= argv.length) throw new Error(`${a} needs a value`);
+      return argv[++i];
+    };
+    if (a === '--url') out.url = v();
+    else if (a === '--out') out.dir = v();
+    else if (a === '--goal') out.goal = v().split(',').map(Number);
+    else if (a === '--robot') out.robot = v();
+    else if (a === '--ready-file') out.readyFile = v();
+    else if (a === '--timeout-s') out.timeoutS = Number(v());
+    else throw new Error(`unknown argument ${a}`);
+  }
+  if (!out.url || !out.dir || !out.goal || out.goal.length !== 2 || !out.goal.every(Number.isFinite)) {
+    throw new Error('usage: console_e2e.mjs --url URL --out DIR --goal X,Y [--robot ID] [--ready-file FILE] [--timeout-s S]');
+  }
+  return out;
+}
+
+const opt = args();
+fs.mkdirSync(opt.dir, { recursive: true });
+const t0 = Date.now();
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+const log = (text) => console.log(`[${((Date.now() - t0) / 1000).toFixed(1)} s] ${text}`);
+// Exit whatever happens: a hung browser must not hang the test.
+const watchdog = setTimeout(() => {
+  console.error(`FAIL: the whole run took longer than ${opt.timeoutS} s`);
+  process.exit(3);
+}, opt.timeoutS * 1000);
+watchdog.unref();
+
+const chromium = process.env.CHROMIUM || '/usr/bin/chromium';
+if (!fs.existsSync(chromium)) {
+  console.error(`FAIL: no Chromium at ${chromium} (scripts/test.sh installs it: apt-get install chromium; or set $CHROMIUM)`);
+  process.exit(2);
+}
+// The browser's profile lives in DIR, so that a run killed midway leaves nothing elsewhere.
+const profile = fs.mkdtempSync(path.join(opt.dir, 'chrome-profile-'));
+// The DevTools protocol over a pipe (Chromium reads commands on fd 3, answers on fd 4, each
+// message NUL-terminated): no debugging port to find, and no WebSocket client (Debian's Node 18
+// has none).
+const browser = spawn(chromium, ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+  '--disable-background-networking', '--disable-component-update', '--disable-sync', `--user-data-dir=${profile}`,
+  '--window-size=1366,768', '--remote-debugging-pipe', 'about:blank'], { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'] });
+let browserErr = '';
+browser.stderr.on('data', (d) => { browserErr = (browserErr + d).slice(-4000); });
+let browserExited = false;
+const toBrowser = browser.stdio[3];
+const fromBrowser = browser.stdio[4];
+toBrowser.on('error', () => { /* Chromium gone: the waits below report it */ });
+
+let nextId = 0;
+let session = null; // the page's session (flat mode: its commands carry its sessionId)
+const waiting = new Map();
+const pageErrors = [];
+browser.once('exit', (code, signal) => {
+  browserExited = true;
+  for (const { reject } of waiting.values()) reject(new Error(`Chromium exited (${code ?? signal}):\n${browserErr}`));
+  waiting.clear();
+});
+let inbox = '';
+fromBrowser.setEncoding('utf8');
+fromBrowser.on('data', (chunk) => {
+  inbox += chunk;
+  let end;
+  while ((end = inbox.indexOf('\0')) >= 0) {
+    const m = JSON.parse(inbox.slice(0, end));
+    inbox = inbox.slice(end + 1);
+    if (m.id && waiting.has(m.id)) {
+      const { resolve, reject } = waiting.get(m.id);
+      waiting.delete(m.id);
+      if (m.error) reject(new Error(m.error.message));
+      else resolve(m.result);
+    } else if (m.method === 'Runtime.exceptionThrown') {
+      pageErrors.push(m.params.exceptionDetails.exception?.description || m.params.exceptionDetails.text);
+    }
+  }
+});
+const call = (method, params, sessionId) => new Promise((resolve, reject) => {
+  if (browserExited) {
+    reject(new Error(`Chromium is not running:\n${browserErr}`));
+    return;
+  }
+  const id = ++nextId;
+  waiting.set(id, { resolve, reject });
+  toBrowser.write(`${JSON.stringify(sessionId ? { id, method, params, sessionId } : { id, method, params })}\0`);
+});
+/// A command to the page.
+const send = (method, params = {}) => call(method, params, session);
+const js = async (expression) => {
+  const r = await send('Runtime.evaluate', { expression, awaitPromise: true, returnByValue: true });
+  if (r.exceptionDetails) throw new Error(`${expression}: ${r.exceptionDetails.exception?.description || r.exceptionDetails.text}`);
+  return r.result.value;
+};
+/// Polls `expression` until it is truthy (returns its value), or fails the step `what`.
+const until = async (expression, what, ms, every = 100) => {
+  const start = Date.now();
+  for (;;) {
+    const v = await js(expression);
+    if (v) {
+      log(`ok   ${what}`);
+      return v;
+    }
+    if (Date.now() - start > ms) throw new Error(`${what}: not within ${ms / 1000} s`);
+    await sleep(every);
+  }
+};
+const shot = async (name) => {
+  const r = await send('Page.captureScreenshot', { format: 'png' });
+  const file = path.join(opt.dir, `${name}.png`);
+  fs.writeFileSync(file, Buffer.from(r.data, 'base64'));
+  log(`     screenshot ${file}`);
+};
+const mouse = (type, x, y) => send('Input.dispatchMouseEvent', { type, x, y, button: 'left', buttons: type === 'mousePressed' ? 1 : 0, clickCount: 1 });
+const clickAt = async (x, y) => {
+  await mouse('mouseMoved', x, y);
+  await mouse('mousePressed', x, y);
+  await mouse('mouseReleased', x, y);
+};
+const click = async (selector) => {
+  const box = await js(`(() => { const e = document.querySelector(${JSON.stringify(selector)}); if (!e) return null;
+    e.scrollIntoView({ block: 'center' }); const r = e.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()`);
+  if (!box) throw new Error(`no element ${selector} to click`);
+  await clickAt(box[0], box[1]);
+};
+const robot = JSON.stringify(opt.robot);
+const summary = { url: opt.url, robot: opt.robot, goal_target: { x_m: opt.goal[0], y_m: opt.goal[1] } };
+
+let failure = null;
+try {
+  const { targetId } = await Promise.race([call('Target.createTarget', { url: 'about:blank' }),
+    sleep(20000).then(() => { throw new Error(`Chromium did not answer on its DevTools pipe within 20 s:\n${browserErr}`); })]);
+  session = (await call('Target.attachToTarget', { targetId, flatten: true })).sessionId;
+  await send('Runtime.enable');
+  await send('Page.enable');
+  await send('Emulation.setDeviceMetricsOverride', { width: 1366, height: 768, deviceScaleFactor: 1, mobile: false });
+  log(`Chromium up; loading ${opt.url}`);
+  await send('Page.navigate', { url: opt.url });
+
+  // 1. The console loads, its WebSocket opens, its map canvas is drawn.
+  await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded (window.terraprobe)', 15000);
+  await js('window.terraprobe.ready');
+  await until(`document.getElementById('ws-state').dataset.state === 'open'`, 'WebSocket to the base station open', 10000);
+  const loaded = await js('window.terraprobe.lastDrawStats()');
+  if (!(loaded.mapPixels > 1000)) throw new Error(`the map canvas is blank after loading (${loaded.mapPixels} non-background pixels)`);
+  log(`ok   map canvas drawn at load (${loaded.mapPixels} non-background pixels)`);
+  await shot('console-loaded');
+
+  // Where the goal is on screen, through the view the console draws with (world y up).
+  const target = await js(`(() => { const v = window.terraprobe.lastDrawStats().view; const r = document.getElementById('map').getBoundingClientRect();
+    const x = r.x + r.width / 2 + (${opt.goal[0]} - v.cx) * v.scale, y = r.y + r.height / 2 - (${opt.goal[1]} - v.cy) * v.scale;
+    return { x, y, inside: x > r.x + 2 && x < r.right - 2 && y > r.y + 2 && y < r.bottom - 2, scale: v.scale }; })()`);
+  if (!target.inside) throw new Error(`the goal (${opt.goal}) is not on the map's screen (${JSON.stringify(target)})`);
+  if (opt.readyFile) fs.writeFileSync(opt.readyFile, 'ready\n');
+
+  // 2. The robot comes online; a click on the map sets its goal, which the base echoes.
+  await until(`(() => { const r = window.terraprobe.state.robots.get(${robot}); return !!(r && r.online); })()`,
+    `robot ${opt.robot} online in the console`, 45000, 20);
+  await js(`(() => { const s = document.getElementById('robot-select'); if (s.value !== ${robot}) { s.value = ${robot}; s.dispatchEvent(new Event('change')); } })()`);
+  await clickAt(target.x, target.y);
+  log(`     clicked the map at (${target.x.toFixed(1)}, ${target.y.toFixed(1)}) px for the goal (${opt.goal}) at ${target.scale.toFixed(1)} px/m`);
+  const goal = await until(`(() => { const g = window.terraprobe.state.robots.get(${robot}).goal;
+      return g && Math.hypot(g.x_m - ${opt.goal[0]}, g.y_m - ${opt.goal[1]}) < 0.15 ? g : null; })()`,
+    'the base station echoes the clicked goal', 5000, 20);
+  summary.goal_console = goal;
+  log(`     goal (${goal.x_m}, ${goal.y_m}) m, id ${goal.goal_id}`);
+  // Zoom in on the course with the wheel, about the point halfway from the robot to its goal
+  // (the view is fitted to the whole global map), so that the screenshots show it.
+  const mid = await js(`(() => { const v = window.terraprobe.lastDrawStats().view; const r = document.getElementById('map').getBoundingClientRect();
+    const p = window.terraprobe.state.robots.get(${robot}).pose || { x_m: ${opt.goal[0]}, y_m: ${opt.goal[1]} };
+    const wx = (p.x_m + ${opt.goal[0]}) / 2, wy = (p.y_m + ${opt.goal[1]}) / 2;
+    return { x: r.x + r.width / 2 + (wx - v.cx) * v.scale, y: r.y + r.height / 2 - (wy - v.cy) * v.scale, scale: v.scale }; })()`);
+  await send('Input.dispatchMouseEvent', { type: 'mouseWheel', x: mid.x, y: mid.y, deltaX: 0, deltaY: -900 });
+  await until(`window.terraprobe.lastDrawStats().view.scale > ${mid.scale * 2}`, 'the wheel zooms in on the course', 3000);
+
+  // 3. The robot's maps reach the canvas: known cells, drawn in more than one colour.
+  const drawn = await until(`(() => { const s = window.terraprobe.lastDrawStats(); return s.knownCells > 500 && s.mapPixels > 5000 ? s : null; })()`,
+    'the robot\'s map is drawn on the canvas', 30000);
+  const colours = await js(`(() => { const c = document.getElementById('map'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+    const seen = new Set(); for (let i = 0; i < d.length; i += 4 * 7) seen.add((d[i] >> 3) << 10 | (d[i + 1] >> 3) << 5 | (d[i + 2] >> 3)); return seen.size; })()`);
+  if (colours < 4) throw new Error(`the map canvas shows only ${colours} colours: blank`);
+  summary.map = { known_cells: drawn.knownCells, map_pixels: drawn.mapPixels, colours, layer: drawn.layer };
+  log(`     ${drawn.knownCells} known cells, ${drawn.mapPixels} pixels, ${colours} colours`);
+
+  // 4. A probe request shows in the queue; Approve; it leaves the queue, the robot's result comes.
+  const probeId = Number(await until(`(() => { const e = document.querySelector('#pending-list .pending[data-probe-id] .approve');
+      return e ? e.closest('[data-probe-id]').dataset.probeId : null; })()`,
+    'a pending probe request in the queue', 60000));
+  summary.probe_id = probeId;
+  summary.probe_request = await js(`(() => { const p = window.terraprobe.state.pending.get(${probeId});
+    return { robot: p.robot, region_id: p.region_id, class: p.class, x_m: p.x_m, y_m: p.y_m, stamp_s: p.stamp_s, deadline_s: p.deadline_s }; })()`);
+  await shot('probe-pending');
+  await click(`#pending-list .pending[data-probe-id="${probeId}"] .approve`);
+  log(`     clicked Approve of probe ${probeId}`);
+  await until(`!document.querySelector('#pending-list [data-probe-id="${probeId}"]')`, `probe ${probeId} leaves the queue (approved)`, 10000);
+  const result = await until(`window.terraprobe.state.results.get(${probeId}) || null`, `the robot's result of probe ${probeId}`, 30000);
+  summary.probe_result = { collapsibility: result.collapsibility, f_ext_n: result.f_ext_n, verdict: result.verdict };
+  log(`     probe ${probeId}: C = ${result.collapsibility.toFixed(2)}, ${result.verdict}`);
+  await until(`!!document.querySelector('#result-list .result[data-probe-id="${probeId}"]')`, 'the result shows in the console', 5000);
+  await sleep(300);
+  await shot('console');
+  if (pageErrors.length) throw new Error(`page errors: ${pageErrors.join(' | ')}`);
+} catch (e) {
+  failure = e;
+  try { await shot('failure'); } catch { /* the browser may be gone */ }
+}
+summary.ok = !failure;
+summary.error = failure ? failure.message : null;
+summary.page_errors = pageErrors;
+summary.elapsed_s = (Date.now() - t0) / 1000;
+fs.writeFileSync(path.join(opt.dir, 'console_e2e.json'), `${JSON.stringify(summary, null, 2)}\n`);
+// Close the browser (over the pipe, then by signal), so that its profile can be removed.
+const exited = new Promise((r) => (browserExited ? r() : browser.once('exit', r)));
+call('Browser.close', {}).catch(() => { /* gone already */ });
+if (await Promise.race([exited.then(() => true), sleep(5000)]) !== true) {
+  browser.kill('SIGKILL');
+  await Promise.race([exited, sleep(2000)]);
+}
+try { fs.rmSync(profile, { recursive: true, force: true }); } catch { /* Chromium may still hold files */ }
+if (failure) {
+  console.error(`FAIL: ${failure.message}`);
+  process.exit(1);
+}
+log(`all passed (screenshots in ${opt.dir})`);
+process.exit(0);
