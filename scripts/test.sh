@@ -16,6 +16,27 @@ if ! command -v cargo >/dev/null 2>&1; then
     exit 1
 fi
 
+# The console's browser test (tests/tests/console_browser.rs) drives a real headless Chromium
+# from Node.js (18 or later): install both when missing (Debian's packages chromium, nodejs;
+# fonts-liberation so that the screenshots have text).
+missing=()
+command -v "${NODE:-node}" >/dev/null 2>&1 || missing+=(nodejs)
+[ -x "${CHROMIUM:-/usr/bin/chromium}" ] || missing+=(chromium fonts-liberation)
+if [ "${#missing[@]}" -gt 0 ]; then
+    step "install what the browser test needs: ${missing[*]}"
+    if [ "$(id -u)" -eq 0 ]; then
+        as_root=()
+    elif command -v sudo >/dev/null 2>&1; then
+        as_root=(sudo)
+    else
+        echo "error: ${missing[*]} missing, and neither root nor sudo to install them" >&2
+        exit 1
+    fi
+    "${as_root[@]}" apt-get update -q
+    "${as_root[@]}" env DEBIAN_FRONTEND=noninteractive \
+        apt-get install -y -q --no-install-recommends "${missing[@]}"
+fi
+
 step "build the binaries the multi-process tests start (tests/ looks for them in target/debug)"
 cargo build --locked -p base-station -p robot-agent
 
