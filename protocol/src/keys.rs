@@ -214,6 +214,12 @@ impl RobotKey {
         }
     }
 
+    /// The key expression of every command the base sends `robot_id` (`.../robot/{id}/cmd/*`):
+    /// one subscriber on it sees the commands in the order they were sent.
+    pub fn commands(robot_id: &RobotId) -> String {
+        format!("{KEY_PREFIX}/robot/{robot_id}/cmd/*")
+    }
+
     /// The key on which `robot_id` publishes or receives messages of type `M`.
     pub fn for_message<M: crate::codec::RobotMessage>(robot_id: &RobotId) -> Self {
         Self::new(robot_id, M::TOPIC)
@@ -317,5 +323,19 @@ mod tests {
     #[test]
     fn key_prefix_matches_version() {
         assert_eq!(KEY_PREFIX, format!("terraprobe/v{PROTOCOL_VERSION}"));
+    }
+
+    #[test]
+    fn commands_cover_exactly_the_command_topics() {
+        let id = RobotId::new("r1").unwrap();
+        let prefix = RobotKey::commands(&id).trim_end_matches('*').to_owned();
+        for topic in Topic::ALL {
+            let key = RobotKey::new(&id, topic).to_string();
+            let is_command = matches!(
+                topic,
+                Topic::Path | Topic::Goal | Topic::Stop | Topic::ProbeDecision | Topic::Override
+            );
+            assert_eq!(key.starts_with(&prefix), is_command, "{key}");
+        }
     }
 }

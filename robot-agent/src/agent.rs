@@ -33,10 +33,13 @@ use terrain::grid_map::{GridMap, Position};
 use terrain::semantics::SemanticClass;
 use tracing::{info, warn};
 
-use crate::follower::{Blocker, FollowerConfig, Pose2, first_blocker, pursue};
+use crate::follower::{Blocker, FollowerConfig, Pose2, first_blocker, motion_blocked, pursue};
 use crate::perception::{FrameStats, Perception, PerceptionConfig};
 use crate::probing::{ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
 use crate::segmenter::{ColourIndexConfig, ColourIndexSegmenter};
+
+/// How fast the robot steps back when a turn where it stands would touch bad ground.
+const BACK_OFF_MPS: f64 = 0.1;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -182,6 +185,9 @@ pub struct Agent {
     path: Option<ActivePath>,
     goal: Option<Goal>,
     goal_reached: bool,
+    /// The way out [`Agent::guard_motion`] last took (ahead or back), kept while the turn stays
+    /// blocked so that the robot does not rock to and fro.
+    escape: Option<VelocityCommand>,
     operator_stop: Option<String>,
     last_heartbeat_s: Option<f64>,
     next_probe_id: u64,
@@ -231,6 +237,7 @@ impl Agent {
             path: None,
             goal: None,
             goal_reached: false,
+            escape: None,
             operator_stop: None,
             last_heartbeat_s: None,
             next_probe_id: 1,
@@ -640,14 +647,69 @@ impl Agent {
         } else {
             free_m
         };
-        pursue(
+        let cmd = pursue(
             &waypoints,
             robot,
             free,
             &self.limits,
             self.config.max_speed_mps,
             &self.config.follower,
-        )
+        );
+        self.guard_motion(cmd, robot)
+    }
+
+    /// The command, or the nearest safe one when playing it forward would sweep the footprint
+    /// over impassable ground (a turn next to a soft patch): the same without the turn, else a
+    /// slow step straight ahead, else one back (neither into unprobed ground), else standing
+    /// still.
+    fn guard_motion(&mut self, cmd: VelocityCommand, robot: Pose2) -> VelocityCommand {
+        let map = self.perception.map();
+        let probing = &self.probing;
+        let (limits, follower) = (&self.limits, &self.config.follower);
+        if !motion_blocked(cmd, robot, map, None, limits, follower) {
+            self.escape = None;
+            return cmd;
+        }
+        let safe =
+            |c: VelocityCommand| !motion_blocked(c, robot, map, Some(probing), limits, follower);
+        let straight = VelocityCommand {
+            yaw_rate_radps: 0.0,
+            ..cmd
+        };
+        let creep = VelocityCommand {
+            forward_mps: BACK_OFF_MPS.min(limits.max_forward_mps),
+            yaw_rate_radps: 0.0,
+        };
+        let back = VelocityCommand {
+            forward_mps: -BACK_OFF_MPS.min(limits.max_backward_mps),
+            yaw_rate_radps: 0.0,
+        };
+        if self.escape.is_none() && straight.forward_mps > 0.0 && safe(straight) {
+            return straight;
+        }
+        let mut ways = [(creep, "stepping ahead"), (back, "backing off")];
+        if self.escape == Some(back) {
+            ways.swap(0, 1);
+        }
+        for (alternative, what) in ways {
+            if alternative.forward_mps != 0.0 && safe(alternative) {
+                self.escape = Some(alternative);
+                self.set_mode(
+                    Mode::Walking,
+                    &format!("{what}: turning here would touch impassable ground"),
+                );
+                return alternative;
+            }
+        }
+        let reason = format!(
+            "boxed in at ({:.2}, {:.2}) m heading {:.0} deg: every motion would touch bad \
+             ground, waiting for a new path",
+            robot.x_m,
+            robot.y_m,
+            robot.heading_rad.to_degrees()
+        );
+        self.set_mode(Mode::Walking, &reason);
+        VelocityCommand::STOP
     }
 
     /// Why the robot must not walk now, if it must not.

@@ -221,6 +221,76 @@ pub fn first_blocker(
     None
 }
 
+/// How far ahead (seconds) [`motion_blocked`] plays a velocity command forward.
+pub const MOTION_HORIZON_S: f64 = 0.3;
+
+/// Whether playing `cmd` forward for [`MOTION_HORIZON_S`] would cover a cell the local map shows
+/// impassable (a probed soft patch among them), or, with `probing`, a cell of an unprobed
+/// questionable region. Pass `None` for the path follower's own command: it approaches regions
+/// on purpose (the probing state machine stops it at their border), and counting them would make
+/// it back away from the very border it approaches. Pass the probing map for any other motion.
+///
+/// [`first_blocker`] looks along the path; this looks at the motion itself, which differs from
+/// the path when the robot turns: turning in place sweeps the body's corners (0.36 m from the
+/// centre for the default body) through ground that no footprint on the path covers, and a robot
+/// that has stopped with its nose at a soft patch's border would swing a foot onto it. A cell
+/// counts as covered when its centre lies within the footprint grown by half a cell's diagonal
+/// (so when the cell and the footprint overlap); cells covered where the robot stands now do not
+/// count, so that a robot on or beside bad ground can always move away from it.
+pub fn motion_blocked(
+    cmd: VelocityCommand,
+    robot: Pose2,
+    map: &GridMap,
+    probing: Option<&ProbingMap>,
+    limits: &BaseLimits,
+    config: &FollowerConfig,
+) -> bool {
+    if cmd.forward_mps == 0.0 && cmd.yaw_rate_radps == 0.0 {
+        return false;
+    }
+    let g = map.geometry();
+    let t_layer = map.layer_id(TRAVERSABILITY);
+    let grow = g.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    let half_l = limits.body_length_m / 2.0 + grow;
+    let half_w = limits.body_width_m / 2.0 + grow;
+    let covered = |pose: &Pose2| {
+        let (s, c) = pose.heading_rad.sin_cos();
+        g.circle_indices(Position::new(pose.x_m, pose.y_m), half_l.hypot(half_w))
+            .filter(move |&index| {
+                let p = g.position_of(index);
+                let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
+                (dx * c + dy * s).abs() <= half_l && (-dx * s + dy * c).abs() <= half_w
+            })
+            .collect::<Vec<_>>()
+    };
+    let now: std::collections::HashSet<_> = covered(&robot).into_iter().collect();
+    const DT_S: f64 = 0.05;
+    let mut pose = robot;
+    let steps = (MOTION_HORIZON_S / DT_S).round() as usize;
+    for _ in 0..steps {
+        let mid = pose.heading_rad + cmd.yaw_rate_radps * DT_S / 2.0;
+        pose = Pose2 {
+            x_m: pose.x_m + cmd.forward_mps * DT_S * mid.cos(),
+            y_m: pose.y_m + cmd.forward_mps * DT_S * mid.sin(),
+            heading_rad: pose.heading_rad + cmd.yaw_rate_radps * DT_S,
+        };
+        for index in covered(&pose) {
+            if now.contains(&index) {
+                continue;
+            }
+            if probing.is_some_and(|p| p.region_at(index).is_some()) {
+                return true;
+            }
+            if let Some(t) = t_layer.and_then(|id| map.get(id, index))
+                && (t as f64) <= config.impassable_threshold
+            {
+                return true;
+            }
+        }
+    }
+    false
+}
+
 /// Pure pursuit towards the lookahead point, with the forward speed limited so that the robot
 /// can stop within `free_m` (minus the stop margin).
 pub fn pursue(
@@ -435,6 +505,43 @@ mod tests {
             first_blocker(&short, rear, &map, &probing, &limits(), &cfg),
             None
         );
+    }
+
+    #[test]
+    fn turning_in_place_beside_bad_ground_is_caught_and_backing_away_is_not() {
+        let g = Geometry::new(0.05, 100, 100, Position::new(0.0, 0.0)).unwrap();
+        let mut map = GridMap::new(g, &[TRAVERSABILITY]).unwrap();
+        let t = map.layer_id(TRAVERSABILITY).unwrap();
+        for y in 0..100 {
+            for x in 0..100 {
+                // Impassable from x = 3.0 m on.
+                map.set(t, Index::new(x, y), if x >= 60 { 0.0 } else { 1.0 });
+            }
+        }
+        let (cfg, lim) = (FollowerConfig::default(), limits());
+        // The nose 2.5 cm short of the border: the path ahead is clear of it only by turning, and
+        // a turn swings a front corner 3.5 cm forward.
+        let robot = Pose2 {
+            x_m: 3.0 - lim.body_length_m / 2.0 - 0.025,
+            y_m: 2.5,
+            heading_rad: 0.0,
+        };
+        let turn = VelocityCommand {
+            forward_mps: 0.0,
+            yaw_rate_radps: -lim.max_yaw_rate_radps,
+        };
+        assert!(motion_blocked(turn, robot, &map, None, &lim, &cfg));
+        let back = VelocityCommand {
+            forward_mps: -0.1,
+            yaw_rate_radps: 0.0,
+        };
+        assert!(!motion_blocked(back, robot, &map, None, &lim, &cfg));
+        // Half a metre back, the same turn is free.
+        let clear = Pose2 {
+            x_m: robot.x_m - 0.5,
+            ..robot
+        };
+        assert!(!motion_blocked(turn, clear, &map, None, &lim, &cfg));
     }
 
     #[test]

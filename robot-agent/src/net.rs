@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use protocol::{
-    BaseHeartbeat, BaseTopic, Goal, OperatorOverride, PathUpdate, ProbeDecision, RobotId, RobotKey,
-    StopCommand, Topic, decode, encode,
+    BaseHeartbeat, BaseTopic, Goal, OperatorOverride, ParsedKey, PathUpdate, ProbeDecision,
+    RobotId, RobotKey, StopCommand, Topic, decode, encode, parse_key,
 };
 use serde::{Deserialize, Serialize};
 use tracing::warn;
@@ -108,11 +108,9 @@ pub struct Link {
     probe_request: Publisher<'static>,
     probe_result: Publisher<'static>,
     status: Publisher<'static>,
-    path: Subscriber<FifoChannelHandler<Sample>>,
-    goal: Subscriber<FifoChannelHandler<Sample>>,
-    stop: Subscriber<FifoChannelHandler<Sample>>,
-    decision: Subscriber<FifoChannelHandler<Sample>>,
-    override_: Subscriber<FifoChannelHandler<Sample>>,
+    /// Every `cmd/*` key of this robot, on one subscriber: one queue keeps the order in which
+    /// the base station sent its commands (lockstep runs depend on it).
+    commands: Subscriber<FifoChannelHandler<Sample>>,
     heartbeat: Subscriber<FifoChannelHandler<Sample>>,
     drops: DropCounters,
     last_warning: HashMap<String, Instant>,
@@ -161,11 +159,7 @@ impl Link {
             probe_request: publisher(Topic::ProbeRequest, true).await?,
             probe_result: publisher(Topic::ProbeResult, true).await?,
             status: publisher(Topic::Status, true).await?,
-            path: subscriber(key(Topic::Path)).await?,
-            goal: subscriber(key(Topic::Goal)).await?,
-            stop: subscriber(key(Topic::Stop)).await?,
-            decision: subscriber(key(Topic::ProbeDecision)).await?,
-            override_: subscriber(key(Topic::Override)).await?,
+            commands: subscriber(RobotKey::commands(robot_id)).await?,
             heartbeat: subscriber(BaseTopic::Heartbeat.key()).await?,
             _alive: alive,
             session,
@@ -202,35 +196,27 @@ impl Link {
         Ok(())
     }
 
-    /// Everything the base station said since the last call, decoded and validated, in a fixed
-    /// order (paths, goals, stops, decisions, overrides, heartbeats) so that a run is repeatable.
+    /// Everything the base station said since the last call, decoded and validated, in the order
+    /// it was sent (a heartbeat, if any arrived, last).
     pub fn receive(&mut self) -> Vec<Incoming> {
         let mut out = Vec::new();
         let mut bad = Vec::new();
-        fn drain<M: protocol::Message>(
-            sub: &Subscriber<FifoChannelHandler<Sample>>,
-            bad: &mut Vec<(String, String)>,
-            mut push: impl FnMut(M),
-        ) {
-            while let Ok(Some(sample)) = sub.try_recv() {
-                let payload = sample.payload().to_bytes();
-                match decode::<M>(&payload) {
-                    Ok(m) => push(m),
-                    Err(e) => bad.push((sample.key_expr().as_str().to_owned(), e.to_string())),
-                }
+        while let Ok(Some(sample)) = self.commands.try_recv() {
+            let key = sample.key_expr().as_str();
+            let payload = sample.payload().to_bytes();
+            match decode_command(key, &payload) {
+                Ok(Some(m)) => out.push(m),
+                Ok(None) => {}
+                Err(e) => bad.push((key.to_owned(), e)),
             }
         }
-        drain::<PathUpdate>(&self.path, &mut bad, |m| out.push(Incoming::Path(m)));
-        drain::<Goal>(&self.goal, &mut bad, |m| out.push(Incoming::Goal(m)));
-        drain::<StopCommand>(&self.stop, &mut bad, |m| out.push(Incoming::Stop(m)));
-        drain::<ProbeDecision>(&self.decision, &mut bad, |m| {
-            out.push(Incoming::Decision(m))
-        });
-        drain::<OperatorOverride>(&self.override_, &mut bad, |m| {
-            out.push(Incoming::Override(m))
-        });
         let mut heartbeat = false;
-        drain::<BaseHeartbeat>(&self.heartbeat, &mut bad, |_| heartbeat = true);
+        while let Ok(Some(sample)) = self.heartbeat.try_recv() {
+            match decode::<BaseHeartbeat>(&sample.payload().to_bytes()) {
+                Ok(_) => heartbeat = true,
+                Err(e) => bad.push((sample.key_expr().as_str().to_owned(), e.to_string())),
+            }
+        }
         if heartbeat {
             out.push(Incoming::Heartbeat);
         }
@@ -256,4 +242,22 @@ impl Link {
             .await
             .map_err(|e| anyhow!("closing the Zenoh session: {e}"))
     }
+}
+
+/// Decodes one sample of the robot's `cmd/*` keys by its topic. `Ok(None)`: a key of ours that
+/// carries nothing for the agent.
+fn decode_command(key: &str, payload: &[u8]) -> Result<Option<Incoming>, String> {
+    let topic = match parse_key(key).map_err(|e| e.to_string())? {
+        ParsedKey::Robot(k) => k.topic,
+        ParsedKey::Base(_) => return Ok(None),
+    };
+    let e = |e: protocol::DecodeError| e.to_string();
+    Ok(Some(match topic {
+        Topic::Path => Incoming::Path(decode::<PathUpdate>(payload).map_err(e)?),
+        Topic::Goal => Incoming::Goal(decode::<Goal>(payload).map_err(e)?),
+        Topic::Stop => Incoming::Stop(decode::<StopCommand>(payload).map_err(e)?),
+        Topic::ProbeDecision => Incoming::Decision(decode::<ProbeDecision>(payload).map_err(e)?),
+        Topic::Override => Incoming::Override(decode::<OperatorOverride>(payload).map_err(e)?),
+        other => return Err(format!("{} is not a command topic", other.suffix())),
+    }))
 }

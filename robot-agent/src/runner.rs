@@ -10,6 +10,7 @@
 //!   robot's inputs then arrive at the same simulated instants in every run, so the same scenario
 //!   and seed give the same run.
 
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -76,6 +77,131 @@ pub struct SimOutcome {
     pub dropped_messages: u64,
 }
 
+/// In lockstep, how long (simulated) after local map N its answer is handed to the agent: less
+/// than one map period (0.2 s at the default 5 Hz), a latency a radio link and a planner have
+/// anyway.
+pub const ACK_LATENCY_S: f64 = 0.2;
+
+/// A message a lockstep run waits for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Marker {
+    /// The base station's path for local map N (it answers every map).
+    MapAck(u64),
+    /// The decision on a probe request.
+    Decision(protocol::ProbeId),
+}
+
+impl Marker {
+    fn matches(self, m: &Incoming) -> bool {
+        match (self, m) {
+            (Marker::MapAck(seq), Incoming::Path(p)) => p.map_seq >= seq,
+            (Marker::Decision(id), Incoming::Decision(d)) => d.probe_id == id,
+            _ => false,
+        }
+    }
+}
+
+/// What the base station said, and when the agent gets it.
+///
+/// In real time every message is handed over as it arrives. In lockstep messages queue in the
+/// order the base station sent them (one subscriber, one queue), and are handed over only at
+/// sync points, up to and including the message waited for: since the base station answers its
+/// inputs in order, the same messages reach the agent at the same simulated instants in every
+/// run. The base station's heartbeats come at wall-clock rate, so in lockstep they only show that
+/// it is alive; its answers to the maps prove the link to the agent instead.
+#[derive(Default)]
+struct Inbox {
+    pending: VecDeque<Incoming>,
+    last_heartbeat: Option<Instant>,
+    no_path_since: Option<f64>,
+    /// The newest local map whose answer has been handed over.
+    acked_map: u64,
+}
+
+impl Inbox {
+    fn deliver(
+        &mut self,
+        m: Incoming,
+        now: f64,
+        agent: &mut Agent,
+        sim: &mut Simulator,
+        lockstep: bool,
+    ) {
+        if let Incoming::Path(p) = &m {
+            self.acked_map = self.acked_map.max(p.map_seq);
+            let none = matches!(p.plan, Plan::NoPath { .. });
+            self.no_path_since = if none {
+                self.no_path_since.or(Some(now))
+            } else {
+                None
+            };
+        }
+        let is_path = matches!(m, Incoming::Path(_));
+        agent.handle(m, now, sim.hardware());
+        if lockstep && is_path {
+            agent.handle(Incoming::Heartbeat, now, sim.hardware());
+        }
+    }
+
+    fn take(&mut self, link: &mut Link) {
+        for m in link.receive() {
+            if matches!(m, Incoming::Heartbeat) {
+                self.last_heartbeat = Some(Instant::now());
+            } else {
+                self.pending.push_back(m);
+            }
+        }
+    }
+
+    /// Waits until `marker` has arrived and hands over everything up to it at `now`. Gives up
+    /// (handing over what came) when the base station stays silent: a map's answer after
+    /// `options.ack_timeout`, a decision once heartbeats have stopped for that long.
+    async fn wait_for(
+        &mut self,
+        marker: Marker,
+        now: f64,
+        link: &mut Link,
+        agent: &mut Agent,
+        sim: &mut Simulator,
+        options: &SimRunOptions,
+    ) {
+        let started = Instant::now();
+        if let Marker::MapAck(seq) = marker
+            && self.acked_map >= seq
+        {
+            // Already handed over, at an earlier sync point (a probe decision's).
+            return;
+        }
+        loop {
+            self.take(link);
+            if let Some(pos) = self.pending.iter().position(|m| marker.matches(m)) {
+                for m in self.pending.drain(..=pos).collect::<Vec<_>>() {
+                    self.deliver(m, now, agent, sim, true);
+                }
+                return;
+            }
+            let silent = self
+                .last_heartbeat
+                .map_or(started.elapsed(), |t| t.elapsed().min(started.elapsed()));
+            let give_up = match marker {
+                Marker::MapAck(_) => started.elapsed() > options.ack_timeout,
+                Marker::Decision(_) => silent > options.ack_timeout,
+            };
+            if give_up {
+                warn!(
+                    ?marker,
+                    "the base station did not answer in time; going on without it"
+                );
+                for m in self.pending.drain(..).collect::<Vec<_>>() {
+                    self.deliver(m, now, agent, sim, true);
+                }
+                return;
+            }
+            tokio::time::sleep(Duration::from_micros(200)).await;
+        }
+    }
+}
+
 /// Runs the agent on a simulated robot until the run's outcome.
 pub async fn run_sim(
     robot_id: &RobotId,
@@ -102,9 +228,7 @@ pub async fn run_sim(
     );
     let wall_start = Instant::now();
     let mut probes = Vec::new();
-    let mut acked_map = 0_u64;
-    let mut awaiting_decision = false;
-    let mut no_path_since: Option<f64> = None;
+    let mut inbox = Inbox::default();
     let mut pace_origin = (Instant::now(), sim.time_s());
 
     // Before the clock starts, the base station must be there (in lockstep, also its goal, so
@@ -117,7 +241,7 @@ pub async fn run_sim(
             seen_base |= matches!(m, Incoming::Heartbeat | Incoming::Path(_));
             seen_goal |= matches!(m, Incoming::Goal(_));
             let now = sim.time_s();
-            agent.handle(m, now, sim.hardware());
+            inbox.deliver(m, now, &mut agent, &mut sim, options.lockstep);
         }
         if Instant::now() > wait_until {
             anyhow::bail!(
@@ -138,31 +262,35 @@ pub async fn run_sim(
     }
     info!("base station found; starting the clock");
 
+    // Lockstep: the answer to local map N is handed to the agent `ACK_LATENCY_S` of simulated
+    // time after the map was sent, so that the base station plans while the robot's side
+    // renders and perceives (both cores work), and the path still arrives at the same
+    // simulated instant in every run.
+    let mut ack_due: Option<(u64, f64)> = None;
     let outcome = loop {
         let now = sim.time_s();
-        for m in link.receive() {
-            match &m {
-                Incoming::Path(p) => {
-                    acked_map = acked_map.max(p.map_seq);
-                    let none = matches!(p.plan, Plan::NoPath { .. });
-                    no_path_since = if none {
-                        no_path_since.or(Some(now))
-                    } else {
-                        None
-                    };
-                }
-                Incoming::Decision(_) => awaiting_decision = false,
-                _ => {}
+        if options.lockstep {
+            if let Some((seq, due)) = ack_due
+                && now >= due - 1e-9
+            {
+                inbox
+                    .wait_for(
+                        Marker::MapAck(seq),
+                        now,
+                        &mut link,
+                        &mut agent,
+                        &mut sim,
+                        options,
+                    )
+                    .await;
+                ack_due = None;
             }
-            let is_path = matches!(m, Incoming::Path(_));
-            agent.handle(m, now, sim.hardware());
-            if options.lockstep && is_path {
-                // In lockstep the base station's heartbeats come at wall-clock rate, which is
-                // rare in simulated time; its answers to our maps prove the link instead.
-                agent.handle(Incoming::Heartbeat, now, sim.hardware());
+        } else {
+            for m in link.receive() {
+                inbox.deliver(m, now, &mut agent, &mut sim, false);
             }
         }
-        if let Some(since) = no_path_since
+        if let Some(since) = inbox.no_path_since
             && now - since >= options.no_path_grace_s
             && sim.hardware().odometry().is_still()
         {
@@ -175,9 +303,10 @@ pub async fn run_sim(
         agent.tick(now, sim.hardware());
         let out = agent.drain_outbox();
         let map_sent = out.iter().any(|m| matches!(m, Outgoing::Map(_)));
+        let mut requested = None;
         for m in &out {
             match m {
-                Outgoing::ProbeRequest(_) => awaiting_decision = true,
+                Outgoing::ProbeRequest(r) => requested = Some(r.probe_id),
                 Outgoing::ProbeResult(r) => probes.push(ProbeSummary {
                     x_m: r.target_x_m,
                     y_m: r.target_y_m,
@@ -189,43 +318,35 @@ pub async fn run_sim(
         }
         link.send(out).await?;
         if options.lockstep {
-            let deadline = Instant::now() + options.ack_timeout;
-            let target = agent.map_seq();
-            while (map_sent && acked_map < target) || awaiting_decision {
-                if Instant::now() > deadline {
-                    warn!(
-                        waiting_for_map = target,
-                        acked_map, awaiting_decision, "the base station did not answer in time"
-                    );
-                    awaiting_decision = false;
-                    break;
+            if map_sent {
+                if let Some((seq, _)) = ack_due {
+                    // Maps faster than the latency: the older answer first.
+                    inbox
+                        .wait_for(
+                            Marker::MapAck(seq),
+                            now,
+                            &mut link,
+                            &mut agent,
+                            &mut sim,
+                            options,
+                        )
+                        .await;
                 }
-                let mut got = Vec::new();
-                for m in link.receive() {
-                    match &m {
-                        Incoming::Path(p) => acked_map = acked_map.max(p.map_seq),
-                        Incoming::Decision(_) => awaiting_decision = false,
-                        _ => {}
-                    }
-                    got.push(m);
-                }
-                // Hand them over at this instant, exactly as the loop's head would.
-                for m in got {
-                    if let Incoming::Path(p) = &m {
-                        let none = matches!(p.plan, Plan::NoPath { .. });
-                        no_path_since = if none {
-                            no_path_since.or(Some(now))
-                        } else {
-                            None
-                        };
-                    }
-                    let is_path = matches!(m, Incoming::Path(_));
-                    agent.handle(m, now, sim.hardware());
-                    if is_path {
-                        agent.handle(Incoming::Heartbeat, now, sim.hardware());
-                    }
-                }
-                tokio::time::sleep(Duration::from_micros(200)).await;
+                ack_due = Some((agent.map_seq(), now + ACK_LATENCY_S));
+            }
+            if let Some(probe_id) = requested {
+                // The robot stands until the decision comes (at once under automatic approval;
+                // an operator's answer takes wall time, during which the simulated clock waits).
+                inbox
+                    .wait_for(
+                        Marker::Decision(probe_id),
+                        now,
+                        &mut link,
+                        &mut agent,
+                        &mut sim,
+                        options,
+                    )
+                    .await;
             }
         } else {
             let factor = options.realtime_factor.max(1e-3);

@@ -110,14 +110,10 @@ impl CameraModel {
         seq: u64,
         stamp_s: f64,
     ) -> RgbdFrame {
-        let n = self.rays.len();
-        let mut depth_m = vec![f32::NAN; n];
-        let mut rgb = vec![[0u8; 3]; n];
         let raster = world.raster();
         let origin = world_from_camera.translation_m.map(|c| c as f32);
         let r = world_from_camera.rotation.map(|row| row.map(|c| c as f32));
         let t_max = (self.spec.max_depth_m * COLOR_RANGE_FACTOR) as f32;
-        let mut rng = Rng::derive(seed, stream::CAMERA, seq);
         let noise_k = self.spec.depth_noise_per_m as f32;
         let color_noise = self.spec.color_noise as f32;
         let (min_d, max_d) = (self.spec.min_depth_m as f32, self.spec.max_depth_m as f32);
@@ -144,94 +140,139 @@ impl CameraModel {
             self.intrinsics.height as usize,
         );
         // Horizontal hit distance per column in the row below (0 = no hint: march in full).
-        let mut below_h_m = vec![0.0f32; w];
-        let mut this_h_m = vec![0.0f32; w];
-        for v in (0..h).rev() {
-            for u in 0..w {
-                let i = v * w + u;
-                let hint_h_m = below_h_m[u]
-                    .fmin(below_h_m[u.saturating_sub(1)])
-                    .fmin(below_h_m[(u + 1).min(w - 1)]);
-                let ray = &self.rays[i];
-                let d = [
-                    r[0][0] * ray[0] + r[0][1] * ray[1] + r[0][2] * ray[2],
-                    r[1][0] * ray[0] + r[1][1] * ray[1] + r[1][2] * ray[2],
-                    r[2][0] * ray[0] + r[2][1] * ray[1] + r[2][2] * ray[2],
-                ];
-                let g = self.normals.five(rng.next_u64());
-                let d_h = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                let start_t = if HINTED && d_h > 1e-6 {
-                    hint_h_m / d_h
-                } else {
-                    0.0
-                };
-                // A hinted ray walks the fine cells straight away (no clipping or hierarchy
-                // set-up: the hint lies inside the raster), falling back to the full march only
-                // if it finds nothing within a few cells.
-                let hit = if start_t > 0.0 {
-                    let inv_dg = [
-                        if d[0] != 0.0 {
-                            1.0 / (d[0] * inv_res)
-                        } else {
-                            f32::INFINITY
-                        },
-                        if d[1] != 0.0 {
-                            1.0 / (d[1] * inv_res)
-                        } else {
-                            f32::INFINITY
-                        },
+        // Two fixed bands of columns, rendered on two threads; each band's hint never crosses
+        // into the other, so the frame is the same whichever runs first (or if one thread does
+        // both).
+        let split = w / 2;
+        let band_fn = |band: u64, u0: usize, u1: usize| {
+            let bw = u1 - u0;
+            let mut depth_m = vec![f32::NAN; bw * h];
+            let mut rgb = vec![[0u8; 3]; bw * h];
+            // Horizontal hit distance per column in the row below (0 = no hint: march in full).
+            let mut below_h_m = vec![0.0f32; bw];
+            let mut this_h_m = vec![0.0f32; bw];
+            for v in (0..h).rev() {
+                // One random stream per row of the band: the draws do not depend on how the bands
+                // are scheduled.
+                let mut rng =
+                    Rng::derive(seed, stream::CAMERA, (seq << 16) ^ ((v as u64) << 1) ^ band);
+                for u in u0..u1 {
+                    let i = v * w + u;
+                    let j = (v * bw) + (u - u0);
+                    let k = u - u0;
+                    let hint_h_m = below_h_m[k]
+                        .fmin(below_h_m[k.saturating_sub(1)])
+                        .fmin(below_h_m[(k + 1).min(bw - 1)]);
+                    let ray = &self.rays[i];
+                    let d = [
+                        r[0][0] * ray[0] + r[0][1] * ray[1] + r[0][2] * ray[2],
+                        r[1][0] * ray[0] + r[1][1] * ray[1] + r[1][2] * ray[2],
+                        r[2][0] * ray[0] + r[2][1] * ray[1] + r[2][2] * ray[2],
                     ];
-                    match fine_march(raster, origin, d, inv_dg, start_t, t_max, FINE_MARCH_CELLS) {
-                        FineMarch::Hit(hit) => Some(hit),
-                        FineMarch::Left => None,
-                        FineMarch::Continue(t) => cast_from(raster, origin, d, t_max, t),
-                    }
-                } else {
-                    cast_from(raster, origin, d, t_max, 0.0)
-                };
-                let base = match hit {
-                    None => {
-                        this_h_m[u] = 0.0;
-                        SKY_COLOR.map(f32::from)
-                    }
-                    Some(hit) => {
-                        let hit_h = d_h * hit.t_m;
-                        this_h_m[u] =
-                            (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).fmax(0.0);
-                        let z = hit.t_m * ray[2];
-                        let layer = hit.layer as usize;
-                        let water = layer_water.get(layer).copied().unwrap_or(false);
-                        let dropped = water && rng.uniform() < dropout;
-                        if z >= min_d && z <= max_d && !dropped {
-                            let noisy = z + noise_k * z * z * g[0];
-                            depth_m[i] = noisy.fmax(0.0);
+                    let g = self.normals.five(rng.next_u64());
+                    let d_h = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                    let start_t = if HINTED && d_h > 1e-6 {
+                        hint_h_m / d_h
+                    } else {
+                        0.0
+                    };
+                    // A hinted ray walks the fine cells straight away (no clipping or hierarchy
+                    // set-up: the hint lies inside the raster), falling back to the full march only
+                    // if it finds nothing within a few cells.
+                    let hit = if start_t > 0.0 {
+                        let inv_dg = [
+                            if d[0] != 0.0 {
+                                1.0 / (d[0] * inv_res)
+                            } else {
+                                f32::INFINITY
+                            },
+                            if d[1] != 0.0 {
+                                1.0 / (d[1] * inv_res)
+                            } else {
+                                f32::INFINITY
+                            },
+                        ];
+                        match fine_march(
+                            raster,
+                            origin,
+                            d,
+                            inv_dg,
+                            start_t,
+                            t_max,
+                            FINE_MARCH_CELLS,
+                        ) {
+                            FineMarch::Hit(hit) => Some(hit),
+                            FineMarch::Left => None,
+                            FineMarch::Continue(t) => cast_from(raster, origin, d, t_max, t),
                         }
-                        let [gx, gy] = hit.gradient;
-                        let lambert = if gx == 0.0 && gy == 0.0 {
-                            light[2]
-                        } else {
-                            ((light[2] - gx * light[0] - gy * light[1])
-                                / (1.0 + gx * gx + gy * gy).sqrt())
-                            .fmax(0.0)
-                        };
-                        let shade = 0.55 + 0.5 * lambert;
-                        layer_color
-                            .get(layer)
-                            .copied()
-                            .unwrap_or([0.0; 3])
-                            .map(|c| c * shade)
-                    }
-                };
-                // Round half up by truncation after the clamp (cheaper than `round`, same result
-                // for the non-negative values here).
-                let channel = |c: f32| (c.fmax(0.0).fmin(255.0) + 0.5) as u8;
-                rgb[i] = [
-                    channel(base[0] + color_noise * g[1]),
-                    channel(base[1] + color_noise * g[2]),
-                    channel(base[2] + color_noise * g[3]),
-                ];
+                    } else {
+                        cast_from(raster, origin, d, t_max, 0.0)
+                    };
+                    let base = match hit {
+                        None => {
+                            this_h_m[k] = 0.0;
+                            SKY_COLOR.map(f32::from)
+                        }
+                        Some(hit) => {
+                            let hit_h = d_h * hit.t_m;
+                            this_h_m[k] =
+                                (hit_h * (1.0 - HINT_MARGIN_FRACTION) - HINT_MARGIN_M).fmax(0.0);
+                            let z = hit.t_m * ray[2];
+                            let layer = hit.layer as usize;
+                            let water = layer_water.get(layer).copied().unwrap_or(false);
+                            let dropped = water && rng.uniform() < dropout;
+                            if z >= min_d && z <= max_d && !dropped {
+                                let noisy = z + noise_k * z * z * g[0];
+                                depth_m[j] = noisy.fmax(0.0);
+                            }
+                            let [gx, gy] = hit.gradient;
+                            let lambert = if gx == 0.0 && gy == 0.0 {
+                                light[2]
+                            } else {
+                                ((light[2] - gx * light[0] - gy * light[1])
+                                    / (1.0 + gx * gx + gy * gy).sqrt())
+                                .fmax(0.0)
+                            };
+                            let shade = 0.55 + 0.5 * lambert;
+                            layer_color
+                                .get(layer)
+                                .copied()
+                                .unwrap_or([0.0; 3])
+                                .map(|c| c * shade)
+                        }
+                    };
+                    // Round half up by truncation after the clamp (cheaper than `round`, same result
+                    // for the non-negative values here).
+                    let channel = |c: f32| (c.fmax(0.0).fmin(255.0) + 0.5) as u8;
+                    rgb[j] = [
+                        channel(base[0] + color_noise * g[1]),
+                        channel(base[1] + color_noise * g[2]),
+                        channel(base[2] + color_noise * g[3]),
+                    ];
+                }
+                std::mem::swap(&mut below_h_m, &mut this_h_m);
             }
-            std::mem::swap(&mut below_h_m, &mut this_h_m);
+            (depth_m, rgb)
+        };
+        let ((d0, c0), (d1, c1)) = std::thread::scope(|scope| {
+            let right = scope.spawn(|| band_fn(1, split, w));
+            let left = band_fn(0, 0, split);
+            (
+                left,
+                right
+                    .join()
+                    .unwrap_or_else(|e| std::panic::resume_unwind(e)),
+            )
+        });
+        let n = w * h;
+        let mut depth_m = Vec::with_capacity(n);
+        let mut rgb = Vec::with_capacity(n);
+        for v in 0..h {
+            let (a, b) = (v * split, v * (w - split));
+            depth_m.extend_from_slice(&d0[a..a + split]);
+            depth_m.extend_from_slice(&d1[b..b + w - split]);
+            rgb.extend_from_slice(&c0[a..a + split]);
+            rgb.extend_from_slice(&c1[b..b + w - split]);
         }
         RgbdFrame {
             seq,

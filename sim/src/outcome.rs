@@ -184,8 +184,8 @@ pub fn check_terrain(
             return Some((
                 OutcomeKind::Fell,
                 format!(
-                    "{name} foot in water {:.2} m deep (wades {:.2} m)",
-                    c.water_depth_m, robot.max_wade_depth_m
+                    "{name} foot at ({:.2}, {:.2}) in water {:.2} m deep (wades {:.2} m)",
+                    foot[0], foot[1], c.water_depth_m, robot.max_wade_depth_m
                 ),
             ));
         }
@@ -193,8 +193,8 @@ pub fn check_terrain(
             return Some((
                 OutcomeKind::Fell,
                 format!(
-                    "{name} foot on support of {:.0} N/m (needs {:.0} N/m)",
-                    c.stiffness_n_per_m, robot.min_support_stiffness_n_per_m
+                    "{name} foot at ({:.2}, {:.2}) on support of {:.0} N/m (needs {:.0} N/m)",
+                    foot[0], foot[1], c.stiffness_n_per_m, robot.min_support_stiffness_n_per_m
                 ),
             ));
         }

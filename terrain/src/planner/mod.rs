@@ -90,7 +90,10 @@ pub struct PlannerConfig {
     pub unknown_score: f64,
     /// The robot's footprint radius: cells whose centre lies within this distance of an
     /// impassable cell's centre are inflated (see the module documentation). Must be finite and
-    /// `>= 0`. Default: 0.35 m.
+    /// `>= 0`. Default: 0.4 m: the default body's half-diagonal (0.36 m for 0.65 x 0.31 m) plus
+    /// half a 5 cm cell, so that a robot on the path can turn in place without a corner (a foot)
+    /// swinging onto an impassable cell. At 0.35 m the body centre may pass 0.35 m from a soft
+    /// patch, and a turn there put a foot on it.
     pub inflation_radius_m: f64,
 }
 
@@ -101,7 +104,7 @@ impl Default for PlannerConfig {
             cost_weight_k: 3.0,
             impassable_threshold: 0.05,
             unknown_score: 0.9,
-            inflation_radius_m: 0.35,
+            inflation_radius_m: 0.4,
         }
     }
 }

@@ -615,7 +615,11 @@ fn the_inflation_radius_boundary_is_inclusive() {
         resolution_m: 0.05,
         values: &values,
     };
-    let prepared = PreparedGrid::new(&grid, &PlannerConfig::default()).unwrap();
+    let config = PlannerConfig {
+        inflation_radius_m: 0.35,
+        ..PlannerConfig::default()
+    };
+    let prepared = PreparedGrid::new(&grid, &config).unwrap();
     assert_eq!(prepared.class(Index::new(7, 0)), Some(CellClass::Inflated));
     assert_eq!(prepared.class(Index::new(8, 0)), Some(CellClass::Free));
 }
