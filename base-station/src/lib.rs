@@ -11,12 +11,15 @@
 //! - [`api`]: the axum adapter, the console's HTTP + WebSocket API (`docs/console-api.md`).
 //! - [`hub`]: the shared core between the adapters, and the console's update fan-out.
 //! - [`record`]: the Rerun recording.
+//! - [`mission`]: simulated missions end to end (`demo`, `run`, `suite`): the base station here,
+//!   a simulated robot agent as a separate process.
 
 pub mod api;
 pub mod config;
 pub mod fixtures;
 pub mod global_map;
 pub mod hub;
+pub mod mission;
 pub mod net;
 pub mod planning;
 pub mod record;

@@ -1,6 +1,11 @@
-//! The `base-station` binary: `base-station serve` runs the operator's process (Zenoh, the
-//! global map and planner, the console). Later subcommands (`demo`, `run`, `suite`, `plan`) are
-//! added as further variants of [`Command`].
+//! The `base-station` binary.
+//!
+//! ```text
+//! base-station demo [SCENARIO]                 # console + a simulated robot, real time
+//! base-station serve [--config FILE]           # console and global map alone, for a real robot
+//! base-station run SCENARIO --result OUT.json  # one headless run in lockstep
+//! base-station suite DIR                       # every scenario of DIR, with and without probing
+//! ```
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -10,7 +15,7 @@ use base_station::config::BaseConfig;
 use base_station::hub::Hub;
 use base_station::record::Recorder;
 use base_station::state::Station;
-use base_station::{api, net};
+use base_station::{api, mission, net};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -26,8 +31,105 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the system on a simulated scenario (default: the built-in seed simulation): the
+    /// console on http://127.0.0.1:8080 and a simulated robot agent as a separate process,
+    /// connected over local Zenoh, in real time. Ctrl-C quits.
+    Demo(DemoArgs),
     /// Listen to the robots over Zenoh, fuse their maps, plan, and serve the console.
     Serve(ServeArgs),
+    /// One headless run of a scenario, both processes over local Zenoh, in lockstep (as fast as
+    /// the computation allows, deterministic); writes the result file.
+    Run(RunArgs),
+    /// Run every scenario (*.toml) of a folder, with and without probing; print a table and
+    /// write a JSON summary.
+    Suite(SuiteArgs),
+    /// A Zenoh router alone: robots and base stations on different machines connect to it as
+    /// clients (`--zenoh-mode client`) when they cannot reach each other directly.
+    Router(RouterArgs),
+}
+
+#[derive(clap::Args)]
+struct RouterArgs {
+    /// Endpoints to listen on (repeatable).
+    #[arg(long, value_name = "ENDPOINT", default_values_t = ["tcp/0.0.0.0:7447".to_owned()])]
+    listen: Vec<String>,
+}
+
+#[derive(clap::Args, Clone)]
+struct MissionArgs {
+    /// The base station's configuration file (as for `serve`); the global map is sized to the
+    /// scenario's world.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Approve every probe request at once (default: the configuration's policy, which asks the
+    /// operator and denies when no answer comes within its timeout).
+    #[arg(long)]
+    auto_approve: bool,
+    /// Vision only: the robot treats semantic scores as final and never probes (the baseline).
+    #[arg(long)]
+    no_probing: bool,
+    /// Seed for the simulation's random draws (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The robot-agent binary (default: beside this one, else on PATH; or
+    /// TERRAPROBE_ROBOT_AGENT).
+    #[arg(long, value_name = "PATH")]
+    agent: Option<PathBuf>,
+    /// Record the map layers, poses, paths, probes and forces to this Rerun file.
+    #[arg(long, value_name = "FILE.rrd")]
+    record: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// The scenario file (default: the built-in seed simulation).
+    scenario: Option<PathBuf>,
+    #[command(flatten)]
+    mission: MissionArgs,
+    /// Where the console listens.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: SocketAddr,
+    /// The Zenoh endpoint the base station listens on (a real robot could join it too).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    zenoh_listen: String,
+    /// Simulated seconds per wall second.
+    #[arg(long, default_value_t = 1.0)]
+    realtime_factor: f64,
+    /// The console's access token (needed when --bind is not a loopback address).
+    #[arg(long)]
+    token: Option<String>,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The scenario file.
+    scenario: PathBuf,
+    /// Where to write the result (JSON, ../shared/scenario-format.md); default: print it.
+    #[arg(long, value_name = "OUT.json")]
+    result: Option<PathBuf>,
+    #[command(flatten)]
+    mission: MissionArgs,
+    /// Serve the console during the run (so that an operator can answer probe requests).
+    #[arg(long)]
+    bind: Option<SocketAddr>,
+    /// Where the robot agent's log goes (default: a folder beside the result, or a temporary
+    /// one).
+    #[arg(long)]
+    work_dir: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct SuiteArgs {
+    /// The folder of scenario files.
+    dir: PathBuf,
+    /// Where the results, the logs and summary.json go.
+    #[arg(long, default_value = "suite-results")]
+    out: PathBuf,
+    /// Only with probing (default: each scenario with and without).
+    #[arg(long)]
+    probing_only: bool,
+    #[command(flatten)]
+    mission: MissionArgs,
 }
 
 #[derive(clap::Args)]
@@ -52,6 +154,9 @@ struct ServeArgs {
     /// tcp/0.0.0.0:7447.
     #[arg(long, value_name = "ENDPOINT")]
     zenoh_listen: Vec<String>,
+    /// Zenoh mode: peer (default), or client of a router given with --zenoh-connect.
+    #[arg(long, value_name = "MODE")]
+    zenoh_mode: Option<String>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -66,9 +171,221 @@ fn main() -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    match cli.command {
+    let result = match cli.command {
         Command::Serve(args) => runtime.block_on(serve(args)),
+        Command::Demo(args) => runtime.block_on(demo(args)),
+        Command::Run(args) => runtime.block_on(run(args)),
+        Command::Suite(args) => runtime.block_on(suite(args)),
+        Command::Router(args) => runtime.block_on(router(args)),
+    };
+    if let Err(e) = &result {
+        eprintln!("base-station: error: {e:#}");
+        std::process::exit(1);
     }
+    Ok(())
+}
+
+fn read_config(path: Option<&std::path::Path>) -> anyhow::Result<BaseConfig> {
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            BaseConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+        }
+        None => Ok(BaseConfig::default()),
+    }
+}
+
+fn mission_options(
+    args: &MissionArgs,
+    scenario: PathBuf,
+    work_dir: PathBuf,
+) -> anyhow::Result<mission::MissionOptions> {
+    // Refuse a bad scenario before anything starts.
+    mission::load_scenario(&scenario)?;
+    let agent = match &args.agent {
+        Some(path) => path.clone(),
+        None => mission::find_agent()?,
+    };
+    Ok(mission::MissionOptions {
+        scenario,
+        config: read_config(args.config.as_deref())?,
+        auto_approve: args.auto_approve,
+        no_probing: args.no_probing,
+        seed: args.seed,
+        lockstep: true,
+        realtime_factor: 1.0,
+        console: None,
+        zenoh_listen: None,
+        record: args.record.clone(),
+        agent,
+        work_dir,
+        linger: false,
+    })
+}
+
+async fn demo(args: DemoArgs) -> anyhow::Result<()> {
+    let work = std::env::temp_dir().join(format!("terraprobe-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&work)?;
+    let scenario = match &args.scenario {
+        Some(path) => path.clone(),
+        None => {
+            let path = work.join("seed-simulation.toml");
+            std::fs::write(&path, mission::BUILT_IN_SCENARIO)?;
+            path
+        }
+    };
+    let mut options = mission_options(&args.mission, scenario.clone(), work.clone())?;
+    options.lockstep = false;
+    options.realtime_factor = args.realtime_factor;
+    options.console = Some(args.bind);
+    options.zenoh_listen = Some(args.zenoh_listen.clone());
+    options.linger = true;
+    if let Some(token) = args
+        .token
+        .clone()
+        .or_else(|| std::env::var("TERRAPROBE_TOKEN").ok())
+    {
+        options.config.http.token = Some(token);
+    }
+    println!(
+        "terraprobe demo: scenario {}, probe approvals {}; the robot's log: {}",
+        scenario.display(),
+        if args.mission.auto_approve {
+            "automatic"
+        } else {
+            "by the operator (approve them in the console's probe queue)"
+        },
+        work.join("robot-agent.log").display()
+    );
+    let result = mission::run_mission(&options).await?;
+    println!("{}", serde_json::to_string_pretty(&result)?);
+    Ok(())
+}
+
+async fn run(args: RunArgs) -> anyhow::Result<()> {
+    let work_dir = match (&args.work_dir, &args.result) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(result)) => result.with_extension("logs"),
+        (None, None) => std::env::temp_dir().join(format!("terraprobe-run-{}", std::process::id())),
+    };
+    let mut options = mission_options(&args.mission, args.scenario.clone(), work_dir)?;
+    options.console = args.bind;
+    let result = mission::run_mission(&options).await?;
+    let text = serde_json::to_string_pretty(&result)?;
+    match &args.result {
+        Some(path) => {
+            mission::write_atomically(path, text.as_bytes())
+                .with_context(|| format!("writing {}", path.display()))?;
+            eprintln!(
+                "{}: {} ({}) after {:.1} s simulated in {:.1} s ({:.1}x real time); result in {}",
+                result.scenario,
+                result.outcome,
+                result.reason,
+                result.sim_time_s,
+                result.wall_time_s,
+                result.speedup,
+                path.display()
+            );
+        }
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
+async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
+    let mut scenarios: Vec<PathBuf> = std::fs::read_dir(&args.dir)
+        .with_context(|| format!("reading {}", args.dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    scenarios.sort();
+    if scenarios.is_empty() {
+        anyhow::bail!("no scenario files (*.toml) in {}", args.dir.display());
+    }
+    // Every file is checked before the first run.
+    for path in &scenarios {
+        mission::load_scenario(path)?;
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let modes: &[bool] = if args.probing_only {
+        &[true]
+    } else {
+        &[true, false]
+    };
+    let total = scenarios.len() * modes.len();
+    let mut rows = Vec::new();
+    let started = std::time::Instant::now();
+    for (k, (path, probing)) in scenarios
+        .iter()
+        .flat_map(|p| modes.iter().map(move |m| (p, *m)))
+        .enumerate()
+    {
+        let stem = path
+            .file_stem()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+        let label = format!("{stem}{}", if probing { "" } else { " (no probing)" });
+        let done = k * 30 / total;
+        eprint!(
+            "\r[{}{}] {}/{} {label:<40}",
+            "#".repeat(done),
+            ".".repeat(30 - done),
+            k + 1,
+            total
+        );
+        let mut mission_args = args.mission.clone();
+        mission_args.no_probing = !probing;
+        let name = format!("{stem}{}", if probing { "" } else { "-no-probing" });
+        let options = mission_options(&mission_args, path.clone(), args.out.join(&name))?;
+        let result = match mission::run_mission(&options).await {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("\n{label}: {e:#}");
+                rows.push(serde_json::json!({"scenario": stem, "probing": probing, "error": format!("{e:#}")}));
+                continue;
+            }
+        };
+        let text = serde_json::to_string_pretty(&result)?;
+        mission::write_atomically(&args.out.join(format!("{name}.json")), text.as_bytes())?;
+        rows.push(serde_json::to_value(&result)?);
+    }
+    eprintln!(
+        "\r[{}] {total}/{total} done in {:.0} s{:40}",
+        "#".repeat(30),
+        started.elapsed().as_secs_f64(),
+        ""
+    );
+    println!(
+        "{:<24} {:<8} {:<13} {:>6} {:>9} {:>9} {:>9} {:>8}",
+        "scenario", "probing", "outcome", "probes", "path_m", "oracle_m", "sim_s", "speedup"
+    );
+    for r in &rows {
+        let f = |k: &str| r.get(k).and_then(serde_json::Value::as_f64);
+        let opt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1}"));
+        println!(
+            "{:<24} {:<8} {:<13} {:>6} {:>9} {:>9} {:>9} {:>8}",
+            r["scenario"].as_str().unwrap_or("?"),
+            if r["probing"].as_bool().unwrap_or(false) {
+                "yes"
+            } else {
+                "no"
+            },
+            r.get("outcome").and_then(|v| v.as_str()).unwrap_or("error"),
+            r.get("probes")
+                .and_then(|v| v.as_array())
+                .map_or(0, Vec::len),
+            opt(f("path_length_m")),
+            opt(f("oracle_path_length_m")),
+            opt(f("sim_time_s")),
+            f("speedup").map_or_else(|| "-".to_owned(), |v| format!("{v:.1}x")),
+        );
+    }
+    let summary = serde_json::json!({ "runs": rows });
+    let path = args.out.join("summary.json");
+    mission::write_atomically(&path, serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    println!("summary: {}", path.display());
+    Ok(())
 }
 
 fn load_config(args: &ServeArgs) -> anyhow::Result<BaseConfig> {
@@ -92,6 +409,16 @@ fn load_config(args: &ServeArgs) -> anyhow::Result<BaseConfig> {
     }
     if !args.zenoh_listen.is_empty() {
         config.zenoh.listen = args.zenoh_listen.clone();
+    }
+    if let Some(mode) = &args.zenoh_mode {
+        if !["peer", "client"].contains(&mode.as_str()) {
+            anyhow::bail!("--zenoh-mode must be peer or client, got {mode:?}");
+        }
+        config.zenoh.mode = mode.clone();
+        if mode == "client" && args.zenoh_listen.is_empty() {
+            // A client does not listen; it reaches everyone through its router.
+            config.zenoh.listen.clear();
+        }
     }
     config
         .zenoh
@@ -142,4 +469,26 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let (net_result, api_result) = (net_task.await?, api_task.await?);
     hub.finish();
     net_result.and(api_result)
+}
+
+async fn router(args: RouterArgs) -> anyhow::Result<()> {
+    let config = base_station::config::ZenohConfig {
+        mode: "router".to_owned(),
+        listen: args.listen.clone(),
+        connect: Vec::new(),
+        multicast_scouting: false,
+    };
+    let session = net::open(&config).await?;
+    println!(
+        "zenoh router {} listening on {}; Ctrl-C to stop",
+        session.zid(),
+        args.listen.join(", ")
+    );
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))
 }

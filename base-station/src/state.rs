@@ -116,6 +116,9 @@ pub struct ProbeEntry {
     pub state: ProbeState,
     /// Mission time at which an unanswered request is denied.
     pub deadline_s: Option<f64>,
+    /// Wall-clock instant at which an unanswered request is denied: the same timeout, for a
+    /// robot whose clock waits for the answer (a lockstep simulation).
+    pub deadline_wall: Option<Instant>,
     pub result: Option<ProbeResult>,
     pub override_verdict: Option<Verdict>,
 }
@@ -341,6 +344,17 @@ impl Station {
         for id in ids {
             self.update_online(&id, now, "", &mut out);
         }
+        let due: Vec<_> = self
+            .probes
+            .iter()
+            .filter(|(_, e)| {
+                e.state == ProbeState::Pending && e.deadline_wall.is_some_and(|d| now >= d)
+            })
+            .map(|(k, _)| k.clone())
+            .collect();
+        for key in due {
+            self.decide(&key, false, DecidedBy::Timeout, &mut out);
+        }
         out
     }
 
@@ -523,6 +537,7 @@ impl Station {
             request: Some(request),
             state: ProbeState::Pending,
             deadline_s,
+            deadline_wall: deadline_s.map(|_| now + Duration::from_secs_f64(self.policy.timeout_s)),
             result: None,
             override_verdict: None,
         };
@@ -563,6 +578,7 @@ impl Station {
                 // A result without a request we saw: the robot probed, so it was approved somewhere.
                 state: ProbeState::Approved,
                 deadline_s: None,
+                deadline_wall: None,
                 result: None,
                 override_verdict: None,
             });

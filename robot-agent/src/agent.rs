@@ -286,6 +286,11 @@ impl Agent {
         std::mem::take(&mut self.outbox)
     }
 
+    /// Whether the robot has a goal (from the base station).
+    pub fn has_goal(&self) -> bool {
+        self.goal.is_some()
+    }
+
     /// The local map sequence number of the last published map (0: none yet).
     pub fn map_seq(&self) -> u64 {
         self.map_seq
@@ -554,6 +559,9 @@ impl Agent {
         if self.mode != mode || self.reason != reason {
             if std::mem::discriminant(&self.mode) != std::mem::discriminant(&mode) {
                 info!(from = ?self.mode.wire(), to = ?mode.wire(), %reason, "mode");
+                // Tell the base station at once, not at the next status period: an operator
+                // deciding a probe must see that the robot waits for it.
+                self.next_status_s = f64::NEG_INFINITY;
             }
             self.mode = mode;
             self.reason = reason.to_owned();

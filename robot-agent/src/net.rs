@@ -148,19 +148,30 @@ impl Link {
                     .map_err(|e| anyhow!("declaring the subscriber {key}: {e}"))
             }
         };
+        let (pose, map, probe_request, probe_result, status) = (
+            publisher(Topic::Pose, false).await?,
+            publisher(Topic::LocalMap, true).await?,
+            publisher(Topic::ProbeRequest, true).await?,
+            publisher(Topic::ProbeResult, true).await?,
+            publisher(Topic::Status, true).await?,
+        );
+        let commands = subscriber(RobotKey::commands(robot_id)).await?;
+        let heartbeat = subscriber(BaseTopic::Heartbeat.key()).await?;
+        // The liveliness token last: a base station that sees the robot appear may command it
+        // at once, and the subscribers must be declared by then.
         let alive = session
             .liveliness()
             .declare_token(key(Topic::Alive))
             .await
             .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
         Ok(Link {
-            pose: publisher(Topic::Pose, false).await?,
-            map: publisher(Topic::LocalMap, true).await?,
-            probe_request: publisher(Topic::ProbeRequest, true).await?,
-            probe_result: publisher(Topic::ProbeResult, true).await?,
-            status: publisher(Topic::Status, true).await?,
-            commands: subscriber(RobotKey::commands(robot_id)).await?,
-            heartbeat: subscriber(BaseTopic::Heartbeat.key()).await?,
+            pose,
+            map,
+            probe_request,
+            probe_result,
+            status,
+            commands,
+            heartbeat,
             _alive: alive,
             session,
             drops: DropCounters::default(),

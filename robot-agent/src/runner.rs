@@ -129,7 +129,9 @@ impl Inbox {
     ) {
         if let Incoming::Path(p) = &m {
             self.acked_map = self.acked_map.max(p.map_seq);
-            let none = matches!(p.plan, Plan::NoPath { .. });
+            // "No path" ends a run only once there is a goal to have no path to: a robot
+            // waiting for its operator's goal waits.
+            let none = matches!(p.plan, Plan::NoPath { .. }) && agent.has_goal();
             self.no_path_since = if none {
                 self.no_path_since.or(Some(now))
             } else {
@@ -233,13 +235,26 @@ pub async fn run_sim(
 
     // Before the clock starts, the base station must be there (in lockstep, also its goal, so
     // that every run starts from the same inputs).
+    // In lockstep the clock starts once the goal and the path the base station planned for it
+    // have been handed over; whatever came after them waits for the first sync point.
     let mut seen_base = false;
     let mut seen_goal = false;
+    let mut planned = false;
     let wait_until = Instant::now() + Duration::from_secs(60);
-    while !(seen_base && (seen_goal || !options.lockstep)) {
+    while !(seen_base && (planned || !options.lockstep)) {
         for m in link.receive() {
+            if planned {
+                if !matches!(m, Incoming::Heartbeat) {
+                    inbox.pending.push_back(m);
+                }
+                continue;
+            }
             seen_base |= matches!(m, Incoming::Heartbeat | Incoming::Path(_));
+            planned |= seen_goal && matches!(m, Incoming::Path(_));
             seen_goal |= matches!(m, Incoming::Goal(_));
+            if !options.lockstep {
+                planned |= seen_goal;
+            }
             let now = sim.time_s();
             inbox.deliver(m, now, &mut agent, &mut sim, options.lockstep);
         }

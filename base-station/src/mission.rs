@@ -1,0 +1,419 @@
+//! Simulated missions end to end: the base station in this process, a simulated robot agent as a
+//! separate process (`robot-agent --sim`), connected over local Zenoh. Behind `base-station demo`
+//! (real time, with the console), `run` (one headless run in lockstep, writing the result file of
+//! the scenario format) and `suite` (every scenario of a folder, with and without probing).
+//!
+//! The base station never reads the simulated world: it takes from the scenario file only what an
+//! operator would know (the world's extent, for the global map, and the goal, to set it).
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use protocol::RobotId;
+use serde::{Deserialize, Serialize};
+use sim::scenario::Scenario;
+use tokio::sync::watch;
+
+use crate::config::{BaseConfig, PolicyMode};
+use crate::hub::Hub;
+use crate::record::Recorder;
+use crate::state::Station;
+use crate::{api, net};
+
+/// The robot id of the simulated robot.
+pub const ROBOT_ID: &str = "robot-1";
+/// The global map extends this far beyond the scenario's world on every side.
+pub const WORLD_MARGIN_M: f64 = 3.0;
+/// The scenario that `base-station demo` runs when given none: the seed simulation.
+pub const BUILT_IN_SCENARIO: &str = include_str!("../../scenarios/seed-simulation.toml");
+
+/// How one simulated mission runs.
+#[derive(Clone, Debug)]
+pub struct MissionOptions {
+    pub scenario: PathBuf,
+    pub config: BaseConfig,
+    pub auto_approve: bool,
+    pub no_probing: bool,
+    pub seed: Option<u64>,
+    /// Lockstep (deterministic, as fast as the computation allows) or real time.
+    pub lockstep: bool,
+    /// Simulated seconds per wall second in real time.
+    pub realtime_factor: f64,
+    /// Serve the console on this address during the run.
+    pub console: Option<SocketAddr>,
+    /// Listen for Zenoh on this endpoint (default: a free loopback port).
+    pub zenoh_listen: Option<String>,
+    pub record: Option<PathBuf>,
+    /// The `robot-agent` binary.
+    pub agent: PathBuf,
+    /// Where the agent's log and outcome go.
+    pub work_dir: PathBuf,
+    /// Keep serving the console after the run ends, until Ctrl-C (the demo).
+    pub linger: bool,
+}
+
+/// The result file of `../shared/scenario-format.md`, with extra fields.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunResult {
+    pub scenario: String,
+    pub outcome: String,
+    pub probing: bool,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub path_length_m: f64,
+    pub probes: Vec<ProbeEntry>,
+    pub falls: u32,
+    pub collisions: u32,
+    // Extras.
+    pub seed: u64,
+    pub reason: String,
+    pub probes_denied: u32,
+    /// Simulated seconds per wall second.
+    pub speedup: f64,
+    pub maps_published: u64,
+    pub map_bytes_sent: u64,
+    /// Bytes per simulated second the robot sent (all topics).
+    pub bytes_per_s: f64,
+    /// The last "no path" the base station reported, if it did.
+    pub no_path_reason: Option<String>,
+    /// The shortest safe path on the simulator's oracle grid (None: none exists).
+    pub oracle_path_length_m: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ProbeEntry {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub force_n: f64,
+    pub collapsibility: f64,
+}
+
+/// What the agent writes with `--outcome` (robot-agent/src/runner.rs, `SimOutcome`).
+#[derive(Deserialize)]
+struct AgentOutcome {
+    scenario: String,
+    seed: u64,
+    outcome: String,
+    reason: String,
+    probing: bool,
+    sim_time_s: f64,
+    path_length_m: f64,
+    probes: Vec<ProbeEntry>,
+    probes_denied: u32,
+    falls: u32,
+    collisions: u32,
+    maps_published: u64,
+    map_bytes_sent: u64,
+    bytes_sent: u64,
+}
+
+/// Loads and checks a scenario file (the contract's errors, before anything runs).
+pub fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
+    Scenario::load(path).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The base station's configuration for a scenario: the global map covers the world and a
+/// margin, approvals as asked.
+pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: bool) -> BaseConfig {
+    let [sx, sy] = scenario.size_m;
+    config.map.origin_m = [-WORLD_MARGIN_M, -WORLD_MARGIN_M];
+    config.map.size_m = [sx + 2.0 * WORLD_MARGIN_M, sy + 2.0 * WORLD_MARGIN_M];
+    if auto_approve {
+        config.mission.approval = PolicyMode::Auto;
+    }
+    config
+}
+
+/// The `robot-agent` binary: `$TERRAPROBE_ROBOT_AGENT`, else beside this executable, else on
+/// the `PATH`.
+pub fn find_agent() -> anyhow::Result<PathBuf> {
+    if let Some(path) = std::env::var_os("TERRAPROBE_ROBOT_AGENT") {
+        return Ok(PathBuf::from(path));
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+    {
+        let beside = dir.join("robot-agent");
+        if beside.exists() {
+            return Ok(beside);
+        }
+    }
+    if let Some(paths) = std::env::var_os("PATH") {
+        for dir in std::env::split_paths(&paths) {
+            let candidate = dir.join("robot-agent");
+            if candidate.exists() {
+                return Ok(candidate);
+            }
+        }
+    }
+    bail!(
+        "cannot find the robot-agent binary (looked beside base-station and on PATH); build it \
+         with `cargo build --release -p robot-agent` or set TERRAPROBE_ROBOT_AGENT"
+    )
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .context("finding a free port")?
+        .port())
+}
+
+/// The length of the shortest safe path on the simulator's oracle grid, if there is one.
+pub fn oracle_path_length(scenario: &Scenario, seed: Option<u64>) -> Option<f64> {
+    use terrain::grid_map::Index;
+    use terrain::planner::{Planner, PlannerConfig, PreparedGrid, TraversabilityGrid};
+    const RES_M: f64 = 0.1;
+    let sim = sim::Simulator::with_options(
+        scenario.clone(),
+        seed,
+        sim::SimOptions {
+            render_camera: false,
+        },
+    );
+    let (width, height, values) = sim.ground_truth().oracle_traversability(RES_M);
+    let grid = TraversabilityGrid {
+        width,
+        height,
+        resolution_m: RES_M,
+        values: &values,
+    };
+    // The oracle grid is already eroded by the half-width the robot needs.
+    let config = PlannerConfig {
+        inflation_radius_m: 0.0,
+        ..PlannerConfig::default()
+    };
+    let prepared = PreparedGrid::new(&grid, &config).ok()?;
+    let cell = |p: [f64; 2]| {
+        let (x, y) = ((p[0] / RES_M).floor(), (p[1] / RES_M).floor());
+        (x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height)
+            .then(|| Index::new(x as usize, y as usize))
+    };
+    let (start, goal) = (cell(scenario.robot.start_m)?, cell(scenario.robot.goal_m)?);
+    Planner::new()
+        .plan(&prepared, start, goal)
+        .ok()
+        .map(|p| p.length_m)
+}
+
+/// Runs one simulated mission to its end and returns its result.
+pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> {
+    let scenario = load_scenario(&options.scenario)?;
+    let config = config_for(options.config.clone(), &scenario, options.auto_approve);
+    if let Some(addr) = options.console {
+        api::check_access(addr, config.http.token.as_deref())?;
+    }
+    let robot = RobotId::new(ROBOT_ID).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let endpoint = match &options.zenoh_listen {
+        Some(e) => e.clone(),
+        None => format!("tcp/127.0.0.1:{}", free_port()?),
+    };
+    let mut zenoh = config.zenoh.clone();
+    zenoh.mode = "peer".into();
+    zenoh.listen = vec![endpoint.clone()];
+    zenoh.connect.clear();
+    zenoh.multicast_scouting = false;
+    let (policy, timeout_s) = (config.mission.approval, config.mission.timeout_s);
+    let token = config.http.token.clone();
+    let recorder = match &options.record {
+        Some(path) => Some(
+            Recorder::create(path)
+                .with_context(|| format!("creating the recording {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let station = Station::new(config)?;
+    let (hub, to_robots) = Hub::new(station, recorder);
+    let session = net::open(&zenoh).await?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stopped = |mut rx: watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|s| *s).await;
+    };
+    let net_task = tokio::spawn(net::run(
+        session,
+        hub.clone(),
+        to_robots,
+        stopped(stop_rx.clone()),
+    ));
+    let api_task = match options.console {
+        Some(addr) => {
+            let listener = tokio::net::TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("binding the console to {addr}"))?;
+            println!("console: http://{addr}/");
+            Some(tokio::spawn(api::run(
+                listener,
+                hub.clone(),
+                token,
+                stopped(stop_rx.clone()),
+            )))
+        }
+        None => None,
+    };
+    if policy == PolicyMode::Ask && options.console.is_none() {
+        tracing::warn!(
+            timeout_s,
+            "probe approvals are set to ask, and no console is served: each probe request will \
+             be denied after the timeout (pass --auto-approve, or serve the console with --bind)"
+        );
+    }
+
+    std::fs::create_dir_all(&options.work_dir)
+        .with_context(|| format!("creating {}", options.work_dir.display()))?;
+    let outcome_path = options.work_dir.join("agent-outcome.json");
+    let _ = std::fs::remove_file(&outcome_path);
+    let log_path = options.work_dir.join("robot-agent.log");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    let mut command = tokio::process::Command::new(&options.agent);
+    command
+        .arg("--sim")
+        .arg(&options.scenario)
+        .args(["--robot-id", ROBOT_ID, "--connect", &endpoint])
+        .arg("--outcome")
+        .arg(&outcome_path)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .kill_on_drop(true);
+    if options.lockstep {
+        command.arg("--lockstep");
+    } else {
+        command
+            .arg("--realtime-factor")
+            .arg(options.realtime_factor.to_string());
+    }
+    if options.no_probing {
+        command.arg("--no-probing");
+    }
+    if let Some(seed) = options.seed {
+        command.arg("--seed").arg(seed.to_string());
+    }
+    let wall_start = Instant::now();
+    let mut child = command
+        .spawn()
+        .with_context(|| format!("starting {}", options.agent.display()))?;
+    tracing::info!(
+        scenario = %scenario.name,
+        agent = %options.agent.display(),
+        log = %log_path.display(),
+        "simulated robot started"
+    );
+
+    let result = drive(&hub, &robot, &scenario, &mut child).await;
+    let status = match result {
+        Ok(status) => status,
+        Err(e) => {
+            let _ = child.kill().await;
+            let _ = stop_tx.send(true);
+            return Err(e.context(format!("the robot agent's log: {}", log_path.display())));
+        }
+    };
+    if !status.success() {
+        let _ = stop_tx.send(true);
+        bail!(
+            "the robot agent failed ({status}); its log ({}) ends:\n{}",
+            log_path.display(),
+            tail(&log_path, 15)
+        );
+    }
+    let text = std::fs::read_to_string(&outcome_path)
+        .with_context(|| format!("reading the agent's outcome {}", outcome_path.display()))?;
+    let agent: AgentOutcome = serde_json::from_str(&text)
+        .with_context(|| format!("parsing the agent's outcome {}", outcome_path.display()))?;
+    let wall_time_s = wall_start.elapsed().as_secs_f64();
+    let no_path_reason = hub.station().robot(&robot).and_then(|r| r.no_path.clone());
+    let result = RunResult {
+        scenario: agent.scenario,
+        outcome: agent.outcome,
+        probing: agent.probing,
+        sim_time_s: agent.sim_time_s,
+        wall_time_s,
+        path_length_m: agent.path_length_m,
+        probes: agent.probes,
+        falls: agent.falls,
+        collisions: agent.collisions,
+        seed: agent.seed,
+        reason: agent.reason,
+        probes_denied: agent.probes_denied,
+        speedup: agent.sim_time_s / wall_time_s.max(1e-9),
+        maps_published: agent.maps_published,
+        map_bytes_sent: agent.map_bytes_sent,
+        bytes_per_s: agent.bytes_sent as f64 / agent.sim_time_s.max(1e-9),
+        no_path_reason,
+        oracle_path_length_m: oracle_path_length(&scenario, options.seed),
+    };
+    if options.linger {
+        println!(
+            "run over: {} ({}); the console stays up, Ctrl-C to quit",
+            result.outcome, result.reason
+        );
+        let _ = tokio::signal::ctrl_c().await;
+    }
+    let _ = stop_tx.send(true);
+    if let Ok(Err(e)) = net_task.await {
+        tracing::warn!("zenoh adapter: {e:#}");
+    }
+    if let Some(task) = api_task
+        && let Ok(Err(e)) = task.await
+    {
+        tracing::warn!("console: {e:#}");
+    }
+    hub.finish();
+    Ok(result)
+}
+
+/// Waits for the robot, sets its goal, and waits for the agent to end its run.
+async fn drive(
+    hub: &Arc<Hub>,
+    robot: &RobotId,
+    scenario: &Scenario,
+    child: &mut tokio::process::Child,
+) -> anyhow::Result<std::process::ExitStatus> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        // Its first pose: the robot's session is up and its subscribers are declared.
+        if hub.station().robot(robot).is_some_and(|r| r.pose.is_some()) {
+            break;
+        }
+        if let Some(status) = child.try_wait()? {
+            bail!("the robot agent exited ({status}) before it reached the base station");
+        }
+        if Instant::now() > deadline {
+            bail!("the simulated robot did not reach the base station within 60 s");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let [gx, gy] = scenario.robot.goal_m;
+    let tolerance = scenario.robot.goal_tolerance_m;
+    hub.apply(|s| s.set_goal(robot, gx, gy, tolerance))
+        .map_err(|e| anyhow::anyhow!("setting the goal: {e}"))?;
+    // The agent ends on its own at the run's outcome (the scenario's time limit bounds it in
+    // simulated time); Ctrl-C ends it early.
+    tokio::select! {
+        status = child.wait() => Ok(status?),
+        _ = tokio::signal::ctrl_c() => {
+            let _ = child.kill().await;
+            bail!("interrupted")
+        }
+    }
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// Writes `bytes` through a temporary file and a rename.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
