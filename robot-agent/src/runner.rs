@@ -243,7 +243,7 @@ pub async fn run_sim(
     let wait_until = Instant::now() + Duration::from_secs(60);
     while !(seen_base && (planned || !options.lockstep)) {
         for m in link.receive() {
-            if planned {
+            if options.lockstep && planned {
                 if !matches!(m, Incoming::Heartbeat) {
                     inbox.pending.push_back(m);
                 }
@@ -252,9 +252,6 @@ pub async fn run_sim(
             seen_base |= matches!(m, Incoming::Heartbeat | Incoming::Path(_));
             planned |= seen_goal && matches!(m, Incoming::Path(_));
             seen_goal |= matches!(m, Incoming::Goal(_));
-            if !options.lockstep {
-                planned |= seen_goal;
-            }
             let now = sim.time_s();
             inbox.deliver(m, now, &mut agent, &mut sim, options.lockstep);
         }
