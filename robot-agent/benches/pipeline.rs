@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use hardware::{DepthCamera, LeggedBase};
-use robot_agent::agent::wire_map;
+use robot_agent::map_stream::wire_map;
 use robot_agent::perception::{Perception, PerceptionConfig};
 use robot_agent::probing::ProbingMap;
 use robot_agent::segmenter::ColourIndexSegmenter;

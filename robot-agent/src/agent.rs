@@ -22,9 +22,9 @@ use hardware::{
     VelocityCommand,
 };
 use protocol::{
-    BoundingBox, DecidedBy, Goal, LocalMap, MapLayer, OperatorOverride, PathUpdate, Plan,
-    ProbeDecision, ProbeId, ProbeRequest, ProbeResult, Quantisation, RegionId, RobotMode,
-    RobotPose, RobotStatus, StopCommand, Verdict,
+    BoundingBox, DecidedBy, Goal, LocalMap, OperatorOverride, PathUpdate, Plan, ProbeDecision,
+    ProbeId, ProbeRequest, ProbeResult, RegionId, RobotMode, RobotPose, RobotStatus, StopCommand,
+    Verdict,
 };
 use serde::{Deserialize, Serialize};
 use terrain::collapsibility::evaluate_probe;
@@ -34,6 +34,8 @@ use terrain::semantics::SemanticClass;
 use tracing::{info, warn};
 
 use crate::follower::{Blocker, FollowerConfig, Pose2, first_blocker, motion_blocked, pursue};
+use crate::map_stream::MapStream;
+pub use crate::map_stream::wire_map;
 use crate::perception::{FrameStats, Perception, PerceptionConfig};
 use crate::probing::{ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
 use crate::segmenter::{ColourIndexConfig, ColourIndexSegmenter};
@@ -55,6 +57,9 @@ pub struct AgentConfig {
     pub link_timeout_s: f64,
     pub pose_rate_hz: f64,
     pub map_rate_hz: f64,
+    /// A whole local map every this many maps; in between, only the window of cells that
+    /// changed (see `map_stream`). 1: every map whole.
+    pub map_keyframe_every: u64,
     pub status_rate_hz: f64,
     /// The robot stops this far (along the path) before an unprobed region's border.
     pub probe_border_gap_m: f64,
@@ -83,6 +88,7 @@ impl Default for AgentConfig {
             link_timeout_s: 1.0,
             pose_rate_hz: 20.0,
             map_rate_hz: 5.0,
+            map_keyframe_every: 10,
             status_rate_hz: 2.0,
             probe_border_gap_m: 0.1,
             probe_inset_m: 0.15,
@@ -193,6 +199,7 @@ pub struct Agent {
     next_probe_id: u64,
     pose_seq: u64,
     map_seq: u64,
+    map_stream: MapStream,
     next_pose_s: f64,
     next_map_s: f64,
     next_status_s: f64,
@@ -243,6 +250,7 @@ impl Agent {
             next_probe_id: 1,
             pose_seq: 0,
             map_seq: 0,
+            map_stream: MapStream::new(config.map_keyframe_every),
             next_pose_s: 0.0,
             next_map_s: 0.0,
             next_status_s: 0.0,
@@ -674,7 +682,15 @@ impl Agent {
         let map = self.perception.map();
         let probing = &self.probing;
         let (limits, follower) = (&self.limits, &self.config.follower);
-        if !motion_blocked(cmd, robot, map, None, limits, follower) {
+        // The follower's own command may approach an unprobed region (the probing state
+        // machine stops it at the border), but its turn must not swing a corner into one.
+        let turn = VelocityCommand {
+            forward_mps: 0.0,
+            ..cmd
+        };
+        let turn_ok = cmd.yaw_rate_radps == 0.0
+            || !motion_blocked(turn, robot, map, Some(probing), limits, follower);
+        if turn_ok && !motion_blocked(cmd, robot, map, None, limits, follower) {
             self.escape = None;
             return cmd;
         }
@@ -885,7 +901,7 @@ impl Agent {
             self.next_map_s = now_s + 1.0 / self.config.map_rate_hz;
             self.map_seq += 1;
             self.counters.maps_published += 1;
-            self.outbox.push(Outgoing::Map(wire_map(
+            self.outbox.push(Outgoing::Map(self.map_stream.next(
                 self.perception.map(),
                 self.map_seq,
                 now_s,
@@ -910,66 +926,5 @@ impl Agent {
             probes_completed: self.counters.probes_completed,
             maps_published: self.counters.maps_published,
         }
-    }
-}
-
-/// The local map's layers on the wire, each quantised as finely as its meaning needs and no
-/// finer: the noise of what is measured sets the step (depth noise is >= 1 cm at 1 m, so 5 mm
-/// steps lose nothing), and the bytes of a noisy layer grow with every bit kept below its noise.
-pub fn wire_map(map: &GridMap, seq: u64, stamp_s: f64, odom: &Odometry) -> LocalMap {
-    use terrain::{elevation, semantics, slope, traversability};
-    let layers: [(&str, Quantisation); 10] = [
-        (elevation::ELEVATION, Quantisation::Linear { step: 0.005 }),
-        (
-            elevation::ELEVATION_VARIANCE,
-            Quantisation::Log { rel_error: 0.1 },
-        ),
-        (
-            traversability::TRAVERSABILITY,
-            Quantisation::Linear { step: 0.01 },
-        ),
-        (
-            traversability::TRAVERSABILITY_VARIANCE,
-            Quantisation::Log { rel_error: 0.1 },
-        ),
-        (
-            traversability::TRAVERSABILITY_SOURCE,
-            Quantisation::Linear { step: 1.0 },
-        ),
-        (
-            traversability::COLLAPSIBILITY,
-            Quantisation::Linear { step: 0.01 },
-        ),
-        (semantics::PLANTS, Quantisation::Linear { step: 0.01 }),
-        (semantics::WATER, Quantisation::Linear { step: 0.01 }),
-        (slope::SLOPE, Quantisation::Linear { step: 0.01 }),
-        (slope::ROUGHNESS, Quantisation::Linear { step: 0.002 }),
-    ];
-    let g = map.geometry();
-    let origin = g.origin();
-    LocalMap {
-        seq,
-        stamp_s,
-        capture_pose: Some(protocol::CapturePose {
-            x_m: odom.x_m,
-            y_m: odom.y_m,
-            z_m: odom.z_m,
-            heading_rad: crate::follower::wrap_angle(odom.heading_rad),
-        }),
-        resolution_m: g.resolution_m,
-        origin_x_m: origin.x,
-        origin_y_m: origin.y,
-        width: g.width as u32,
-        height: g.height as u32,
-        layers: layers
-            .iter()
-            .filter_map(|(name, quantisation)| {
-                map.layer_id(name).map(|id| MapLayer {
-                    name: (*name).to_owned(),
-                    quantisation: *quantisation,
-                    values: map.to_row_major(id),
-                })
-            })
-            .collect(),
     }
 }

@@ -139,10 +139,11 @@ fn samples_ahead(path: &[[f64; 2]], from: [f64; 2], step_m: f64, distance_m: f64
 
 /// Walks the footprint along the path ahead and reports the first blocker, if any.
 ///
-/// Cells under the footprint where the robot stands now are not blockers: the robot is there
-/// already, and stopping would only keep it there (a smeared border cell, or a map that changed
-/// under it). What blocks is ground the footprint has not yet covered, so a path that leads away
-/// from a bad spot can always be followed out of it.
+/// Cells under the footprint where the robot stands now, behind its front feet, are not
+/// blockers: the robot is there already, and stopping would only keep it there (a smeared border
+/// cell, or a map that changed under it). What blocks is ground the footprint has not yet
+/// covered, and anything ahead of the front feet, so a path that leads away from a bad spot can
+/// always be followed out of it, and a robot at a bad spot's border does not walk into it.
 pub fn first_blocker(
     path: &[[f64; 2]],
     robot: Pose2,
@@ -193,7 +194,18 @@ pub fn first_blocker(
             })
             .collect::<Vec<_>>()
     };
-    let under_robot: std::collections::HashSet<_> = footprint(&robot).into_iter().collect();
+    // Cells under the body behind its front feet: the robot stands there (its front feet came
+    // that way). Cells ahead of the front feet are never excused, though the footprint's margin
+    // covers them: a robot stopped at a soft patch's border must not walk on into it.
+    let (rs, rc) = robot.heading_rad.sin_cos();
+    let front_m = limits.body_length_m / 2.0;
+    let under_robot: std::collections::HashSet<_> = footprint(&robot)
+        .into_iter()
+        .filter(|&index| {
+            let p = g.position_of(index);
+            (p.x - robot.x_m) * rc + (p.y - robot.y_m) * rs <= front_m
+        })
+        .collect();
     let mut travelled = 0.0;
     let mut prev = [robot.x_m, robot.y_m];
     for pose in poses.iter().skip(1) {
@@ -494,7 +506,13 @@ mod tests {
         let east = [[2.5, 2.5], [4.0, 2.5]];
         assert!(first_blocker(&east, facing, &map, &probing, &limits(), &cfg).is_some());
         // Standing with its rear over the western ground (the map changed under it), walking
-        // east away from it: the cells under the robot do not hold it there.
+        // east away from it: the cells under the robot do not hold it there. (Only the western
+        // ground is bad here: the corridor above is shorter than the robot.)
+        for y in 0..100 {
+            for x in 0..100 {
+                map.set(t, Index::new(x, y), if x < 44 { 0.0 } else { 1.0 });
+            }
+        }
         let rear = Pose2 {
             x_m: 2.45,
             y_m: 2.5,
@@ -504,6 +522,39 @@ mod tests {
         assert_eq!(
             first_blocker(&short, rear, &map, &probing, &limits(), &cfg),
             None
+        );
+    }
+
+    #[test]
+    fn a_robot_whose_footprint_margin_reaches_bad_ground_ahead_does_not_walk_into_it() {
+        let g = Geometry::new(0.05, 100, 100, Position::new(0.0, 0.0)).unwrap();
+        let mut map = GridMap::new(g, &[TRAVERSABILITY]).unwrap();
+        let t = map.layer_id(TRAVERSABILITY).unwrap();
+        for y in 0..100 {
+            for x in 0..100 {
+                map.set(t, Index::new(x, y), if x >= 60 { 0.0 } else { 1.0 });
+            }
+        }
+        let lim = limits();
+        // The nose 2 cm short of x = 3.0: the footprint with its margin covers the first bad
+        // cells, which lie ahead of the front feet, so they still block.
+        let robot = Pose2 {
+            x_m: 3.0 - lim.body_length_m / 2.0 - 0.02,
+            y_m: 2.5,
+            heading_rad: 0.0,
+        };
+        let east = [[robot.x_m, 2.5], [4.5, 2.5]];
+        let blocker = first_blocker(
+            &east,
+            robot,
+            &map,
+            &ProbingMap::new(),
+            &lim,
+            &FollowerConfig::default(),
+        );
+        assert!(
+            matches!(blocker, Some(Blocker::Impassable { free_m }) if free_m < 0.05),
+            "{blocker:?}"
         );
     }
 

@@ -8,6 +8,7 @@
 //! - [`perception`]: frame -> local map layers.
 //! - [`probing`]: questionable regions, verdicts on the world lattice, where to probe.
 //! - [`follower`]: pure pursuit and the look along the path ahead.
+//! - [`map_stream`]: what of each local map goes on the wire (keyframes and changed windows).
 //! - [`agent`]: the mode machine that ties them together, free of networking.
 //! - [`net`]: the Zenoh link (the only module that touches Zenoh).
 //! - [`runner`]: the simulated robot's loop, in real time or in lockstep with the base station.
@@ -17,6 +18,7 @@
 
 pub mod agent;
 pub mod follower;
+pub mod map_stream;
 pub mod net;
 pub mod perception;
 pub mod probing;

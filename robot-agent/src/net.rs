@@ -5,6 +5,8 @@
 //! is logged (at most once a second per key), counted and dropped, and the agent never sees it.
 
 use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
@@ -100,22 +102,44 @@ pub struct DropCounters {
     pub total: u64,
 }
 
-pub struct Link {
-    session: Session,
-    _alive: LivelinessToken,
+/// The publishers, owned by the sender task.
+struct Publishers {
     pose: Publisher<'static>,
     map: Publisher<'static>,
     probe_request: Publisher<'static>,
     probe_result: Publisher<'static>,
     status: Publisher<'static>,
+}
+
+/// What the sender task is asked to do, in order.
+enum Send {
+    Message(Outgoing),
+    /// Answered once every message queued before it is published.
+    Flush(tokio::sync::oneshot::Sender<()>),
+}
+
+/// Bytes published, by the sender task.
+#[derive(Default)]
+struct SendStats {
+    bytes_sent: AtomicU64,
+    map_bytes_sent: AtomicU64,
+    failures: AtomicU64,
+}
+
+pub struct Link {
+    session: Session,
+    _alive: LivelinessToken,
+    /// Messages go out through one task, in the order sent: encoding a map (quantising and
+    /// compressing, milliseconds) happens there, beside the robot's loop, not in it.
+    queue: tokio::sync::mpsc::UnboundedSender<Send>,
+    sender: tokio::task::JoinHandle<()>,
+    stats: Arc<SendStats>,
     /// Every `cmd/*` key of this robot, on one subscriber: one queue keeps the order in which
     /// the base station sent its commands (lockstep runs depend on it).
     commands: Subscriber<FifoChannelHandler<Sample>>,
     heartbeat: Subscriber<FifoChannelHandler<Sample>>,
     drops: DropCounters,
     last_warning: HashMap<String, Instant>,
-    pub bytes_sent: u64,
-    pub map_bytes_sent: u64,
 }
 
 impl Link {
@@ -164,20 +188,26 @@ impl Link {
             .declare_token(key(Topic::Alive))
             .await
             .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
-        Ok(Link {
+        let publishers = Publishers {
             pose,
             map,
             probe_request,
             probe_result,
             status,
+        };
+        let stats = Arc::new(SendStats::default());
+        let (queue, rx) = tokio::sync::mpsc::unbounded_channel();
+        let sender = tokio::spawn(send_task(publishers, rx, stats.clone()));
+        Ok(Link {
+            queue,
+            sender,
+            stats,
             commands,
             heartbeat,
             _alive: alive,
             session,
             drops: DropCounters::default(),
             last_warning: HashMap::new(),
-            bytes_sent: 0,
-            map_bytes_sent: 0,
         })
     }
 
@@ -185,26 +215,33 @@ impl Link {
         &self.drops
     }
 
-    /// Publishes what the agent queued.
+    /// Queues what the agent produced for publishing, in order.
     pub async fn send(&mut self, outgoing: Vec<Outgoing>) -> Result<()> {
         for message in outgoing {
-            let (publisher, bytes) = match &message {
-                Outgoing::Pose(m) => (&self.pose, encode(m)),
-                Outgoing::Map(m) => (&self.map, encode(m)),
-                Outgoing::ProbeRequest(m) => (&self.probe_request, encode(m)),
-                Outgoing::ProbeResult(m) => (&self.probe_result, encode(m)),
-                Outgoing::Status(m) => (&self.status, encode(m)),
-            };
-            self.bytes_sent += bytes.len() as u64;
-            if matches!(message, Outgoing::Map(_)) {
-                self.map_bytes_sent += bytes.len() as u64;
-            }
-            publisher
-                .put(bytes)
-                .await
-                .map_err(|e| anyhow!("publishing on {}: {e}", publisher.key_expr()))?;
+            self.queue
+                .send(Send::Message(message))
+                .map_err(|_| anyhow!("the Zenoh sender task has stopped"))?;
         }
         Ok(())
+    }
+
+    /// Waits until everything sent so far is published.
+    pub async fn flush(&mut self) -> Result<()> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        self.queue
+            .send(Send::Flush(tx))
+            .map_err(|_| anyhow!("the Zenoh sender task has stopped"))?;
+        rx.await
+            .map_err(|_| anyhow!("the Zenoh sender task has stopped"))
+    }
+
+    /// Bytes published (every topic, and maps alone), and publications that failed.
+    pub fn sent(&self) -> (u64, u64, u64) {
+        (
+            self.stats.bytes_sent.load(Ordering::Relaxed),
+            self.stats.map_bytes_sent.load(Ordering::Relaxed),
+            self.stats.failures.load(Ordering::Relaxed),
+        )
     }
 
     /// Everything the base station said since the last call, decoded and validated, in the order
@@ -247,7 +284,10 @@ impl Link {
         out
     }
 
-    pub async fn close(self) -> Result<()> {
+    pub async fn close(mut self) -> Result<()> {
+        let _ = self.flush().await;
+        drop(self.queue);
+        let _ = self.sender.await;
         self.session
             .close()
             .await
@@ -271,4 +311,46 @@ fn decode_command(key: &str, payload: &[u8]) -> Result<Option<Incoming>, String>
         Topic::Override => Incoming::Override(decode::<OperatorOverride>(payload).map_err(e)?),
         other => return Err(format!("{} is not a command topic", other.suffix())),
     }))
+}
+
+/// Encodes and publishes the queued messages, one after the other.
+async fn send_task(
+    publishers: Publishers,
+    mut rx: tokio::sync::mpsc::UnboundedReceiver<Send>,
+    stats: Arc<SendStats>,
+) {
+    let mut last_warning: Option<Instant> = None;
+    while let Some(item) = rx.recv().await {
+        let message = match item {
+            Send::Message(m) => m,
+            Send::Flush(done) => {
+                let _ = done.send(());
+                continue;
+            }
+        };
+        let is_map = matches!(message, Outgoing::Map(_));
+        let (publisher, bytes) = match &message {
+            Outgoing::Pose(m) => (&publishers.pose, encode(m)),
+            Outgoing::Map(m) => (&publishers.map, tokio::task::block_in_place(|| encode(m))),
+            Outgoing::ProbeRequest(m) => (&publishers.probe_request, encode(m)),
+            Outgoing::ProbeResult(m) => (&publishers.probe_result, encode(m)),
+            Outgoing::Status(m) => (&publishers.status, encode(m)),
+        };
+        let n = bytes.len() as u64;
+        match publisher.put(bytes).await {
+            Ok(()) => {
+                stats.bytes_sent.fetch_add(n, Ordering::Relaxed);
+                if is_map {
+                    stats.map_bytes_sent.fetch_add(n, Ordering::Relaxed);
+                }
+            }
+            Err(e) => {
+                stats.failures.fetch_add(1, Ordering::Relaxed);
+                if last_warning.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+                    last_warning = Some(Instant::now());
+                    warn!(key = %publisher.key_expr(), "could not publish: {e}");
+                }
+            }
+        }
+    }
 }

@@ -246,26 +246,45 @@ pub fn choose_probe_spot(
         })
     };
     let interior: Vec<Index> = region.cells.iter().copied().filter(inside).collect();
-    let candidates = if interior.is_empty() {
-        &region.cells
-    } else {
-        &interior
+    let thin = interior.is_empty();
+    let candidates = if thin { &region.cells } else { &interior };
+    // A region too thin to have an interior is often the smeared rim of a patch (or the patch's
+    // edge where a tile cuts it): its cell nearest to the robot is the least likely to be what
+    // the region stands for, and a probe there reads the firm ground beside the patch while the
+    // verdict opens the whole region. There the most certain cells are probed first (evidence
+    // in steps of 0.05, the nearest among equals).
+    let evidence = map.layer_id(match region.class {
+        SemanticClass::Plants => terrain::semantics::PLANTS,
+        SemanticClass::Water => terrain::semantics::WATER,
+    });
+    let certainty = |cell: Index| -> i32 {
+        if !thin {
+            return 0;
+        }
+        evidence
+            .and_then(|id| map.get(id, cell))
+            .filter(|v| v.is_finite())
+            .map_or(0, |v| (v / 0.05).round() as i32)
     };
     let body_from_world = world_from_body.inverse();
     let robot = Position::new(
         world_from_body.translation_m[0],
         world_from_body.translation_m[1],
     );
-    let mut best: Option<(f64, Position, ArmJoints)> = None;
+    let mut best: Option<((i32, f64), Position, ArmJoints)> = None;
     for &cell in candidates {
         let p = g.position_of(cell);
-        let d = p.distance_to(robot);
-        if best.as_ref().is_some_and(|(bd, _, _)| *bd <= d) {
+        // Most certain first (thin regions only), then nearest.
+        let key = (-certainty(cell), p.distance_to(robot));
+        if best
+            .as_ref()
+            .is_some_and(|(bk, _, _)| bk.0 < key.0 || (bk.0 == key.0 && bk.1 <= key.1))
+        {
             continue;
         }
         let target = body_from_world.transform_point([p.x, p.y, ground_z_m]);
         if let Ok(joints) = arm.joints_for_target(target) {
-            best = Some((d, p, joints));
+            best = Some((key, p, joints));
         }
     }
     best.map(|(_, p, j)| (p, j))

@@ -75,6 +75,8 @@ pub struct SimOutcome {
     pub map_bytes_sent: u64,
     pub bytes_sent: u64,
     pub dropped_messages: u64,
+    /// Lockstep: wall seconds the robot's side waited for the base station.
+    pub lockstep_wait_s: f64,
 }
 
 /// In lockstep, how long (simulated) after local map N its answer is handed to the agent: less
@@ -116,6 +118,8 @@ struct Inbox {
     no_path_since: Option<f64>,
     /// The newest local map whose answer has been handed over.
     acked_map: u64,
+    /// Wall time spent waiting for the base station at sync points.
+    waited: Duration,
 }
 
 impl Inbox {
@@ -159,6 +163,21 @@ impl Inbox {
     /// (handing over what came) when the base station stays silent: a map's answer after
     /// `options.ack_timeout`, a decision once heartbeats have stopped for that long.
     async fn wait_for(
+        &mut self,
+        marker: Marker,
+        now: f64,
+        link: &mut Link,
+        agent: &mut Agent,
+        sim: &mut Simulator,
+        options: &SimRunOptions,
+    ) {
+        let started = Instant::now();
+        self.wait_inner(marker, now, link, agent, sim, options)
+            .await;
+        self.waited += started.elapsed();
+    }
+
+    async fn wait_inner(
         &mut self,
         marker: Marker,
         now: f64,
@@ -373,6 +392,8 @@ pub async fn run_sim(
         }
     };
 
+    link.flush().await?;
+    let (bytes_sent, map_bytes_sent, _) = link.sent();
     let counters = agent.counters();
     let truth = sim.ground_truth();
     let result = SimOutcome {
@@ -390,9 +411,10 @@ pub async fn run_sim(
         collisions: u32::from(outcome.kind == OutcomeKind::Collided),
         frames: counters.frames,
         maps_published: counters.maps_published,
-        map_bytes_sent: link.map_bytes_sent,
-        bytes_sent: link.bytes_sent,
+        map_bytes_sent,
+        bytes_sent,
         dropped_messages: link.drops().total,
+        lockstep_wait_s: inbox.waited.as_secs_f64(),
     };
     info!(
         outcome = %result.outcome,
@@ -401,6 +423,7 @@ pub async fn run_sim(
         wall_time_s = format!("{:.1}", result.wall_time_s),
         path_length_m = format!("{:.1}", result.path_length_m),
         probes = result.probes.len(),
+        lockstep_wait_s = format!("{:.1}", result.lockstep_wait_s),
         "run over"
     );
     // A last status, so the base station and the console see how it ended.

@@ -54,18 +54,20 @@ pub struct TraversabilityGrid<'a> {
     pub values: &'a [f32],
 }
 
-/// Which search [`Planner::plan`] runs. Both return a cheapest path; they differ in speed only.
+/// Which search [`Planner::plan`] runs. Both return a cheapest path (of the same cost; among
+/// paths of equal cost they may pick different ones); they differ in speed only. The default is
+/// A*: on the base station's maps it expands a fraction of Dijkstra's cells.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Algorithm {
     /// Dijkstra's algorithm, as in the paper.
-    #[default]
     Dijkstra,
     /// A* with the octile-distance heuristic, scaled by the grid's cheapest step factor. The
     /// heuristic is consistent because every move costs at least its length times that factor,
     /// so A* returns the same cost as Dijkstra. It expands fewer cells when the path runs roughly
     /// towards the goal, and about as many when obstacles force a long detour.
     #[serde(alias = "astar")]
+    #[default]
     AStar,
 }
 
@@ -100,7 +102,7 @@ pub struct PlannerConfig {
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
-            algorithm: Algorithm::Dijkstra,
+            algorithm: Algorithm::AStar,
             cost_weight_k: 3.0,
             impassable_threshold: 0.05,
             unknown_score: 0.9,
