@@ -680,22 +680,17 @@ impl Agent {
     /// still.
     fn guard_motion(&mut self, cmd: VelocityCommand, robot: Pose2) -> VelocityCommand {
         let map = self.perception.map();
-        let probing = &self.probing;
+        // Vision only, questionable regions are walked like any ground (the baseline).
+        let probing = self.config.probing.then_some(&self.probing);
         let (limits, follower) = (&self.limits, &self.config.follower);
-        // The follower's own command may approach an unprobed region (the probing state
-        // machine stops it at the border), but its turn must not swing a corner into one.
-        let turn = VelocityCommand {
-            forward_mps: 0.0,
-            ..cmd
-        };
-        let turn_ok = cmd.yaw_rate_radps == 0.0
-            || !motion_blocked(turn, robot, map, Some(probing), limits, follower);
-        if turn_ok && !motion_blocked(cmd, robot, map, None, limits, follower) {
+        // The follower's own command approaches an unprobed region's border (the probing state
+        // machine stops it 0.18 m short, slowing down), so within the short horizon it never
+        // reaches the region; a body turned off the path's direction would, and is caught.
+        if !motion_blocked(cmd, robot, map, probing, limits, follower) {
             self.escape = None;
             return cmd;
         }
-        let safe =
-            |c: VelocityCommand| !motion_blocked(c, robot, map, Some(probing), limits, follower);
+        let safe = |c: VelocityCommand| !motion_blocked(c, robot, map, probing, limits, follower);
         let straight = VelocityCommand {
             yaw_rate_radps: 0.0,
             ..cmd

@@ -1,6 +1,8 @@
 //! What of the local map goes on the wire, map after map: a full map (a keyframe) every
 //! `keyframe_every` maps, and in between only the window of cells that changed since they were
-//! last sent (by more than half their layer's quantisation step, or from unknown to known).
+//! last sent (by more than half their layer's quantisation step, or from unknown to known);
+//! inside the window, a cell of a layer that did not change (with its partner layers: a value
+//! and its variance travel together) is sent as unknown, which the base station skips.
 //!
 //! The base station registers any window of a local map, so a window is an ordinary `LocalMap`:
 //! the cells outside it are simply not measured again. The comparison is against the values as
@@ -42,6 +44,11 @@ pub const WIRE_LAYERS: [(&str, Quantisation); 10] = [
     (slope::SLOPE, Quantisation::Linear { step: 0.01 }),
     (slope::ROUGHNESS, Quantisation::Linear { step: 0.002 }),
 ];
+
+/// Layers that travel together: a value and its variance (the base station fuses the value with
+/// the variance beside it), and traversability with its source. Indexed like [`WIRE_LAYERS`].
+const GROUP: [usize; 10] = [0, 0, 1, 1, 1, 2, 3, 4, 5, 6];
+const GROUPS: usize = 7;
 
 /// The layers as last sent, on the world lattice.
 struct Sent {
@@ -122,24 +129,29 @@ impl MapStream {
             (sx >= 0 && sy >= 0 && (sx as usize) < s.width && (sy as usize) < s.height)
                 .then(|| sy as usize * s.width + sx as usize)
         };
+        // Per group of layers, the cells that changed (every cell, for a keyframe).
+        let mut changed_group = vec![vec![keyframe; w * h]; GROUPS];
         let (x0, y0, x1, y1) = if keyframe {
             (0, 0, w, h)
         } else {
-            let mut changed = vec![false; w * h];
             for (j, (k, values)) in layers.iter().enumerate() {
                 let q = WIRE_LAYERS[*k].1;
+                let group = &mut changed_group[GROUP[*k]];
                 let old = sent.map(|s| &s.layers[j].1);
                 for y in 0..h {
                     for x in 0..w {
                         let i = y * w + x;
-                        if changed[i] {
+                        if group[i] {
                             continue;
                         }
                         let before = old.zip(sent_index(x, y)).map(|(o, si)| o[si]);
-                        changed[i] = differs(q, before, values[i]);
+                        group[i] = differs(q, before, values[i]);
                     }
                 }
             }
+            let changed: Vec<bool> = (0..w * h)
+                .map(|i| changed_group.iter().any(|g| g[i]))
+                .collect();
             let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
             for y in 0..h {
                 for x in 0..w {
@@ -184,8 +196,14 @@ impl MapStream {
                 v
             };
             if !keyframe {
+                let group = &changed_group[GROUP[*k]];
                 for y in y0..y1 {
-                    v[y * w + x0..y * w + x1].copy_from_slice(&values[y * w + x0..y * w + x1]);
+                    for x in x0..x1 {
+                        let i = y * w + x;
+                        if group[i] {
+                            v[i] = values[i];
+                        }
+                    }
                 }
             }
             held.push((*k, std::mem::take(&mut v)));
@@ -217,9 +235,15 @@ impl MapStream {
                 .iter()
                 .map(|(k, values)| {
                     let (name, quantisation) = WIRE_LAYERS[*k];
+                    // Within the window, a cell whose group did not change is not measured
+                    // again: unknown (NaN) on the wire, which the base station skips.
+                    let group = &changed_group[GROUP[*k]];
                     let mut window = Vec::with_capacity(ww * wh);
                     for y in y0..y1 {
-                        window.extend_from_slice(&values[y * w + x0..y * w + x1]);
+                        for x in x0..x1 {
+                            let i = y * w + x;
+                            window.push(if group[i] { values[i] } else { f32::NAN });
+                        }
                     }
                     MapLayer {
                         name: name.to_owned(),
@@ -285,6 +309,9 @@ mod tests {
         assert_eq!((second.width, second.height), (3, 2));
         let p = m.geometry().position_of(Index::new(12, 6));
         assert_eq!(value(&second, elevation::ELEVATION, p), Some(0.2));
+        // Inside the window, an unchanged cell is not measured again.
+        let q = m.geometry().position_of(Index::new(11, 5));
+        assert!(value(&second, elevation::ELEVATION, q).is_some_and(f32::is_nan));
         // Drift adds up against what was sent: 0.102 then 0.104 is 4 mm off the 0.1 sent.
         m.set(e, Index::new(30, 20), 0.104);
         let third = stream.next(&m, 3, 0.4, &odom);
