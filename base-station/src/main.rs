@@ -160,13 +160,20 @@ struct ServeArgs {
 }
 
 fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    // A suite's many runs would bury its progress bar and table: warnings only, unless asked.
+    let default_filter = if matches!(cli.command, Command::Suite(_)) {
+        "warn"
+    } else {
+        "info,zenoh=warn"
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
+        .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
     // Zenoh needs the multi-thread runtime.
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

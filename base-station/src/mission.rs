@@ -228,7 +228,9 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
         ),
         None => None,
     };
-    let station = Station::new(config)?;
+    let mut station = Station::new(config)?;
+    // The field's boundary: no path leads off the simulated world.
+    station.keep_within([0.0, 0.0], scenario.size_m);
     let (hub, to_robots) = Hub::new(station, recorder);
     let session = net::open(&zenoh).await?;
     let (stop_tx, stop_rx) = watch::channel(false);

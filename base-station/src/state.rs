@@ -846,6 +846,28 @@ impl Station {
         Ok(out)
     }
 
+    /// Marks the global map outside `[min, max]` (the field's boundary, known to the operator)
+    /// impassable, so that no path leads off the field: as an operator's override, which no
+    /// registration changes.
+    pub fn keep_within(&mut self, min: [f64; 2], max: [f64; 2]) {
+        let g = *self.map.geometry();
+        let (o, (w, h)) = (g.origin(), g.extent_m());
+        let (x0, y0, x1, y1) = (o.x, o.y, o.x + w, o.y + h);
+        let strips = [
+            ([x0, y0], [x1, min[1]]),
+            ([x0, max[1]], [x1, y1]),
+            ([x0, y0], [min[0], y1]),
+            ([max[0], y0], [x1, y1]),
+        ];
+        for (a, b) in strips {
+            if a[0] < b[0] && a[1] < b[1] {
+                // A cell on the boundary may count as outside: the cautious side.
+                let (a, b) = (Position::new(a[0], a[1]), Position::new(b[0], b[1]));
+                self.map.set_override(&[], a, b, 0.0);
+            }
+        }
+    }
+
     // ----- Mission commands -----
 
     fn known_robot(&self, id: &RobotId) -> Result<(), MissionError> {
@@ -1015,7 +1037,8 @@ impl Station {
         robot.planned_at_map_seq = self.map.seq();
         let plan = match result {
             Ok(path) => {
-                tracing::info!(
+                // Every map brings a replan: debug, not info (RUST_LOG=base_station=debug).
+                tracing::debug!(
                     robot = %id, reason, under_path, cost = path.cost, length_m = path.length_m,
                     expanded = path.expanded, window = ?(path.window.width, path.window.height),
                     took_ms, "replanned"
