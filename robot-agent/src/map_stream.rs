@@ -60,6 +60,7 @@ struct Sent {
 }
 
 /// Whether `new` differs from what was sent enough to matter at the layer's precision.
+#[inline]
 fn differs(q: Quantisation, sent: Option<f32>, new: f32) -> bool {
     let Some(old) = sent else {
         return !new.is_nan();
@@ -123,12 +124,6 @@ impl MapStream {
                 g.origin_cell[1] - s.origin_cell[1],
             )
         });
-        let sent_index = |x: usize, y: usize| -> Option<usize> {
-            let (s, (dx, dy)) = (sent?, offset?);
-            let (sx, sy) = (x as i64 + dx, y as i64 + dy);
-            (sx >= 0 && sy >= 0 && (sx as usize) < s.width && (sy as usize) < s.height)
-                .then(|| sy as usize * s.width + sx as usize)
-        };
         // Per group of layers, the cells that changed (every cell, for a keyframe).
         let mut changed_group = vec![vec![keyframe; w * h]; GROUPS];
         let (x0, y0, x1, y1) = if keyframe {
@@ -137,15 +132,31 @@ impl MapStream {
             for (j, (k, values)) in layers.iter().enumerate() {
                 let q = WIRE_LAYERS[*k].1;
                 let group = &mut changed_group[GROUP[*k]];
-                let old = sent.map(|s| &s.layers[j].1);
+                let old = sent.map(|s| (&s.layers[j].1, s.width, s.height));
                 for y in 0..h {
-                    for x in 0..w {
-                        let i = y * w + x;
-                        if group[i] {
-                            continue;
+                    let row = &values[y * w..(y + 1) * w];
+                    let flags = &mut group[y * w..(y + 1) * w];
+                    // The part of this row that was sent before: columns xa..xb, at sa in `old`.
+                    let span = old.zip(offset).and_then(|((o, sw, sh), (dx, dy))| {
+                        let sy = y as i64 + dy;
+                        if sy < 0 || sy as usize >= sh {
+                            return None;
                         }
-                        let before = old.zip(sent_index(x, y)).map(|(o, si)| o[si]);
-                        group[i] = differs(q, before, values[i]);
+                        let xa = (-dx).clamp(0, w as i64) as usize;
+                        let xb = (sw as i64 - dx).clamp(0, w as i64) as usize;
+                        let start = sy as usize * sw + (xa as i64 + dx).max(0) as usize;
+                        (xa < xb).then(|| (xa, xb, &o[start..start + (xb - xa)]))
+                    });
+                    let (xa, xb) = span.map_or((0, 0), |(a, b, _)| (a, b));
+                    for x in (0..xa).chain(xb..w) {
+                        flags[x] = flags[x] || differs(q, None, row[x]);
+                    }
+                    if let Some((xa, xb, before)) = span {
+                        for ((flag, &new), &was) in
+                            flags[xa..xb].iter_mut().zip(&row[xa..xb]).zip(before)
+                        {
+                            *flag = *flag || differs(q, Some(was), new);
+                        }
                     }
                 }
             }
