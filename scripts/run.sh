@@ -3,7 +3,9 @@
 # the base station with its console on http://127.0.0.1:8080 and a simulated robot agent as a
 # separate process, connected over local Zenoh, in real time. This is `base-station demo`.
 #
-#   ./scripts/run.sh [SCENARIO.toml] [--auto-approve] [--realtime-factor F] [...]
+#   ./scripts/run.sh [SCENARIO.toml] [--ask] [--realtime-factor F] [...]
+#
+# Probes are approved automatically unless --ask (then the operator approves each in the console).
 #
 # Every option of `base-station demo --help` passes through. Ctrl-C stops both processes.
 set -euo pipefail
@@ -12,7 +14,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/terraprobe-target}"
 
 for arg in "$@"; do
     case "$arg" in
-        -h|--help) sed -n '2,8p' "$0" | cut -c3-; echo; ;;
+        -h|--help) sed -n '2,10p' "$0" | cut -c3-; echo; ;;
     esac
 done
 

@@ -98,6 +98,11 @@ struct DemoArgs {
     /// The console's access token (needed when --bind is not a loopback address).
     #[arg(long)]
     token: Option<String>,
+    /// Ask the operator before each probe (approve or deny in the console's probe queue; no
+    /// answer within the timeout is a denial). Default for the demo: approve automatically, so
+    /// that it runs unattended; the console's policy switch changes it at any time.
+    #[arg(long, conflicts_with = "auto_approve")]
+    ask: bool,
 }
 
 #[derive(clap::Args)]
@@ -243,6 +248,7 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
         }
     };
     let mut options = mission_options(&args.mission, scenario.clone(), work.clone())?;
+    options.auto_approve = !args.ask;
     options.lockstep = false;
     options.realtime_factor = args.realtime_factor;
     options.console = Some(args.bind);
@@ -258,7 +264,7 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
     println!(
         "terraprobe demo: scenario {}, probe approvals {}; the robot's log: {}",
         scenario.display(),
-        if args.mission.auto_approve {
+        if options.auto_approve {
             "automatic"
         } else {
             "by the operator (approve them in the console's probe queue)"
