@@ -5,7 +5,7 @@
 
 use hardware::{BaseLimits, VelocityCommand};
 use serde::{Deserialize, Serialize};
-use terrain::grid_map::{GridMap, Position};
+use terrain::grid_map::{Geometry, GridMap, Index, LayerId, Position};
 use terrain::traversability::TRAVERSABILITY;
 
 use crate::probing::ProbingMap;
@@ -137,6 +137,32 @@ fn samples_ahead(path: &[[f64; 2]], from: [f64; 2], step_m: f64, distance_m: f64
     out
 }
 
+/// The cells whose centres lie within the body rectangle of half-extents `half_l` (along the
+/// heading) by `half_w` (across it) at `pose`.
+fn footprint_cells(g: &Geometry, pose: &Pose2, half_l: f64, half_w: f64) -> Vec<Index> {
+    let (s, c) = pose.heading_rad.sin_cos();
+    g.circle_indices(Position::new(pose.x_m, pose.y_m), half_l.hypot(half_w))
+        .filter(|&index| {
+            let p = g.position_of(index);
+            let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
+            (dx * c + dy * s).abs() <= half_l && (-dx * s + dy * c).abs() <= half_w
+        })
+        .collect()
+}
+
+/// Whether the map's traversability layer (`t_layer`) shows `index` impassable (unknown cells
+/// are not).
+fn impassable(
+    map: &GridMap,
+    t_layer: Option<LayerId>,
+    index: Index,
+    config: &FollowerConfig,
+) -> bool {
+    t_layer
+        .and_then(|id| map.get(id, index))
+        .is_some_and(|t| f64::from(t) <= config.impassable_threshold)
+}
+
 /// Walks the footprint along the path ahead and reports the first blocker, if any.
 ///
 /// Cells under the footprint where the robot stands now, behind its front feet, are not
@@ -181,19 +207,7 @@ pub fn first_blocker(
     }
     let half_l = limits.body_length_m / 2.0 + config.footprint_margin_m;
     let half_w = limits.body_width_m / 2.0 + config.footprint_side_margin_m;
-    let footprint = |pose: &Pose2| {
-        let (s, c) = pose.heading_rad.sin_cos();
-        let r = half_l.hypot(half_w);
-        g.circle_indices(Position::new(pose.x_m, pose.y_m), r)
-            .filter(move |&index| {
-                let p = g.position_of(index);
-                let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
-                let along = dx * c + dy * s;
-                let across = -dx * s + dy * c;
-                along.abs() <= half_l && across.abs() <= half_w
-            })
-            .collect::<Vec<_>>()
-    };
+    let footprint = |pose: &Pose2| footprint_cells(g, pose, half_l, half_w);
     // Cells under the body behind its front feet: the robot stands there (its front feet came
     // that way). Cells ahead of the front feet are never excused, though the footprint's margin
     // covers them: a robot stopped at a soft patch's border must not walk on into it.
@@ -223,9 +237,7 @@ pub fn first_blocker(
             }
             // Unknown cells (NaN) do not block: behind every canopy lies a shadow the camera
             // never sees from the robot's height, and what is questionable shows as a region.
-            if let Some(t) = t_layer.and_then(|id| map.get(id, index))
-                && (t as f64) <= config.impassable_threshold
-            {
+            if impassable(map, t_layer, index, config) {
                 return Some(Blocker::Impassable { free_m: travelled });
             }
         }
@@ -265,16 +277,7 @@ pub fn motion_blocked(
     let grow = g.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
     let half_l = limits.body_length_m / 2.0 + grow;
     let half_w = limits.body_width_m / 2.0 + grow;
-    let covered = |pose: &Pose2| {
-        let (s, c) = pose.heading_rad.sin_cos();
-        g.circle_indices(Position::new(pose.x_m, pose.y_m), half_l.hypot(half_w))
-            .filter(move |&index| {
-                let p = g.position_of(index);
-                let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
-                (dx * c + dy * s).abs() <= half_l && (-dx * s + dy * c).abs() <= half_w
-            })
-            .collect::<Vec<_>>()
-    };
+    let covered = |pose: &Pose2| footprint_cells(g, pose, half_l, half_w);
     let now: std::collections::HashSet<_> = covered(&robot).into_iter().collect();
     const DT_S: f64 = 0.05;
     let mut pose = robot;
@@ -293,9 +296,7 @@ pub fn motion_blocked(
             if probing.is_some_and(|p| p.region_at(index).is_some()) {
                 return true;
             }
-            if let Some(t) = t_layer.and_then(|id| map.get(id, index))
-                && (t as f64) <= config.impassable_threshold
-            {
+            if impassable(map, t_layer, index, config) {
                 return true;
             }
         }
