@@ -311,6 +311,83 @@ impl Geometry {
     }
 }
 
+/// A rectangle of cells, `x0..x0 + width` by `y0..y0 + height` (empty if either side is 0).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CellRect {
+    pub x0: usize,
+    pub y0: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl CellRect {
+    pub fn new(x0: usize, y0: usize, width: usize, height: usize) -> Self {
+        Self {
+            x0,
+            y0,
+            width,
+            height,
+        }
+    }
+
+    /// The rectangle of one cell.
+    pub fn cell(index: Index) -> Self {
+        Self::new(index.x, index.y, 1, 1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.width == 0 || self.height == 0
+    }
+
+    /// One past the last column.
+    pub fn x1(&self) -> usize {
+        self.x0 + self.width
+    }
+
+    /// One past the last row.
+    pub fn y1(&self) -> usize {
+        self.y0 + self.height
+    }
+
+    /// The smallest rectangle holding both (an empty one adds nothing).
+    pub fn union(self, other: CellRect) -> CellRect {
+        if self.is_empty() {
+            return other;
+        }
+        if other.is_empty() {
+            return self;
+        }
+        let (x0, y0) = (self.x0.min(other.x0), self.y0.min(other.y0));
+        let (x1, y1) = (self.x1().max(other.x1()), self.y1().max(other.y1()));
+        CellRect::new(x0, y0, x1 - x0, y1 - y0)
+    }
+
+    /// The cells of both (empty if they do not overlap).
+    pub fn intersection(self, other: CellRect) -> CellRect {
+        let (x0, y0) = (self.x0.max(other.x0), self.y0.max(other.y0));
+        let (x1, y1) = (self.x1().min(other.x1()), self.y1().min(other.y1()));
+        if x1 <= x0 || y1 <= y0 {
+            return CellRect::default();
+        }
+        CellRect::new(x0, y0, x1 - x0, y1 - y0)
+    }
+
+    /// Grown by `cells` on every side, then cut to a `width` x `height` grid.
+    pub fn grown(self, cells: usize, width: usize, height: usize) -> CellRect {
+        if self.is_empty() {
+            return self;
+        }
+        let (x0, y0) = (self.x0.saturating_sub(cells), self.y0.saturating_sub(cells));
+        let x1 = self.x1().saturating_add(cells).min(width);
+        let y1 = self.y1().saturating_add(cells).min(height);
+        CellRect::new(x0, y0, x1.saturating_sub(x0), y1.saturating_sub(y0))
+    }
+
+    pub fn contains(&self, x: usize, y: usize) -> bool {
+        x >= self.x0 && x < self.x1() && y >= self.y0 && y < self.y1()
+    }
+}
+
 /// Iterates over a rectangle of indices, row by row (x fastest).
 #[derive(Clone, Debug)]
 pub struct RectIter {

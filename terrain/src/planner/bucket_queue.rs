@@ -16,15 +16,17 @@ pub(super) struct BucketQueue {
     ring: Vec<Vec<u32>>,
     inverse_width: f64,
     width: f64,
+    /// Bucket `k` holds priorities `origin + k * width ..`.
+    origin: f64,
     /// The key of the bucket being emptied: no queued cell has a smaller key.
     current: u64,
     len: usize,
 }
 
 impl BucketQueue {
-    /// Empties the queue for a search whose priorities rise by at most `max_step` per push, in
-    /// buckets of `width` (both > 0).
-    pub(super) fn reset(&mut self, width: f64, max_step: f64) {
+    /// Empties the queue for a search whose priorities start at `first` and rise by at most
+    /// `max_step` per push, in buckets of `width` (both > 0).
+    pub(super) fn reset(&mut self, width: f64, max_step: f64, first: f64) {
         // A power of two, so that a key's place in the ring is a mask rather than a division.
         let buckets = ((max_step / width).ceil() as usize)
             .saturating_add(3)
@@ -36,6 +38,13 @@ impl BucketQueue {
         self.ring.truncate(buckets);
         self.width = width;
         self.inverse_width = 1.0 / width;
+        // The buckets start half a bucket below the first priority. Started at 0, an A* search
+        // whose start is far from the goal would have its first cells queued early, out of
+        // order, until the window caught up. And cells whose priority equals the first one but
+        // for rounding (a remembered cost to the goal gives many) then share its bucket, rather than
+        // falling on both sides of a boundary, which would have the search empty the lower
+        // bucket before it could reach the goal in the upper one.
+        self.origin = first - 0.5 * width;
         self.current = 0;
         self.len = 0;
     }
@@ -47,8 +56,9 @@ impl BucketQueue {
     #[inline]
     pub(super) fn push(&mut self, priority: f64, id: u32) {
         let window = self.ring.len() as u64;
-        let key =
-            ((priority * self.inverse_width) as u64).clamp(self.current, self.current + window - 1);
+        // A priority below the origin saturates to key 0.
+        let key = (((priority - self.origin) * self.inverse_width) as u64)
+            .clamp(self.current, self.current + window - 1);
         self.ring[(key & (window - 1)) as usize].push(id);
         self.len += 1;
     }
@@ -63,7 +73,7 @@ impl BucketQueue {
         loop {
             if let Some(id) = self.ring[(self.current & (window - 1)) as usize].pop() {
                 self.len -= 1;
-                return Some((self.current as f64 * self.width, id));
+                return Some((self.origin + self.current as f64 * self.width, id));
             }
             self.current += 1;
         }
@@ -77,7 +87,7 @@ mod tests {
     #[test]
     fn pops_by_bucket_with_a_lower_bound_on_each_priority() {
         let mut queue = BucketQueue::default();
-        queue.reset(0.5, 3.0);
+        queue.reset(0.5, 3.0, 0.0);
         let mut state = 12345u32;
         let mut next = || {
             state ^= state << 13;

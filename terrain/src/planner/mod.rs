@@ -27,6 +27,7 @@
 //!   enter the inflated zone from outside.
 
 mod bucket_queue;
+mod memory;
 mod prepared;
 mod search;
 #[cfg(test)]
@@ -35,8 +36,9 @@ mod tests;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::grid_map::{Index, Position};
+use crate::grid_map::{CellRect, Index, Position};
 
+pub use memory::GoalMemory;
 pub use prepared::{CellClass, PreparedGrid};
 pub use search::Planner;
 
@@ -172,6 +174,12 @@ pub enum PrepareError {
     TooLarge { width: usize, height: usize },
     #[error("grid resolution must be a finite number of metres > 0, got {resolution_m}")]
     InvalidResolution { resolution_m: f64 },
+    #[error("an update of cells {}..{} x {}..{} reaches outside the {width} x {height} cell grid", rect.x0, rect.x1(), rect.y0, rect.y1())]
+    UpdateOutside {
+        rect: CellRect,
+        width: usize,
+        height: usize,
+    },
     #[error("planner config: {field} = {value} is invalid (expected {expected})")]
     InvalidConfig {
         field: &'static str,

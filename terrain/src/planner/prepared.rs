@@ -1,18 +1,33 @@
 //! `PreparedGrid`: the per-map-change half of planning (scores, inflation, move masks).
 
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use super::{PlannerConfig, PrepareError, TraversabilityGrid};
-use crate::grid_map::Index;
+use crate::grid_map::{CellRect, Index};
 
 /// Cell ids are stored as `u32` (parents, queue entries) to halve the search's memory traffic;
 /// one id value is kept free as the "no parent" marker.
 pub(crate) const MAX_CELLS: usize = u32::MAX as usize - 1;
 
-/// The squared distance of a cell with no impassable cell anywhere in the grid.
+/// The squared distance the distance transform gives a cell with no impassable cell anywhere in
+/// the grid.
 const NO_OBSTACLE: u32 = u32::MAX;
 
 /// Squared distances that do not fit in a `u32` are stored as this; such cells are never
 /// inflated (see `inflated_limit_sq`), so the escape rule never compares two of them.
 const SATURATED: u32 = u32::MAX - 1;
+
+/// The clearance stored for every cell farther than the footprint radius from impassable
+/// terrain. The planner needs no more (such cells are free, whatever their distance), and it is
+/// what lets [`PreparedGrid::update`] recompute clearances from the obstacles nearby alone.
+const FAR: u32 = SATURATED;
+
+/// How many of its latest updates a grid remembers for the plans that follow them.
+const CHANGE_LOG: usize = 64;
+
+/// Grid identities, so that costs computed on one grid are never used on another.
+static NEXT_GRID_ID: AtomicU64 = AtomicU64::new(1);
 
 /// The eight moves as `(dx, dy)` in cells: the four orthogonal ones first, then the diagonals.
 pub(super) const MOVES: [(isize, isize); 8] = [
@@ -52,7 +67,7 @@ pub struct PreparedGrid {
     /// (relative error below 6e-8) to halve the memory traffic of the search's inner loop.
     pub(super) step_factor: Vec<f32>,
     /// Per cell, the squared distance in cells² from its centre to the nearest impassable cell's
-    /// centre: 0 on impassable cells, `NO_OBSTACLE` if there is none, saturated at `SATURATED`.
+    /// centre: 0 on impassable cells, exact up to `inflated_limit_sq`, and `FAR` beyond.
     pub(super) clearance_sq: Vec<u32>,
     /// Passable cells with `clearance_sq <= inflated_limit_sq` are inflated.
     pub(super) inflated_limit_sq: u32,
@@ -64,6 +79,22 @@ pub struct PreparedGrid {
     pub(super) min_step_factor: f64,
     /// The largest `step_factor` of any passable cell.
     pub(super) max_step_factor: f64,
+    /// This grid's identity (unique in the process) and how many updates it has had.
+    pub(super) id: u64,
+    pub(super) revision: u64,
+    /// The latest updates: `(revision, cells whose moves may have changed)`, oldest first.
+    pub(super) changes: VecDeque<(u64, CellRect)>,
+}
+
+/// A cell's score, as the planner reads a traversability value: NaN is unknown.
+fn score_of(value: f32, config: &PlannerConfig) -> (bool, f32) {
+    let score = if value.is_nan() {
+        config.unknown_score
+    } else {
+        f64::from(value).clamp(0.0, 1.0)
+    };
+    let blocked = score <= config.impassable_threshold;
+    (blocked, (1.0 + config.cost_weight_k * (1.0 - score)) as f32)
 }
 
 impl PreparedGrid {
@@ -97,19 +128,12 @@ impl PreparedGrid {
             });
         }
 
-        let k = config.cost_weight_k;
         let mut impassable = Vec::with_capacity(cells);
         let mut step_factor = Vec::with_capacity(cells);
         let mut min_step_factor = f64::INFINITY;
         let mut max_step_factor: f64 = 1.0;
         for &value in values {
-            let score = if value.is_nan() {
-                config.unknown_score
-            } else {
-                f64::from(value).clamp(0.0, 1.0)
-            };
-            let blocked = score <= config.impassable_threshold;
-            let factor = (1.0 + k * (1.0 - score)) as f32;
+            let (blocked, factor) = score_of(value, config);
             if !blocked {
                 min_step_factor = min_step_factor.min(f64::from(factor));
                 max_step_factor = max_step_factor.max(f64::from(factor));
@@ -118,8 +142,13 @@ impl PreparedGrid {
             step_factor.push(factor);
         }
 
-        let clearance_sq = squared_distance_transform(width, height, &impassable);
         let inflated_limit_sq = inflated_limit_sq(config.inflation_radius_m / resolution_m);
+        let mut clearance_sq = squared_distance_transform(width, height, &impassable);
+        for sq in &mut clearance_sq {
+            if *sq > inflated_limit_sq {
+                *sq = FAR;
+            }
+        }
         let mut prepared = Self {
             width,
             height,
@@ -135,9 +164,95 @@ impl PreparedGrid {
                 1.0
             },
             max_step_factor,
+            id: NEXT_GRID_ID.fetch_add(1, Ordering::Relaxed),
+            revision: 0,
+            changes: VecDeque::new(),
         };
         prepared.free_moves = prepared.compute_free_moves();
         Ok(prepared)
+    }
+
+    /// Re-reads the cells of `rect` from `values` (row-major, `rect.width * rect.height` of
+    /// them, with the meaning of [`TraversabilityGrid::values`]), as if the grid had been
+    /// prepared anew from the changed map: the scores, the inflation and the move masks around
+    /// the rectangle are recomputed, in time proportional to its area grown by the footprint
+    /// radius. The cheapest and dearest step factors (which size the search's buckets and scale
+    /// its heuristic) only widen, so they stay bounds.
+    ///
+    /// Plans that keep costs between plans on this grid ([`Planner::plan_remembering`]) find
+    /// the update in the grid's change log and repair their costs.
+    ///
+    /// [`Planner::plan_remembering`]: super::Planner::plan_remembering
+    pub fn update(&mut self, rect: CellRect, values: &[f32]) -> Result<(), PrepareError> {
+        let (width, height) = (self.width, self.height);
+        if rect.x1() > width || rect.y1() > height {
+            return Err(PrepareError::UpdateOutside {
+                rect,
+                width,
+                height,
+            });
+        }
+        if values.len() != rect.width * rect.height {
+            return Err(PrepareError::ValueCount {
+                width: rect.width,
+                height: rect.height,
+                actual: values.len(),
+            });
+        }
+        if rect.is_empty() {
+            return Ok(());
+        }
+        let config = self.config;
+        let mut blocked_in_rect = Vec::with_capacity(values.len());
+        for (k, &value) in values.iter().enumerate() {
+            let (x, y) = (rect.x0 + k % rect.width, rect.y0 + k / rect.width);
+            let (blocked, factor) = score_of(value, &config);
+            if !blocked {
+                self.min_step_factor = self.min_step_factor.min(f64::from(factor));
+                self.max_step_factor = self.max_step_factor.max(f64::from(factor));
+            }
+            blocked_in_rect.push(blocked);
+            self.step_factor[y * width + x] = factor;
+        }
+
+        // A cell's stored clearance depends only on the impassable cells within the footprint
+        // radius, so the cells within it of the rectangle may change (`near`), and the distance
+        // transform needs the impassable cells within it of those (`reach`).
+        let radius = f64::from(self.inflated_limit_sq).sqrt().ceil() as usize;
+        let near = rect.grown(radius, width, height);
+        let reach = near.grown(radius, width, height);
+        let mut obstacle = Vec::with_capacity(reach.width * reach.height);
+        for y in reach.y0..reach.y1() {
+            for x in reach.x0..reach.x1() {
+                obstacle.push(if rect.contains(x, y) {
+                    blocked_in_rect[(y - rect.y0) * rect.width + x - rect.x0]
+                } else {
+                    self.clearance_sq[y * width + x] == 0
+                });
+            }
+        }
+        let local = squared_distance_transform(reach.width, reach.height, &obstacle);
+        for y in near.y0..near.y1() {
+            for x in near.x0..near.x1() {
+                let sq = local[(y - reach.y0) * reach.width + x - reach.x0];
+                self.clearance_sq[y * width + x] =
+                    if sq > self.inflated_limit_sq { FAR } else { sq };
+            }
+        }
+
+        // A move mask reads the classes of the cell's neighbours.
+        let masks = near.grown(1, width, height);
+        for y in masks.y0..masks.y1() {
+            for x in masks.x0..masks.x1() {
+                self.free_moves[y * width + x] = self.free_moves_at(x, y);
+            }
+        }
+        self.revision += 1;
+        if self.changes.len() == CHANGE_LOG {
+            self.changes.pop_front();
+        }
+        self.changes.push_back((self.revision, masks));
+        Ok(())
     }
 
     pub fn width(&self) -> usize {
@@ -166,10 +281,11 @@ impl PreparedGrid {
     }
 
     /// The distance from the cell's centre to the nearest impassable cell's centre: 0 on an
-    /// impassable cell, infinite if the grid has none; `None` outside the grid.
+    /// impassable cell, exact up to the footprint radius, and infinite beyond it (the planner
+    /// needs no more); `None` outside the grid.
     pub fn clearance_m(&self, cell: Index) -> Option<f64> {
         self.id(cell).map(|id| match self.clearance_sq[id] {
-            NO_OBSTACLE => f64::INFINITY,
+            FAR => f64::INFINITY,
             sq => f64::from(sq).sqrt() * self.resolution_m,
         })
     }
@@ -188,9 +304,8 @@ impl PreparedGrid {
         let dx = to.x as isize - from.x as isize;
         let dy = to.y as isize - from.y as isize;
         let d = MOVES.iter().position(|&step| step == (dx, dy))?;
-        let free_move = self.free_moves[a] & (1 << d) != 0;
-        let allowed = free_move || self.escape_allowed(from.x, from.y, a, d).is_some();
-        allowed.then(|| self.step_length_m(d) * f64::from(self.step_factor[b]))
+        self.move_allowed(from.x, from.y, a, d)
+            .then(|| self.step_length_m(d) * f64::from(self.step_factor[b]))
     }
 
     pub(super) fn id(&self, cell: Index) -> Option<usize> {
@@ -233,6 +348,32 @@ impl PreparedGrid {
             }
         }
         Some(b)
+    }
+
+    /// Whether the move `MOVES[d]` from cell `a` at `(x, y)` is allowed (a free move or an
+    /// escape).
+    pub(super) fn move_allowed(&self, x: usize, y: usize, a: usize, d: usize) -> bool {
+        self.free_moves[a] & (1 << d) != 0
+            || (self.class_of(a) == CellClass::Inflated
+                && self.escape_allowed(x, y, a, d).is_some())
+    }
+
+    /// The free-move mask of one cell (see `free_moves`), with bounds checks; the same as
+    /// `compute_free_moves` gives it.
+    fn free_moves_at(&self, x: usize, y: usize) -> u8 {
+        let free = |dx: isize, dy: isize| match (x.checked_add_signed(dx), y.checked_add_signed(dy))
+        {
+            (Some(nx), Some(ny)) if nx < self.width && ny < self.height => {
+                self.class_of(ny * self.width + nx) == CellClass::Free
+            }
+            _ => false,
+        };
+        let mut mask = 0u8;
+        for (d, &(dx, dy)) in MOVES.iter().enumerate() {
+            let allowed = free(dx, dy) && (d < FIRST_DIAGONAL || (free(dx, 0) && free(0, dy)));
+            mask |= u8::from(allowed) << d;
+        }
+        mask
     }
 
     fn compute_free_moves(&self) -> Vec<u8> {

@@ -1,12 +1,17 @@
 //! `Planner`: the per-plan half of planning (Dijkstra and A* over a `PreparedGrid`).
 
 use super::bucket_queue::BucketQueue;
+use super::memory::GoalMemory;
 use super::prepared::{FIRST_DIAGONAL, MOVES};
 use super::{Algorithm, Blocked, CellClass, Path, PlanError, PreparedGrid};
 use crate::grid_map::Index;
 
 /// A* buckets are this many times narrower than the cheapest edge (see `Planner::search`).
 const A_STAR_BUCKETS_PER_EDGE: f64 = 16.0;
+
+/// How much cheaper, relatively, a route must be for A* to reopen a cell (see `search`). A path
+/// of `n` cells may cost up to `n` times this more than the optimum: 1e-10 for 1000 cells.
+const REOPEN_TOLERANCE: f64 = 1e-13;
 
 /// The parent of the start cell.
 const NO_PARENT: u32 = u32::MAX;
@@ -68,46 +73,51 @@ impl Planner {
         goal: Index,
         algorithm: Algorithm,
     ) -> Result<Path, PlanError> {
-        let (width, height) = (grid.width, grid.height);
-        let start_id = grid.id(start).ok_or(PlanError::StartOutside {
-            start,
-            width,
-            height,
-        })?;
-        let goal_id = grid.id(goal).ok_or(PlanError::GoalOutside {
-            goal,
-            width,
-            height,
-        })?;
-        if grid.class_of(start_id) == CellClass::Impassable {
-            return Err(PlanError::StartBlocked { start });
-        }
-        match grid.class_of(goal_id) {
-            CellClass::Free => {}
-            CellClass::Impassable => {
-                return Err(PlanError::GoalBlocked {
-                    goal,
-                    reason: Blocked::Impassable,
-                });
-            }
-            CellClass::Inflated => {
-                return Err(PlanError::GoalBlocked {
-                    goal,
-                    reason: Blocked::WithinFootprint,
-                });
-            }
-        }
-
-        let heuristic = Heuristic::new(grid, goal, algorithm);
-        let (open, closed) = self.begin(width * height);
+        let (start_id, goal_id) = check_endpoints(grid, start, goal)?;
+        let heuristic = Heuristic::new(grid, goal, algorithm, &[]);
+        let (open, closed) = self.begin(grid.width * grid.height);
         let expanded = match algorithm {
             Algorithm::Dijkstra => {
-                self.search::<false>(grid, start_id, goal_id, &heuristic, open, closed)
+                self.search::<false, false>(grid, start_id, goal_id, &heuristic, open, closed)
             }
             Algorithm::AStar => {
-                self.search::<true>(grid, start_id, goal_id, &heuristic, open, closed)
+                self.search::<true, false>(grid, start_id, goal_id, &heuristic, open, closed)
             }
         };
+        if self.nodes[goal_id].stamp >> 1 != self.epoch {
+            return Err(PlanError::Unreachable { start, goal });
+        }
+        Ok(self.path(grid, goal_id, expanded))
+    }
+
+    /// A cheapest path from `start` to `goal` by A*, whose heuristic is `memory`'s cost from
+    /// each cell to the goal, kept between plans to the same goal on the same grid and repaired
+    /// for the grid's updates since ([`PreparedGrid::update`], [`GoalMemory`]).
+    ///
+    /// The path has the same cost as [`Planner::plan`]'s; only the work differs. With the exact
+    /// costs A* expands little more than the path's cells, so a robot that replans to a fixed
+    /// goal as it walks and as its map changes around it pays for one whole-grid search (the
+    /// second plan on a grid builds the memory; the first is a plain A* search) and then for the
+    /// repairs, which touch only the cells whose cost to the goal may have dropped. `memory`
+    /// starts afresh by itself on a new grid, a new goal, or one updated more often than the
+    /// grid's change log holds.
+    pub fn plan_remembering(
+        &mut self,
+        grid: &PreparedGrid,
+        start: Index,
+        goal: Index,
+        memory: &mut GoalMemory,
+    ) -> Result<Path, PlanError> {
+        let (start_id, goal_id) = check_endpoints(grid, start, goal)?;
+        if !memory.sync(grid, goal) {
+            return self.plan_with(grid, start, goal, Algorithm::AStar);
+        }
+        let (open, closed) = self.begin(grid.width * grid.height);
+        if memory.cost_to_go()[start_id].is_infinite() {
+            return Err(PlanError::Unreachable { start, goal });
+        }
+        let heuristic = Heuristic::new(grid, goal, Algorithm::AStar, memory.cost_to_go());
+        let expanded = self.search::<true, true>(grid, start_id, goal_id, &heuristic, open, closed);
         if self.nodes[goal_id].stamp >> 1 != self.epoch {
             return Err(PlanError::Unreachable { start, goal });
         }
@@ -136,7 +146,7 @@ impl Planner {
     /// still open then costs at least as much, so the result is exact. For Dijkstra no cell can
     /// improve another of its own bucket (every edge is at least a bucket wide); for A* one can,
     /// as can rounding at a bucket's edge, and such a cell is simply reopened.
-    fn search<const A_STAR: bool>(
+    fn search<const A_STAR: bool, const REMEMBERED: bool>(
         &mut self,
         grid: &PreparedGrid,
         start_id: usize,
@@ -170,14 +180,23 @@ impl Planner {
         } else {
             cheapest_edge
         };
-        queue.reset(bucket_width, dearest_edge + heuristic_step);
+        // A remembered cost to the goal may rise by up to an edge's cost along an edge (it is
+        // consistent both ways), and the queue sends anything beyond its window early, which is
+        // safe.
+        let window = if REMEMBERED {
+            2.0 * dearest_edge + heuristic_step
+        } else {
+            dearest_edge + heuristic_step
+        };
+        let (start_x, start_y) = (start_id % width, start_id / width);
+        let start_priority = heuristic.at::<REMEMBERED>(start_x, start_y, start_id);
+        queue.reset(bucket_width, window, start_priority);
         nodes[start_id] = Node {
             cost: 0.0,
             parent: NO_PARENT,
             stamp: open,
         };
-        let (start_x, start_y) = (start_id % width, start_id / width);
-        queue.push(heuristic.at(start_x, start_y), start_id as u32);
+        queue.push(start_priority, start_id as u32);
         let mut goal_cost = if start_id == goal_id {
             0.0
         } else {
@@ -194,9 +213,6 @@ impl Planner {
             if node.stamp == closed {
                 continue;
             }
-            node.stamp = closed;
-            let cost_a = node.cost;
-            expanded += 1;
             // The coordinates cost a division, so Dijkstra computes them only to escape.
             let inflated = escaping && grid.class_of(a) == CellClass::Inflated;
             let (x, y) = if A_STAR || inflated {
@@ -207,6 +223,25 @@ impl Planner {
             } else {
                 (0, 0)
             };
+            let cost_a = node.cost;
+            // A bucket holds a range of priorities, so the one that holds the goal's cost may
+            // hold cells whose own priority is already no better: no path through them can beat
+            // the goal's (the heuristic is a lower bound), so they are left. With a remembered
+            // cost to the goal, nearly exact, that bucket holds most of the cells near the path.
+            if A_STAR && cost_a + heuristic.at::<REMEMBERED>(x, y, a) >= goal_cost {
+                continue;
+            }
+            node.stamp = closed;
+            expanded += 1;
+
+            // A* queues the children of a cell together, last the one nearest the goal (by octile
+            // distance) of those that fall in the bucket being emptied: a bucket is emptied last
+            // in, first out, so among cells of equal priority the search heads for the goal
+            // rather than wherever the last move in `MOVES` points. With a remembered cost to the
+            // goal, every cell of a cheapest path has the same priority.
+            let mut children = [(0.0, 0u32); 2 * MOVES.len()];
+            let (mut pending, mut closest, mut closest_h) = (0, 0, f64::INFINITY);
+            let this_bucket_end = bound + bucket_width;
 
             // A macro rather than a closure, so that the hot relaxation is always inlined.
             macro_rules! relax {
@@ -214,7 +249,15 @@ impl Planner {
                     let (b, d): (usize, usize) = ($b, $d);
                     let cost_b = cost_a + step_m[d] * f64::from(grid.step_factor[b]);
                     let node_b = &mut nodes[b];
-                    if node_b.stamp >> 1 != open >> 1 || cost_b < node_b.cost {
+                    // A* takes a cost as better only by more than its rounding: the sums of two
+                    // routes of equal cost differ in their last bits, and on a plateau of equal
+                    // priorities each such "improvement" would reopen a cell and all it reached.
+                    let better = if A_STAR {
+                        cost_b < node_b.cost - node_b.cost * REOPEN_TOLERANCE
+                    } else {
+                        cost_b < node_b.cost
+                    };
+                    if node_b.stamp >> 1 != open >> 1 || better {
                         *node_b = Node {
                             cost: cost_b,
                             parent: a as u32,
@@ -223,14 +266,26 @@ impl Planner {
                         if b == goal_id {
                             goal_cost = cost_b;
                         }
-                        let priority = if A_STAR {
+                        if A_STAR {
                             let (dx, dy) = MOVES[d];
                             let (bx, by) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
-                            cost_b + heuristic.at(bx, by)
+                            let octile = heuristic.at::<false>(bx, by, b);
+                            let h = if REMEMBERED {
+                                heuristic.cost_to_go[b]
+                            } else {
+                                octile
+                            };
+                            if REMEMBERED && h == f64::INFINITY {
+                                continue; // the goal cannot be reached from it
+                            }
+                            if cost_b + h < this_bucket_end && octile < closest_h {
+                                (closest_h, closest) = (octile, pending);
+                            }
+                            children[pending] = (cost_b + h, b as u32);
+                            pending += 1;
                         } else {
-                            cost_b
-                        };
-                        queue.push(priority, b as u32);
+                            queue.push(cost_b, b as u32);
+                        }
                     }
                 }};
             }
@@ -246,6 +301,12 @@ impl Planner {
                     if let Some(b) = grid.escape_allowed(x, y, a, d) {
                         relax!(b, d);
                     }
+                }
+            }
+            if A_STAR && pending > 0 {
+                children.swap(closest, pending - 1);
+                for &(priority, b) in &children[..pending] {
+                    queue.push(priority, b);
                 }
             }
         }
@@ -285,16 +346,57 @@ impl Planner {
     }
 }
 
-/// The octile distance to the goal times the grid's cheapest step factor, or zero for Dijkstra.
-struct Heuristic {
+/// Checks that a path from `start` to `goal` can exist at all; returns their ids.
+fn check_endpoints(
+    grid: &PreparedGrid,
+    start: Index,
+    goal: Index,
+) -> Result<(usize, usize), PlanError> {
+    let (width, height) = (grid.width, grid.height);
+    let start_id = grid.id(start).ok_or(PlanError::StartOutside {
+        start,
+        width,
+        height,
+    })?;
+    let goal_id = grid.id(goal).ok_or(PlanError::GoalOutside {
+        goal,
+        width,
+        height,
+    })?;
+    if grid.class_of(start_id) == CellClass::Impassable {
+        return Err(PlanError::StartBlocked { start });
+    }
+    match grid.class_of(goal_id) {
+        CellClass::Free => Ok((start_id, goal_id)),
+        CellClass::Impassable => Err(PlanError::GoalBlocked {
+            goal,
+            reason: Blocked::Impassable,
+        }),
+        CellClass::Inflated => Err(PlanError::GoalBlocked {
+            goal,
+            reason: Blocked::WithinFootprint,
+        }),
+    }
+}
+
+/// The octile distance to the goal times the grid's cheapest step factor (zero for Dijkstra),
+/// or a [`GoalMemory`]'s cost to the goal.
+pub(super) struct Heuristic<'a> {
     goal_x: usize,
     goal_y: usize,
     orthogonal: f64,
     diagonal: f64,
+    /// Per cell, a lower bound on the cost to the goal; read only by `at::<true>`.
+    cost_to_go: &'a [f64],
 }
 
-impl Heuristic {
-    fn new(grid: &PreparedGrid, goal: Index, algorithm: Algorithm) -> Self {
+impl<'a> Heuristic<'a> {
+    pub(super) fn new(
+        grid: &PreparedGrid,
+        goal: Index,
+        algorithm: Algorithm,
+        cost_to_go: &'a [f64],
+    ) -> Self {
         let scale = match algorithm {
             Algorithm::Dijkstra => 0.0,
             Algorithm::AStar => grid.min_step_factor,
@@ -304,11 +406,17 @@ impl Heuristic {
             goal_y: goal.y,
             orthogonal: grid.step_length_m(0) * scale,
             diagonal: grid.step_length_m(FIRST_DIAGONAL) * scale,
+            cost_to_go,
         }
     }
 
+    /// The heuristic at cell `id`, at `(x, y)`: the cost to the goal if `REMEMBERED`, else the
+    /// scaled octile distance.
     #[inline]
-    fn at(&self, x: usize, y: usize) -> f64 {
+    pub(super) fn at<const REMEMBERED: bool>(&self, x: usize, y: usize, id: usize) -> f64 {
+        if REMEMBERED {
+            return self.cost_to_go[id];
+        }
         let dx = x.abs_diff(self.goal_x);
         let dy = y.abs_diff(self.goal_y);
         let (short, long) = if dx < dy { (dx, dy) } else { (dy, dx) };

@@ -6,8 +6,9 @@
 
 use std::f64::consts::SQRT_2;
 
-use super::prepared::squared_distance_transform;
+use super::prepared::{self, squared_distance_transform};
 use super::*;
+use crate::grid_map::CellRect;
 
 /// A map parsed from a picture, with its start and goal if drawn.
 struct Map {
@@ -684,4 +685,190 @@ fn bad_grids_and_configs_are_rejected() {
         ..config
     };
     assert!(PreparedGrid::new(&grid(3, 2, 1.0), &unknown).is_err());
+}
+
+/// A random rectangle inside a `width` x `height` grid.
+fn random_rect(rng: &mut Rng, width: usize, height: usize, max_side: usize) -> CellRect {
+    let w = 1 + (rng.next_f32() * max_side.min(width) as f32) as usize;
+    let h = 1 + (rng.next_f32() * max_side.min(height) as f32) as usize;
+    let (w, h) = (w.min(width), h.min(height));
+    let x0 = (rng.next_f32() * (width - w + 1) as f32) as usize;
+    let y0 = (rng.next_f32() * (height - h + 1) as f32) as usize;
+    CellRect::new(x0.min(width - w), y0.min(height - h), w, h)
+}
+
+/// Writes `values` (row-major, the rectangle's) into the grid's values and into `prepared`.
+fn apply_update(
+    all: &mut [f32],
+    width: usize,
+    prepared: &mut PreparedGrid,
+    rect: CellRect,
+    values: &[f32],
+) {
+    for y in rect.y0..rect.y1() {
+        for x in rect.x0..rect.x1() {
+            all[y * width + x] = values[(y - rect.y0) * rect.width + x - rect.x0];
+        }
+    }
+    prepared.update(rect, values).unwrap();
+}
+
+#[test]
+fn an_updated_grid_equals_one_prepared_anew() {
+    let mut rng = Rng(0xabc);
+    for round in 0..60 {
+        let (width, height) = (20 + round % 23, 15 + round % 17);
+        let mut values = random_values(&mut rng, width * height);
+        let radius_cells = [0.0, 1.0, 1.5, 2.3, 3.0][round % 5];
+        let config = PlannerConfig {
+            inflation_radius_m: radius_cells * 0.05,
+            ..PlannerConfig::default()
+        };
+        let grid = |values: &[f32]| {
+            PreparedGrid::new(
+                &TraversabilityGrid {
+                    width,
+                    height,
+                    resolution_m: 0.05,
+                    values,
+                },
+                &config,
+            )
+            .unwrap()
+        };
+        let mut updated = grid(&values);
+        for _ in 0..5 {
+            let rect = random_rect(&mut rng, width, height, 9);
+            let patch = random_values(&mut rng, rect.width * rect.height);
+            apply_update(&mut values, width, &mut updated, rect, &patch);
+        }
+        let fresh = grid(&values);
+        for y in 0..height {
+            for x in 0..width {
+                let cell = Index::new(x, y);
+                assert_eq!(updated.class(cell), fresh.class(cell), "{cell:?}");
+                assert_eq!(
+                    updated.clearance_m(cell),
+                    fresh.clearance_m(cell),
+                    "{cell:?}"
+                );
+                assert_eq!(updated.step_factor(cell), fresh.step_factor(cell));
+                for (dx, dy) in prepared::MOVES {
+                    let (Some(nx), Some(ny)) = (x.checked_add_signed(dx), y.checked_add_signed(dy))
+                    else {
+                        continue;
+                    };
+                    let next = Index::new(nx, ny);
+                    assert_eq!(
+                        updated.edge_cost(cell, next),
+                        fresh.edge_cost(cell, next),
+                        "round {round}: {cell:?} -> {next:?}"
+                    );
+                }
+            }
+        }
+        assert!(updated.min_step_factor <= fresh.min_step_factor);
+        assert!(updated.max_step_factor >= fresh.max_step_factor);
+    }
+}
+
+#[test]
+fn updates_outside_the_grid_or_of_the_wrong_size_are_refused() {
+    let values = vec![1.0; 12];
+    let grid = TraversabilityGrid {
+        width: 4,
+        height: 3,
+        resolution_m: 0.1,
+        values: &values,
+    };
+    let mut prepared = PreparedGrid::new(&grid, &PlannerConfig::default()).unwrap();
+    let outside = prepared
+        .update(CellRect::new(3, 0, 2, 1), &[1.0, 1.0])
+        .unwrap_err();
+    assert_eq!(
+        outside.to_string(),
+        "an update of cells 3..5 x 0..1 reaches outside the 4 x 3 cell grid"
+    );
+    assert!(matches!(
+        prepared.update(CellRect::new(0, 0, 2, 2), &[1.0; 3]),
+        Err(PrepareError::ValueCount { actual: 3, .. })
+    ));
+    assert_eq!(prepared.revision, 0, "a refused update changes nothing");
+}
+
+/// A robot walking to a fixed goal while its map changes around it: each plan that remembers
+/// must cost exactly what a fresh Dijkstra on a freshly prepared grid costs.
+#[test]
+fn remembering_plans_cost_what_fresh_plans_cost_as_the_map_changes() {
+    let mut rng = Rng(0xfeed);
+    let (mut plans, mut repaired, mut saved) = (0, 0, 0i64);
+    for round in 0..150 {
+        let (width, height) = (30 + round % 11, 25 + round % 7);
+        let mut values = random_values(&mut rng, width * height);
+        let config = PlannerConfig {
+            inflation_radius_m: [0.0, 0.05, 0.08][round % 3],
+            ..PlannerConfig::default()
+        };
+        let prepare = |values: &[f32]| {
+            PreparedGrid::new(
+                &TraversabilityGrid {
+                    width,
+                    height,
+                    resolution_m: 0.05,
+                    values,
+                },
+                &config,
+            )
+            .unwrap()
+        };
+        let mut prepared = prepare(&values);
+        let mut memory = GoalMemory::new();
+        let mut remembering = Planner::new();
+        let mut fresh = Planner::new();
+        let cell = |rng: &mut Rng| {
+            Index::new(
+                (rng.next_f32() * width as f32) as usize,
+                (rng.next_f32() * height as f32) as usize,
+            )
+        };
+        let goal = cell(&mut rng);
+        let mut start = cell(&mut rng);
+        for step in 0..25 {
+            if step % 2 == 1 {
+                // The map changes: better, worse, unknown, impassable, in patches.
+                let rect = random_rect(&mut rng, width, height, 8);
+                let patch = random_values(&mut rng, rect.width * rect.height);
+                apply_update(&mut values, width, &mut prepared, rect, &patch);
+            }
+            let expected = fresh.plan_with(&prepare(&values), start, goal, Algorithm::Dijkstra);
+            let got = remembering.plan_remembering(&prepared, start, goal, &mut memory);
+            match (&expected, &got) {
+                (Ok(e), Ok(g)) => {
+                    plans += 1;
+                    assert!(
+                        (e.cost - g.cost).abs() <= 1e-9 * e.cost.max(1.0),
+                        "round {round} step {step}: remembering {} vs fresh {}",
+                        g.cost,
+                        e.cost
+                    );
+                    saved += e.expanded as i64 - g.expanded as i64;
+                    // The robot walks a few cells along its path.
+                    start = g.cells[(g.cells.len() - 1).min(3)];
+                }
+                (Err(e), Err(g)) => {
+                    assert_eq!(
+                        std::mem::discriminant(e),
+                        std::mem::discriminant(g),
+                        "{e} vs {g}"
+                    );
+                    start = cell(&mut rng);
+                }
+                _ => panic!("round {round} step {step}: {expected:?} vs {got:?}"),
+            }
+        }
+        repaired += memory.stats().1;
+    }
+    assert!(plans > 1000, "only {plans} plans found a path");
+    assert!(repaired > 0, "no update ever lowered a learned bound");
+    assert!(saved > 0, "remembering never saved work ({saved})");
 }
