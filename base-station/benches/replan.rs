@@ -6,6 +6,12 @@
 //! - `full`: the whole 60 x 60 m map is known (the worst case: the planning window is the whole
 //!   map); goal 40 m away.
 //!
+//! In each iteration the robot has walked 0.1 m further along its planned path (0.5 m/s at the
+//! 5 Hz map rate, back to its start after 40 maps) and sends the local map around it, whose
+//! traversability carries fresh noise of +-0.03 in every cell: what it measures moves the global
+//! map both up and down under the whole local map, as a real robot's does. `first_plan_*` is
+//! the plan right after a goal is set (nothing learned yet, the window prepared anew).
+//!
 //! The maps are a seeded field of rough patches and impassable blobs, so that the planner has
 //! detours to find. Run: `cargo bench -p base-station --bench replan`.
 
@@ -30,6 +36,19 @@ fn terrain_t(x: f64, y: f64) -> f32 {
     if blob { 0.0 } else { 0.5 + 0.5 * h }
 }
 
+/// Measurement noise in [-0.03, 0.03], a hash of the map's seq and the cell.
+fn noise(seq: u64, x: f64, y: f64) -> f32 {
+    let (cx, cy) = ((x / R).floor() as i64 as u64, (y / R).floor() as i64 as u64);
+    let mut z = seq
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .wrapping_add(cx.wrapping_mul(0xbf58_476d_1ce4_e5b9))
+        .wrapping_add(cy.wrapping_mul(0x94d0_49bb_1331_11eb));
+    z ^= z >> 31;
+    z = z.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z ^= z >> 29;
+    ((z >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.06
+}
+
 fn map_at(seq: u64, center: [f64; 2]) -> LocalMap {
     let origin = [
         ((center[0] - 4.0) / R).round() * R,
@@ -48,7 +67,10 @@ fn map_at(seq: u64, center: [f64; 2]) -> LocalMap {
             "elevation_variance",
         ],
         |layer, x, y| match layer {
-            "traversability" => terrain_t(x, y),
+            "traversability" => match terrain_t(x, y) {
+                0.0 => 0.0,
+                t => (t + noise(seq, x, y)).clamp(0.1, 1.0),
+            },
             "elevation" => (x * 0.01) as f32,
             _ => 0.01,
         },
@@ -80,6 +102,61 @@ fn station_with(
     (s, id)
 }
 
+/// A bench case: its name, the tiles mapped before, the robot's start and its goal.
+type Case<'a> = (&'a str, &'a [[f64; 2]], [f64; 2], [f64; 2]);
+
+/// A robot walking along its path: each call moves it 0.1 m further along the path it was
+/// given, sends its pose and then a local map around it, and returns the time of the map alone.
+struct Walk {
+    station: Station,
+    id: RobotId,
+    start: [f64; 2],
+    at: [f64; 2],
+    seq: u64,
+}
+
+impl Walk {
+    fn new(algorithm: Algorithm, tiles: &[[f64; 2]], start: [f64; 2], goal: [f64; 2]) -> Self {
+        let (station, id) = station_with(algorithm, tiles, start, goal);
+        Self {
+            station,
+            id,
+            start,
+            at: start,
+            seq: 1000,
+        }
+    }
+
+    fn step(&mut self) -> Duration {
+        self.seq += 1;
+        self.at = if self.seq.is_multiple_of(40) {
+            self.start
+        } else {
+            let path = self.station.robot(&self.id).and_then(|r| r.path.as_ref());
+            let next = path.and_then(|p| p.waypoints.get(1)).copied();
+            next.map_or(self.at, |[x, y]| {
+                let (dx, dy) = (x - self.at[0], y - self.at[1]);
+                let d = dx.hypot(dy);
+                let s = (0.1 / d).min(1.0);
+                [self.at[0] + dx * s, self.at[1] + dy * s]
+            })
+        };
+        let now = Instant::now();
+        self.station.on_pose(
+            &self.id,
+            pose(self.seq, self.seq as f64 * 0.2, self.at[0], self.at[1]),
+            now,
+        );
+        let map = map_at(self.seq, self.at);
+        let started = Instant::now();
+        black_box(self.station.on_local_map(&self.id, map, now));
+        let took = started.elapsed();
+        let robot = self.station.robot(&self.id).expect("robot");
+        assert!(robot.no_path.is_none(), "no path: {:?}", robot.no_path);
+        took
+    }
+}
+
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("register_and_replan");
     group
@@ -95,47 +172,47 @@ fn bench(c: &mut Criterion) {
             ]
         })
         .collect();
-    let (mut s, id) = station(&strip, [-10.0, 0.0], [10.0, 0.5]);
-    let mut seq = 1000;
-    group.bench_function("strip_30x10m", |b| {
-        b.iter(|| {
-            seq += 1;
-            black_box(s.on_local_map(&id, map_at(seq, [-8.0, 0.0]), Instant::now()))
-        })
-    });
-
     let full: Vec<[f64; 2]> = (0..8)
         .flat_map(|i| (0..8).map(move |j| [-26.0 + 7.5 * i as f64, -26.0 + 7.5 * j as f64]))
         .collect();
-    let (mut s, id) = station(&full, [-20.0, -20.0], [20.0, 20.0]);
-    group.bench_function("full_60x60m", |b| {
-        b.iter(|| {
-            seq += 1;
-            black_box(s.on_local_map(&id, map_at(seq, [-18.0, -18.0]), Instant::now()))
-        })
-    });
-    // The same two with A* (same cost as Dijkstra, fewer cells expanded).
-    let (mut s, id) = station_with(Algorithm::AStar, &strip, [-10.0, 0.0], [10.0, 0.5]);
-    group.bench_function("strip_30x10m_astar", |b| {
-        b.iter(|| {
-            seq += 1;
-            black_box(s.on_local_map(&id, map_at(seq, [-8.0, 0.0]), Instant::now()))
-        })
-    });
-    let (mut s, id) = station_with(Algorithm::AStar, &full, [-20.0, -20.0], [20.0, 20.0]);
-    group.bench_function("full_60x60m_astar", |b| {
-        b.iter(|| {
-            seq += 1;
-            black_box(s.on_local_map(&id, map_at(seq, [-18.0, -18.0]), Instant::now()))
-        })
-    });
+    let cases: [Case; 2] = [
+        ("strip_30x10m", &strip, [-10.0, 0.0], [10.0, 0.5]),
+        ("full_60x60m", &full, [-20.0, -20.0], [20.0, 20.0]),
+    ];
+    for (name, tiles, start, goal) in cases {
+        for (suffix, algorithm) in [("", Algorithm::Dijkstra), ("_astar", Algorithm::AStar)] {
+            let mut walk = Walk::new(algorithm, tiles, start, goal);
+            group.bench_function(format!("{name}{suffix}"), |b| {
+                b.iter_custom(|iters| (0..iters).map(|_| walk.step()).sum())
+            });
+        }
+    }
     group.finish();
 
+    // The plan right after a goal is set: the window prepared anew, nothing learned.
+    let mut first = c.benchmark_group("first_plan");
+    first
+        .measurement_time(Duration::from_secs(8))
+        .sample_size(20);
+    for (name, tiles, start, goal) in cases {
+        let (mut s, id) = station_with(Algorithm::AStar, tiles, start, goal);
+        let mut k = 0u32;
+        first.bench_function(format!("{name}_astar"), |b| {
+            b.iter(|| {
+                // Alternating goals 0.5 m apart, so that every plan starts afresh.
+                k += 1;
+                let y = goal[1] + f64::from(k % 2) * 0.5;
+                black_box(s.set_goal(&id, goal[0], y, 0.3).expect("goal inside"))
+            })
+        });
+    }
+    first.finish();
+
     // The local map alone (no robot goal): registration only, for the split.
-    let (mut s, id) = station(&strip, [-10.0, 0.0], [10.0, 0.5]);
+    let (mut s, _) = station(&strip, [-10.0, 0.0], [10.0, 0.5]);
     let none = RobotId::new("mapper").expect("valid id");
     s.on_presence(&none, true, Instant::now());
-    let _ = id;
+    let mut seq = 5000;
     c.bench_function("register_only_160x160", |b| {
         b.iter(|| {
             seq += 1;

@@ -10,6 +10,8 @@
 //! Invariant: the map never moves, so its storage is in logical row-major order and a cell's
 //! storage offset is `y * width + x`.
 
+use std::collections::VecDeque;
+
 use protocol::LocalMap;
 use protocol::mapfile::MapFile;
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
@@ -21,43 +23,7 @@ use crate::config::MapConfig;
 pub const OVERRIDE: &str = "override";
 pub const PLANNING: &str = "planning";
 
-/// A rectangle of cells, `x0..x0 + width` by `y0..y0 + height`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct CellRect {
-    pub x0: usize,
-    pub y0: usize,
-    pub width: usize,
-    pub height: usize,
-}
-
-impl CellRect {
-    pub fn is_empty(&self) -> bool {
-        self.width == 0 || self.height == 0
-    }
-
-    pub fn union(self, other: CellRect) -> CellRect {
-        if self.is_empty() {
-            return other;
-        }
-        if other.is_empty() {
-            return self;
-        }
-        let x0 = self.x0.min(other.x0);
-        let y0 = self.y0.min(other.y0);
-        let x1 = (self.x0 + self.width).max(other.x0 + other.width);
-        let y1 = (self.y0 + self.height).max(other.y0 + other.height);
-        CellRect {
-            x0,
-            y0,
-            width: x1 - x0,
-            height: y1 - y0,
-        }
-    }
-
-    pub fn contains(&self, x: usize, y: usize) -> bool {
-        x >= self.x0 && x < self.x0 + self.width && y >= self.y0 && y < self.y0 + self.height
-    }
-}
+pub use terrain::grid_map::CellRect;
 
 /// Why a local map was refused. Nothing of the map is fused.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -97,7 +63,17 @@ pub struct GlobalMap {
     /// Per cell, the `seq` at which its planning score last changed: lets a planner ask "did
     /// anything change near my path since seq N" in time proportional to the path.
     changed_at: Vec<u64>,
+    /// Bumped when the map is replaced wholesale (`load`).
+    generation: u64,
+    /// The latest rectangles whose planning scores were rewritten, `(seq, cells)`, oldest first:
+    /// every rewrite after `rewrites_from` is here, so that a planner can update what it
+    /// prepared rather than prepare it anew.
+    rewrites: VecDeque<(u64, CellRect)>,
+    rewrites_from: u64,
 }
+
+/// How many planning-layer rewrites a map remembers (`GlobalMap::rewritten_since`).
+const REWRITE_LOG: usize = 64;
 
 impl GlobalMap {
     pub fn new(
@@ -132,6 +108,9 @@ impl GlobalMap {
             max_local_cells: config.max_local_cells,
             seq: 0,
             known: CellRect::default(),
+            generation: 0,
+            rewrites: VecDeque::new(),
+            rewrites_from: 0,
         })
     }
 
@@ -145,6 +124,22 @@ impl GlobalMap {
 
     pub fn seq(&self) -> u64 {
         self.seq
+    }
+
+    /// Which map this is: it changes when the map is replaced wholesale ([`GlobalMap::load`]).
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// The bounding rectangle of every planning score rewritten after `seq` (empty if none), or
+    /// `None` if this map no longer remembers that far back or is another `generation`.
+    pub fn rewritten_since(&self, generation: u64, seq: u64) -> Option<CellRect> {
+        (generation == self.generation && seq >= self.rewrites_from && seq <= self.seq).then(|| {
+            self.rewrites
+                .iter()
+                .filter(|&&(at, _)| at > seq)
+                .fold(CellRect::default(), |all, &(_, rect)| all.union(rect))
+        })
     }
 
     pub fn known_rect(&self) -> CellRect {
@@ -331,6 +326,9 @@ impl GlobalMap {
             width: x1 - x0 + 1,
             height: y1 - y0 + 1,
         });
+        self.generation += 1;
+        self.rewrites.clear();
+        self.rewrites_from = self.seq;
         self.refresh_planning(self.known);
         Ok(ignored)
     }
@@ -346,6 +344,12 @@ impl GlobalMap {
         let c_id = self.map.layer_id(COLLAPSIBILITY);
         let t_id = self.map.layer_id(TRAVERSABILITY);
         let (cmax, threshold, seq) = (self.max_collapsibility, self.change_threshold, self.seq);
+        if self.rewrites.len() == REWRITE_LOG
+            && let Some((dropped, _)) = self.rewrites.pop_front()
+        {
+            self.rewrites_from = dropped;
+        }
+        self.rewrites.push_back((seq, rect));
         let mut changed = 0;
         let mut row = vec![f32::NAN; rect.width];
         for y in rect.y0..rect.y0 + rect.height {

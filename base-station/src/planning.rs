@@ -12,7 +12,8 @@
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{
-    Blocked, PlanError, Planner, PlannerConfig, PreparedGrid, TraversabilityGrid, cell_centre,
+    Algorithm, Blocked, GoalMemory, PlanError, Planner, PlannerConfig, PreparedGrid,
+    TraversabilityGrid, cell_centre,
 };
 
 use crate::global_map::{CellRect, GlobalMap};
@@ -31,15 +32,37 @@ pub struct PlannedPath {
     pub window: CellRect,
 }
 
-/// One robot's planner: the search's scratch buffers and the window's score buffer, kept
-/// between plans so that replanning allocates nothing once they have grown.
+/// One robot's planner: the search's scratch buffers, the prepared window and what the
+/// searches learned about the cost to the goal, kept between plans.
+///
+/// While the window and the planner settings stay the same, a replan updates the prepared grid
+/// over the cells the map rewrote since the last plan ([`PreparedGrid::update`]) instead of
+/// preparing the whole window anew, and A* reuses what earlier plans to the same goal learned
+/// ([`Planner::plan_remembering`]); both give exactly the plan a fresh start would.
 #[derive(Default)]
 pub struct RobotPlanner {
     planner: Planner,
     window_values: Vec<f32>,
+    prepared: Option<Prepared>,
+    memory: GoalMemory,
+}
+
+/// A window prepared for planning, and the map it was read from.
+struct Prepared {
+    grid: PreparedGrid,
+    window: CellRect,
+    config: PlannerConfig,
+    generation: u64,
+    seq: u64,
 }
 
 impl RobotPlanner {
+    /// How often the costs to the goal were built, and how many costs map changes lowered since
+    /// (see `GoalMemory::stats`): for logs and tests.
+    pub fn memory_stats(&self) -> (u64, u64) {
+        self.memory.stats()
+    }
+
     /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
     pub fn plan(
         &mut self,
@@ -63,45 +86,23 @@ impl RobotPlanner {
             )
         })?;
         let margin = (margin_m / g.resolution_m).ceil() as usize;
-        let point = |c: Index| CellRect {
-            x0: c.x,
-            y0: c.y,
-            width: 1,
-            height: 1,
-        };
-        let core = map
+        let window = map
             .known_rect()
-            .union(point(start_cell))
-            .union(point(goal_cell));
-        let x0 = core.x0.saturating_sub(margin);
-        let y0 = core.y0.saturating_sub(margin);
-        let x1 = (core.x0 + core.width + margin).min(g.width);
-        let y1 = (core.y0 + core.height + margin).min(g.height);
-        let window = CellRect {
-            x0,
-            y0,
-            width: x1 - x0,
-            height: y1 - y0,
-        };
-
-        let planning = map.planning();
-        self.window_values.clear();
-        for y in y0..y1 {
-            self.window_values
-                .extend_from_slice(&planning[y * g.width + x0..y * g.width + x1]);
-        }
-        let grid = TraversabilityGrid {
-            width: window.width,
-            height: window.height,
-            resolution_m: g.resolution_m,
-            values: &self.window_values,
-        };
-        let prepared = PreparedGrid::new(&grid, config).map_err(|e| e.to_string())?;
+            .union(CellRect::cell(start_cell))
+            .union(CellRect::cell(goal_cell))
+            .grown(margin, g.width, g.height);
+        let (x0, y0) = (window.x0, window.y0);
+        self.prepare(map, config, window)?;
+        let prepared = &self.prepared.as_ref().expect("prepared above").grid;
         let local = |c: Index| Index::new(c.x - x0, c.y - y0);
-        let path = self
-            .planner
-            .plan(&prepared, local(start_cell), local(goal_cell))
-            .map_err(|e| explain(e, start, goal))?;
+        let (from, to) = (local(start_cell), local(goal_cell));
+        let path = match config.algorithm {
+            Algorithm::AStar => self
+                .planner
+                .plan_remembering(prepared, from, to, &mut self.memory),
+            Algorithm::Dijkstra => self.planner.plan(prepared, from, to),
+        }
+        .map_err(|e| explain(e, start, goal))?;
         let lower_left = Position::new(
             g.origin().x + x0 as f64 * g.resolution_m,
             g.origin().y + y0 as f64 * g.resolution_m,
@@ -130,6 +131,64 @@ impl RobotPlanner {
             expanded: path.expanded,
             window,
         })
+    }
+
+    /// Makes `self.prepared` the planning grid of `window` on `map` as it is now: updated over
+    /// the cells rewritten since it was prepared if it can be, prepared anew otherwise.
+    fn prepare(
+        &mut self,
+        map: &GlobalMap,
+        config: &PlannerConfig,
+        window: CellRect,
+    ) -> Result<(), String> {
+        let width = map.geometry().width;
+        let planning = map.planning();
+        let (generation, seq) = (map.generation(), map.seq());
+        if let Some(p) = self.prepared.as_mut()
+            && p.window == window
+            && p.config == *config
+            && let Some(rewritten) = map.rewritten_since(p.generation, p.seq)
+        {
+            let rect = rewritten.intersection(window);
+            if !rect.is_empty() {
+                self.window_values.clear();
+                for y in rect.y0..rect.y1() {
+                    self.window_values
+                        .extend_from_slice(&planning[y * width + rect.x0..y * width + rect.x1()]);
+                }
+                let in_window = CellRect::new(
+                    rect.x0 - window.x0,
+                    rect.y0 - window.y0,
+                    rect.width,
+                    rect.height,
+                );
+                p.grid
+                    .update(in_window, &self.window_values)
+                    .map_err(|e| e.to_string())?;
+            }
+            p.seq = seq;
+            return Ok(());
+        }
+        self.window_values.clear();
+        for y in window.y0..window.y1() {
+            self.window_values
+                .extend_from_slice(&planning[y * width + window.x0..y * width + window.x1()]);
+        }
+        let grid = TraversabilityGrid {
+            width: window.width,
+            height: window.height,
+            resolution_m: map.geometry().resolution_m,
+            values: &self.window_values,
+        };
+        let grid = PreparedGrid::new(&grid, config).map_err(|e| e.to_string())?;
+        self.prepared = Some(Prepared {
+            grid,
+            window,
+            config: *config,
+            generation,
+            seq,
+        });
+        Ok(())
     }
 }
 

@@ -184,6 +184,11 @@ pub struct Robot {
 }
 
 impl Robot {
+    /// The planner's work kept between plans (see `RobotPlanner::memory_stats`).
+    pub fn planner_stats(&self) -> (u64, u64) {
+        self.planner.memory_stats()
+    }
+
     fn new(id: RobotId) -> Self {
         Self {
             id,
@@ -1084,10 +1089,11 @@ impl Station {
         let plan = match result {
             Ok(path) => {
                 // Every map brings a replan: debug, not info (RUST_LOG=base_station=debug).
+                let (builds, lowered) = robot.planner.memory_stats();
                 tracing::debug!(
                     robot = %id, reason, under_path, cost = path.cost, length_m = path.length_m,
                     expanded = path.expanded, window = ?(path.window.width, path.window.height),
-                    took_ms, "replanned"
+                    builds, lowered, took_ms, "replanned"
                 );
                 robot.path_cells = path.cells;
                 robot.path = Some(PathView {

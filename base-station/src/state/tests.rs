@@ -552,3 +552,67 @@ fn goals_and_commands_are_validated() {
     );
     assert_eq!(paths(&out).len(), 1);
 }
+
+/// The station keeps each robot's prepared window and its costs to the goal between plans
+/// (`RobotPlanner`): every replan must cost what a planner starting afresh on the same map finds,
+/// as maps come in with better and worse ground, walls appear and go, and an override lands.
+#[test]
+fn replans_that_keep_their_work_match_fresh_plans() {
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = walking(&mut s, now);
+    let mut at = [2.0, 5.0];
+    let config = s.config().terrain.planner;
+    let margin = s.config().map.planning_margin_m;
+    let mut compared = 0;
+    for k in 0..24u64 {
+        // Rough ground that shifts from map to map, and a wall that comes and goes.
+        let wall = k % 6 >= 3;
+        let map = t_map(10 + k, 1.0 + 0.2 * k as f64, move |x, y| {
+            if wall && (5.0..5.2).contains(&x) && (2.0..6.5).contains(&y) {
+                return 0.0;
+            }
+            let wave = ((x * 1.3 + k as f64 * 0.7).sin() * (y * 0.9).cos()) as f32;
+            (0.7 + 0.25 * wave).clamp(0.1, 1.0)
+        });
+        if k == 12 {
+            // The operator marks a patch near the path impassable.
+            s.on_probe_request(&a, probe_request(1, 5, 3.0, [3.5, 4.0], [4.0, 6.0]), now);
+            s.override_probe(None, ProbeId(1), Verdict::Impassable, "ops")
+                .unwrap();
+        }
+        s.on_local_map(&a, map, now);
+        let robot = s.robot(&a).unwrap();
+        let fresh = crate::planning::RobotPlanner::default().plan(
+            s.map(),
+            &config,
+            margin,
+            Position::new(at[0], at[1]),
+            Position::new(8.0, 5.0),
+        );
+        match (&robot.path, fresh) {
+            (Some(kept), Ok(fresh)) => {
+                assert!(
+                    (kept.cost - fresh.cost).abs() <= 1e-9 * fresh.cost,
+                    "map {k}: kept {} vs fresh {}",
+                    kept.cost,
+                    fresh.cost
+                );
+                compared += 1;
+                // Walk 0.2 m along the path.
+                let [x, y] = kept.waypoints[1];
+                let d = (x - at[0]).hypot(y - at[1]).max(1e-9);
+                let step = (0.2 / d).min(1.0);
+                at = [at[0] + (x - at[0]) * step, at[1] + (y - at[1]) * step];
+                s.on_pose(&a, pose(2 + k, 1.1 + 0.2 * k as f64, at[0], at[1]), now);
+            }
+            (kept, fresh) => panic!(
+                "map {k}: kept {:?} vs fresh {fresh:?}",
+                kept.as_ref().map(|p| p.cost)
+            ),
+        }
+    }
+    assert!(compared >= 20, "{compared}");
+    let (builds, lowered) = s.robot(&a).unwrap().planner_stats();
+    assert!(builds >= 1 && lowered > 0, "built {builds}, lowered {lowered}");
+}
