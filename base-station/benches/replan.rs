@@ -179,6 +179,24 @@ fn bench(c: &mut Criterion) {
         ("strip_30x10m", &strip, [-10.0, 0.0], [10.0, 0.5]),
         ("full_60x60m", &full, [-20.0, -20.0], [20.0, 20.0]),
     ];
+    // The first maps after the goal was set, one by one: the second plan builds the costs to
+    // the goal, and the global map still moves a lot under the first maps (criterion's figures
+    // below are for the steady state, after hundreds).
+    for (name, tiles, start, goal) in cases {
+        let mut walk = Walk::new(Algorithm::AStar, tiles, start, goal);
+        let mut ms: Vec<f64> = (0..30).map(|_| walk.step().as_secs_f64() * 1e3).collect();
+        let first = ms[0];
+        ms.sort_by(f64::total_cmp);
+        eprintln!(
+            "{name}_astar, the 30 maps after the goal: the first (builds the costs to the goal) \
+             {first:.1} ms, then median {:.1} ms, max of the rest {:.1} ms",
+            ms[15],
+            ms.iter()
+                .copied()
+                .filter(|&t| t != first)
+                .fold(0.0, f64::max)
+        );
+    }
     for (name, tiles, start, goal) in cases {
         for (suffix, algorithm) in [("", Algorithm::Dijkstra), ("_astar", Algorithm::AStar)] {
             let mut walk = Walk::new(algorithm, tiles, start, goal);

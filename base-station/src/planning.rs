@@ -7,8 +7,14 @@
 //! score the same optimistic `unknown_score`, so a path through the margin is as good as one
 //! through any farther unknown ground: the window loses no path that the margin can route around
 //! a known obstacle. We keep the full resolution (rather than a coarser planning grid) because
-//! the footprint inflation and the narrow gaps between obstacles are a few cells wide; the bench
-//! (`benches/replan.rs`) shows the window meets the 20 ms budget.
+//! the footprint inflation and the narrow gaps between obstacles are a few cells wide.
+//!
+//! Once the whole 60 x 60 m is known the window is the whole map, and preparing and searching it
+//! anew at every map took about 90 ms. So each robot keeps its prepared window and updates it
+//! over the cells the map rewrote ([`GlobalMap::rewritten_since`]), and A* keeps the cost from
+//! every cell to the goal between plans ([`GoalMemory`]): the second plan to a goal builds it
+//! (one whole-window backward search), and later ones repair it where the map changed and expand
+//! little more than the path's cells. `benches/replan.rs` has the figures.
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{

@@ -614,5 +614,8 @@ fn replans_that_keep_their_work_match_fresh_plans() {
     }
     assert!(compared >= 20, "{compared}");
     let (builds, lowered) = s.robot(&a).unwrap().planner_stats();
-    assert!(builds >= 1 && lowered > 0, "built {builds}, lowered {lowered}");
+    assert!(
+        builds >= 1 && lowered > 0,
+        "built {builds}, lowered {lowered}"
+    );
 }

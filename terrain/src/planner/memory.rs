@@ -4,9 +4,9 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use super::PreparedGrid;
 use super::bucket_queue::BucketQueue;
-use super::prepared::{FIRST_DIAGONAL, MOVES};
+use super::prepared::{FIRST_DIAGONAL, MOVES, WidthDivider};
+use super::{CellClass, PreparedGrid};
 use crate::grid_map::{CellRect, Index};
 
 /// Lower bounds on the cost from each cell to one goal on one [`PreparedGrid`], exact when
@@ -153,38 +153,61 @@ impl GoalMemory {
         self.done.resize(cells, false);
         let goal_id = goal.y * width + goal.x;
         self.cost_to_go[goal_id] = 0.0;
+        let divider = WidthDivider::new(width);
         let cheapest = grid.resolution_m * grid.min_step_factor;
         let dearest = step_m[FIRST_DIAGONAL] * grid.max_step_factor;
         self.queue.reset(cheapest, dearest, 0.0);
         self.queue.push(0.0, goal_id as u32);
-        while let Some((_, a)) = self.queue.pop() {
+        let offsets = MOVES.map(|(dx, dy)| dy * width as isize + dx);
+        let (queue, done, cost_to_go) = (&mut self.queue, &mut self.done, &mut self.cost_to_go);
+        // A macro rather than a closure, so that the hot relaxation is always inlined.
+        macro_rules! relax {
+            ($p:expr, $through_a:expr) => {{
+                let (p, through_a): (usize, f64) = ($p, $through_a);
+                if !done[p] && through_a < cost_to_go[p] {
+                    cost_to_go[p] = through_a;
+                    queue.push(through_a, p as u32);
+                }
+            }};
+        }
+        while let Some((_, a)) = queue.pop() {
             let a = a as usize;
-            if std::mem::replace(&mut self.done[a], true) {
+            if std::mem::replace(&mut done[a], true) {
                 continue;
             }
-            if grid.clearance_sq[a] == 0 {
-                continue; // impassable: no move enters it
+            let class = grid.class_of(a);
+            if class == CellClass::Impassable {
+                continue; // no move enters it
             }
-            let cost_a = self.cost_to_go[a];
-            // A 32-bit division: ids fit (see `MAX_CELLS`), and it is several times faster.
-            let (a32, width32) = (a as u32, width as u32);
-            let (ax, ay) = ((a32 % width32) as usize, (a32 / width32) as usize);
-            for (d, &(dx, dy)) in MOVES.iter().enumerate() {
-                let (Some(px), Some(py)) = (ax.checked_add_signed(-dx), ay.checked_add_signed(-dy))
-                else {
-                    continue;
-                };
-                if px >= width || py >= height {
-                    continue;
-                }
-                let p = py * width + px;
-                if self.done[p] || !grid.move_allowed(px, py, p, d) {
-                    continue;
-                }
-                let through_a = cost_a + step_m[d] * f64::from(grid.step_factor[a]);
-                if through_a < self.cost_to_go[p] {
-                    self.cost_to_go[p] = through_a;
-                    self.queue.push(through_a, p as u32);
+            let cost_a = cost_to_go[a];
+            let entry = f64::from(grid.step_factor[a]);
+            let mut mask = grid.free_moves_in[a];
+            while mask != 0 {
+                let d = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                relax!(
+                    a.wrapping_add_signed(-offsets[d]),
+                    cost_a + step_m[d] * entry
+                );
+            }
+            if class == CellClass::Inflated {
+                // Escapes into `a`: from inflated neighbours nearer impassable ground.
+                let (ax, ay) = divider.coordinates(a);
+                for (d, &(dx, dy)) in MOVES.iter().enumerate() {
+                    let (Some(px), Some(py)) =
+                        (ax.checked_add_signed(-dx), ay.checked_add_signed(-dy))
+                    else {
+                        continue;
+                    };
+                    if px >= width || py >= height {
+                        continue;
+                    }
+                    let p = py * width + px;
+                    if grid.class_of(p) == CellClass::Inflated
+                        && grid.escape_allowed(px, py, p, d) == Some(a)
+                    {
+                        relax!(p, cost_a + step_m[d] * entry);
+                    }
                 }
             }
         }

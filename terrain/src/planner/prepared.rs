@@ -44,6 +44,37 @@ pub(super) const MOVES: [(isize, isize); 8] = [
 /// `MOVES[d]` is a diagonal move for `d >= FIRST_DIAGONAL`.
 pub(super) const FIRST_DIAGONAL: usize = 4;
 
+/// Division of cell ids by the grid's width, by a multiplication (Lemire, Kaser and Kurz,
+/// "Faster Remainder by Direct Computation", 2019): exact for every id and width below 2^32,
+/// and several times faster than a hardware division, which the searches would otherwise do
+/// once per cell.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct WidthDivider {
+    magic: u64,
+    width: u32,
+}
+
+impl WidthDivider {
+    pub(super) fn new(width: usize) -> Self {
+        let width = u32::try_from(width.max(1)).expect("grid width fits in u32 (see MAX_CELLS)");
+        Self {
+            magic: (u64::MAX / u64::from(width)).wrapping_add(1),
+            width,
+        }
+    }
+
+    /// `(id % width, id / width)`.
+    #[inline]
+    pub(super) fn coordinates(&self, id: usize) -> (usize, usize) {
+        if self.width == 1 {
+            return (0, id); // the magic number would be 2^64
+        }
+        let id = id as u32;
+        let y = ((u128::from(self.magic) * u128::from(id)) >> 64) as u32;
+        ((id - y * self.width) as usize, y as usize)
+    }
+}
+
 /// What a cell is to the planner; see the `planner` module documentation for the rules.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CellClass {
@@ -74,6 +105,9 @@ pub struct PreparedGrid {
     /// Per cell, bit `d` is set if the move `MOVES[d]` leads to a free cell and, for a diagonal,
     /// both cells beside it are free. The search's inner loop reads only this and `step_factor`.
     pub(super) free_moves: Vec<u8>,
+    /// Per cell `a`, bit `d` is set if the cell `a - MOVES[d]` is passable and its free move
+    /// `MOVES[d]` leads into `a`: the free moves into `a`, for searches that run backwards.
+    pub(super) free_moves_in: Vec<u8>,
     /// The smallest `step_factor` of any passable cell: every move costs at least its length
     /// times this, which makes the scaled octile heuristic consistent.
     pub(super) min_step_factor: f64,
@@ -158,6 +192,7 @@ impl PreparedGrid {
             clearance_sq,
             inflated_limit_sq,
             free_moves: Vec::new(),
+            free_moves_in: Vec::new(),
             min_step_factor: if min_step_factor.is_finite() {
                 min_step_factor
             } else {
@@ -169,6 +204,8 @@ impl PreparedGrid {
             changes: VecDeque::new(),
         };
         prepared.free_moves = prepared.compute_free_moves();
+        prepared.free_moves_in = vec![0; cells];
+        prepared.refresh_free_moves_in(CellRect::new(0, 0, width, height));
         Ok(prepared)
     }
 
@@ -247,6 +284,7 @@ impl PreparedGrid {
                 self.free_moves[y * width + x] = self.free_moves_at(x, y);
             }
         }
+        self.refresh_free_moves_in(masks.grown(1, width, height));
         self.revision += 1;
         if self.changes.len() == CHANGE_LOG {
             self.changes.pop_front();
@@ -356,6 +394,37 @@ impl PreparedGrid {
         self.free_moves[a] & (1 << d) != 0
             || (self.class_of(a) == CellClass::Inflated
                 && self.escape_allowed(x, y, a, d).is_some())
+    }
+
+    /// Recomputes `free_moves_in` over `rect` from `free_moves`: every free move of a passable
+    /// cell within one cell of `rect` is marked on the cell it enters, if that lies in `rect`.
+    fn refresh_free_moves_in(&mut self, rect: CellRect) {
+        let width = self.width;
+        for y in rect.y0..rect.y1() {
+            self.free_moves_in[y * width + rect.x0..y * width + rect.x1()].fill(0);
+        }
+        let offsets = MOVES.map(|(dx, dy)| dy * width as isize + dx);
+        let whole =
+            rect.x0 == 0 && rect.y0 == 0 && rect.width == width && rect.height == self.height;
+        let from = rect.grown(1, width, self.height);
+        for y in from.y0..from.y1() {
+            for x in from.x0..from.x1() {
+                let p = y * width + x;
+                let mut mask = self.free_moves[p];
+                if self.clearance_sq[p] == 0 {
+                    continue; // never expanded, so its moves are never made
+                }
+                while mask != 0 {
+                    let d = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    // A free move stays inside the grid.
+                    let a = p.wrapping_add_signed(offsets[d]);
+                    if whole || rect.contains(a % width, a / width) {
+                        self.free_moves_in[a] |= 1 << d;
+                    }
+                }
+            }
+        }
     }
 
     /// The free-move mask of one cell (see `free_moves`), with bounds checks; the same as

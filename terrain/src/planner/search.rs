@@ -2,7 +2,7 @@
 
 use super::bucket_queue::BucketQueue;
 use super::memory::GoalMemory;
-use super::prepared::{FIRST_DIAGONAL, MOVES};
+use super::prepared::{FIRST_DIAGONAL, MOVES, WidthDivider};
 use super::{Algorithm, Blocked, CellClass, Path, PlanError, PreparedGrid};
 use crate::grid_map::Index;
 
@@ -157,6 +157,7 @@ impl Planner {
     ) -> usize {
         let width = grid.width;
         let offsets = MOVES.map(|(dx, dy)| dy * width as isize + dx);
+        let divider = WidthDivider::new(width);
         let step_m: [f64; 8] = std::array::from_fn(|d| grid.step_length_m(d));
         // Only a start inside the inflated zone can ever reach an inflated cell, so the escape
         // moves need looking at only then.
@@ -216,10 +217,7 @@ impl Planner {
             // The coordinates cost a division, so Dijkstra computes them only to escape.
             let inflated = escaping && grid.class_of(a) == CellClass::Inflated;
             let (x, y) = if A_STAR || inflated {
-                // Ids and the width fit in `u32` (see `MAX_CELLS`), and a 32-bit division is
-                // several times faster than a 64-bit one on common x86 cores.
-                let (a32, width32) = (a as u32, width as u32);
-                ((a32 % width32) as usize, (a32 / width32) as usize)
+                divider.coordinates(a)
             } else {
                 (0, 0)
             };
@@ -234,11 +232,12 @@ impl Planner {
             node.stamp = closed;
             expanded += 1;
 
-            // A* queues the children of a cell together, last the one nearest the goal (by octile
-            // distance) of those that fall in the bucket being emptied: a bucket is emptied last
-            // in, first out, so among cells of equal priority the search heads for the goal
-            // rather than wherever the last move in `MOVES` points. With a remembered cost to the
-            // goal, every cell of a cheapest path has the same priority.
+            // With a remembered cost to the goal every cell of a cheapest path has the same
+            // priority, so A* then queues the children of a cell together, last the one nearest
+            // the goal (by octile distance) of those that fall in the bucket being emptied: a
+            // bucket is emptied last in, first out, so the search heads for the goal rather than
+            // wherever the last move in `MOVES` points. (With the octile heuristic alone the
+            // ordering costs more than it saves.)
             let mut children = [(0.0, 0u32); 2 * MOVES.len()];
             let (mut pending, mut closest, mut closest_h) = (0, 0, f64::INFINITY);
             let this_bucket_end = bound + bucket_width;
@@ -266,7 +265,7 @@ impl Planner {
                         if b == goal_id {
                             goal_cost = cost_b;
                         }
-                        if A_STAR {
+                        if REMEMBERED {
                             let (dx, dy) = MOVES[d];
                             let (bx, by) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
                             let octile = heuristic.at::<false>(bx, by, b);
@@ -283,6 +282,10 @@ impl Planner {
                             }
                             children[pending] = (cost_b + h, b as u32);
                             pending += 1;
+                        } else if A_STAR {
+                            let (dx, dy) = MOVES[d];
+                            let (bx, by) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
+                            queue.push(cost_b + heuristic.at::<false>(bx, by, b), b as u32);
                         } else {
                             queue.push(cost_b, b as u32);
                         }
@@ -303,7 +306,7 @@ impl Planner {
                     }
                 }
             }
-            if A_STAR && pending > 0 {
+            if REMEMBERED && pending > 0 {
                 children.swap(closest, pending - 1);
                 for &(priority, b) in &children[..pending] {
                     queue.push(priority, b);

@@ -767,6 +767,9 @@ fn an_updated_grid_equals_one_prepared_anew() {
                 }
             }
         }
+        assert_eq!(updated.free_moves, fresh.free_moves, "round {round}");
+        assert_eq!(updated.free_moves_in, fresh.free_moves_in, "round {round}");
+        assert_eq!(updated.clearance_sq, fresh.clearance_sq, "round {round}");
         assert!(updated.min_step_factor <= fresh.min_step_factor);
         assert!(updated.max_step_factor >= fresh.max_step_factor);
     }
@@ -871,4 +874,40 @@ fn remembering_plans_cost_what_fresh_plans_cost_as_the_map_changes() {
     assert!(plans > 1000, "only {plans} plans found a path");
     assert!(repaired > 0, "no update ever lowered a learned bound");
     assert!(saved > 0, "remembering never saved work ({saved})");
+}
+
+#[test]
+fn the_width_divider_divides_exactly() {
+    let mut rng = Rng(99);
+    for width in [
+        1usize,
+        2,
+        3,
+        7,
+        640,
+        1000,
+        1200,
+        4093,
+        65_536,
+        1 << 20,
+        u32::MAX as usize - 1,
+    ] {
+        let divider = prepared::WidthDivider::new(width);
+        let edges = [
+            0usize,
+            1,
+            width - 1,
+            width,
+            width + 1,
+            u32::MAX as usize - 1,
+        ];
+        let random = (0..2000).map(|_| (rng.next_f32() as f64 * u32::MAX as f64) as usize);
+        for id in edges.into_iter().chain(random) {
+            assert_eq!(
+                divider.coordinates(id),
+                (id % width, id / width),
+                "{id} / {width}"
+            );
+        }
+    }
 }
