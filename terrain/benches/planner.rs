@@ -15,7 +15,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use pathfinding::prelude::{astar, dijkstra};
 use terrain::grid_map::Index;
 use terrain::planner::{
-    Algorithm, CellClass, Planner, PlannerConfig, PreparedGrid, TraversabilityGrid,
+    Algorithm, CellClass, GoalMemory, Planner, PlannerConfig, PreparedGrid, TraversabilityGrid,
 };
 
 const SIDE: usize = 1000;
@@ -288,6 +288,33 @@ fn bench_plans(c: &mut Criterion, walls: Walls) {
             )
         })
     });
+    // Replanning to the same goal as the robot walks, as the base station does: the second plan
+    // builds the costs to the goal, later ones use them. The start moves along the path.
+    let mut memory = GoalMemory::new();
+    for _ in 0..2 {
+        planner
+            .plan_remembering(&prepared, start, goal, &mut memory)
+            .expect("a path exists");
+    }
+    let walk: Vec<Index> = ours.cells.iter().step_by(4).take(100).copied().collect();
+    let mut k = 0;
+    let replan = planner
+        .plan_remembering(&prepared, walk[1], goal, &mut memory)
+        .expect("a path exists");
+    let fresh = planner
+        .plan_with(&prepared, walk[1], goal, Algorithm::Dijkstra)
+        .expect("a path exists");
+    assert!((replan.cost - fresh.cost).abs() <= 1e-9 * fresh.cost);
+    eprintln!(
+        "{walls:?}: a replan from along the path expands {} cells",
+        replan.expanded
+    );
+    group.bench_function("ours_a_star_replan_same_goal", |b| {
+        b.iter(|| {
+            k = (k + 1) % walk.len();
+            planner.plan_remembering(&prepared, black_box(walk[k]), goal, &mut memory)
+        })
+    });
     group.finish();
 }
 
@@ -303,10 +330,20 @@ fn benches(c: &mut Criterion) {
         values: &values,
     };
     let config = PlannerConfig::default();
-    c.benchmark_group("prepare_1000x1000")
-        .bench_function("score_inflate_masks", |b| {
-            b.iter(|| PreparedGrid::new(black_box(&grid), &config))
-        });
+    let mut group = c.benchmark_group("prepare_1000x1000");
+    group.bench_function("score_inflate_masks", |b| {
+        b.iter(|| PreparedGrid::new(black_box(&grid), &config))
+    });
+    // Re-reading a 160 x 160 local map's worth of cells, as each map message brings.
+    let mut prepared = PreparedGrid::new(&grid, &config).expect("valid bench grid");
+    let rect = terrain::grid_map::CellRect::new(420, 420, 160, 160);
+    let patch: Vec<f32> = (0..160 * 160)
+        .map(|k| values[(420 + k / 160) * SIDE + 420 + k % 160])
+        .collect();
+    group.bench_function("update_160x160", |b| {
+        b.iter(|| prepared.update(black_box(rect), &patch))
+    });
+    group.finish();
 }
 
 criterion_group! {
