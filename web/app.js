@@ -390,14 +390,16 @@ const state = {
   snapshotError: null,
   robots: new Map(), // id -> robot, with `receivedAtMs` added
   selectedRobot: null,
-  pending: new Map(), // probe_id -> probe_request
-  results: new Map(), // probe_id -> probe_result
-  outlines: new Map(), // region_id -> outline, remembered from requests
+  // Probe and region ids are per robot (several robots share a base station, each numbers its
+  // probes from 1): these maps are keyed by probeKey() / regionKey(), never by the bare id.
+  pending: new Map(), // probeKey -> probe_request
+  results: new Map(), // probeKey -> probe_result
+  outlines: new Map(), // regionKey -> outline, remembered from requests
   overrides: [],
   log: [], // {time_s, level, text, local}
   layer: 'traversability',
   varianceLayer: null,
-  selectedProbe: null,
+  selectedProbe: null, // probeKey of the probe the force plot and the map highlight
   follow: false,
 };
 
@@ -408,6 +410,38 @@ function nowS() {
 function setClock(timeS) {
   if (typeof timeS === 'number' && Number.isFinite(timeS)) state.clock = { time_s: timeS, atMs: performance.now() };
 }
+
+/// A probe's key in the console: (robot, probe_id), as a string such as "alpha/3" (probe ids are
+/// numbers, so the last "/" splits it). Every map, toast and DOM entry about a probe uses it.
+function probeKey(robot, probeId) {
+  return `${robot ?? ''}/${probeId}`;
+}
+const keyOf = (p) => probeKey(p.robot, p.probe_id);
+/// A region's key: region ids are per robot too (the outlines come from its requests).
+const regionKey = (robot, regionId) => `${robot ?? ''}/${regionId}`;
+
+/// Whether the console knows more than one robot (from robot messages or from probes).
+function severalRobots() {
+  const ids = new Set(state.robots.keys());
+  for (const m of [state.pending, state.results]) {
+    for (const p of m.values()) {
+      if (p.robot !== null && p.robot !== undefined) ids.add(p.robot);
+      if (ids.size > 1) return true;
+    }
+  }
+  return ids.size > 1;
+}
+/// How a probe is named to the operator: "#3" (or `prefix` + 3) with a single robot, "alpha #3"
+/// when several robots are known, whose probe 3 would otherwise look the same.
+function probeLabel(p, prefix = '#') {
+  return severalRobots() && p.robot ? `${p.robot} #${p.probe_id}` : `${prefix}${p.probe_id}`;
+}
+/// The body of an approve / deny / override: the probe's robot chooses among robots' same ids.
+function probeBody(p, extra = {}) {
+  return p.robot !== null && p.robot !== undefined ? { ...extra, robot: p.robot } : { ...extra };
+}
+/// Probes in id order, then by robot (so that two robots' probe 1 keep a stable order).
+const byProbeId = (a, b) => (a.probe_id - b.probe_id) || String(a.robot ?? '').localeCompare(String(b.robot ?? ''));
 
 function applySnapshot(s) {
   setClock(s.time_s);
@@ -424,7 +458,7 @@ function applySnapshot(s) {
   state.pending.clear();
   for (const p of (s.probes && s.probes.pending) || []) onProbeRequest(p, true);
   state.results.clear();
-  for (const r of (s.probes && s.probes.results) || []) state.results.set(r.probe_id, r);
+  for (const r of (s.probes && s.probes.results) || []) state.results.set(keyOf(r), r);
   state.overrides = (s.overrides || []).slice();
   // The server's log replaces ours; the console's own lines (write errors) are kept.
   const local = state.log.filter((e) => e.local);
@@ -459,27 +493,26 @@ function upsertRobot(r, fromSnapshot) {
   state.robots.set(r.id, robot);
 }
 
-/// The "needs a decision" toasts, by probe id: each goes as soon as its request is no longer
+/// The "needs a decision" toasts, by probeKey: each goes as soon as its request is no longer
 /// pending (decided, timed out, or gone from a snapshot), not only when its timer runs out.
-const probeToasts = new Map(); // probe_id -> {toast, robot}
+const probeToasts = new Map(); // probeKey -> toast element
 
 function sweepProbeToasts() {
-  for (const [id, { toast: t, robot }] of probeToasts) {
-    const p = state.pending.get(id);
-    if (!t.isConnected || !p || p.robot !== robot) {
+  for (const [key, t] of probeToasts) {
+    if (!t.isConnected || !state.pending.has(key)) {
       t.remove();
-      probeToasts.delete(id);
+      probeToasts.delete(key);
     }
   }
 }
 
 function onProbeRequest(p, fromSnapshot) {
-  if (Array.isArray(p.outline) && p.outline.length) state.outlines.set(p.region_id, p.outline);
+  if (Array.isArray(p.outline) && p.outline.length) state.outlines.set(regionKey(p.robot, p.region_id), p.outline);
   const st = p.state || 'pending';
-  if (st === 'pending') state.pending.set(p.probe_id, p);
+  if (st === 'pending') state.pending.set(keyOf(p), p);
   else {
-    state.pending.delete(p.probe_id);
-    if (!fromSnapshot && st === 'timed_out') toast('warn', `Probe ${p.probe_id} timed out (no decision in time)`);
+    state.pending.delete(keyOf(p));
+    if (!fromSnapshot && st === 'timed_out') toast('warn', `Probe ${probeLabel(p, '')} timed out (no decision in time)`);
   }
 }
 
@@ -501,22 +534,30 @@ function handleMessage(m) {
     case 'probe_request':
       onProbeRequest(m, false);
       if ((m.state || 'pending') === 'pending') {
-        const old = probeToasts.get(m.probe_id);
-        if (old) old.toast.remove();
-        const t = toast('warn', `Probe ${m.probe_id} requested: ${m.class}, ${fmt(m.area_m2, 1)} m², needs a decision`);
-        probeToasts.set(m.probe_id, { toast: t, robot: m.robot });
+        const key = keyOf(m);
+        const old = probeToasts.get(key);
+        if (old) old.remove();
+        const t = toast('warn', `Probe ${probeLabel(m, '')} requested: ${m.class}, ${fmt(m.area_m2, 1)} m², needs a decision`);
+        probeToasts.set(key, t);
       }
       break;
-    case 'probe_result':
-      state.results.set(m.probe_id, m);
-      state.pending.delete(m.probe_id);
-      if (state.selectedProbe === null || !state.results.has(state.selectedProbe)) state.selectedProbe = m.probe_id;
+    case 'probe_result': {
+      const key = keyOf(m);
+      state.results.set(key, m);
+      state.pending.delete(key);
+      if (state.selectedProbe === null || !state.results.has(state.selectedProbe)) state.selectedProbe = key;
       break;
+    }
     case 'override': {
       state.overrides.push(m);
-      const r = m.probe_id !== null && m.probe_id !== undefined ? state.results.get(m.probe_id) : null;
+      const r = m.probe_id !== null && m.probe_id !== undefined ? state.results.get(keyOf(m)) : null;
       if (r) r.override = m.verdict;
-      else for (const res of state.results.values()) if (res.region_id === m.region_id) res.override = m.verdict;
+      else {
+        // No probe named: the region's results, of the override's robot (region ids are per robot).
+        for (const res of state.results.values()) {
+          if (res.region_id === m.region_id && (m.robot === null || m.robot === undefined || res.robot === m.robot)) res.override = m.verdict;
+        }
+      }
       break;
     }
     case 'event':
@@ -958,7 +999,7 @@ const mapView = (() => {
     for (const r of state.results.values()) {
       const verdict = effectiveVerdict(r);
       const colour = verdict === 'traversable' ? '#5cff5c' : '#ff3b3b';
-      const outline = state.outlines.get(r.region_id);
+      const outline = state.outlines.get(regionKey(r.robot, r.region_id));
       if (outline) polygon(outline, null, colour, 2);
       const [sx, sy] = toScreen(r.x_m, r.y_m);
       ctx.beginPath();
@@ -968,8 +1009,8 @@ const mapView = (() => {
       ctx.lineWidth = 2.5;
       ctx.strokeStyle = '#000';
       ctx.stroke();
-      const text = `#${r.probe_id}  F ${fmt(r.f_ext_n, 1)} N · C ${fmt(r.collapsibility, 2)}${r.override ? ' · overridden' : ''}`;
-      label(text, sx + 11, sy, state.selectedProbe === r.probe_id ? '#fff27a' : '#ffffff', '#000');
+      const text = `${probeLabel(r)}  F ${fmt(r.f_ext_n, 1)} N · C ${fmt(r.collapsibility, 2)}${r.override ? ' · overridden' : ''}`;
+      label(text, sx + 11, sy, state.selectedProbe === keyOf(r) ? '#fff27a' : '#ffffff', '#000');
     }
   }
 
@@ -995,7 +1036,7 @@ const mapView = (() => {
       ctx.fillText('?', sx, sy + 1);
       ctx.textAlign = 'left';
       ctx.textBaseline = 'alphabetic';
-      label(`probe ${p.probe_id}? ${p.class}`, sx + 15, sy, '#ffcf7a', '#000');
+      label(`probe ${probeLabel(p, '')}? ${p.class}`, sx + 15, sy, '#ffcf7a', '#000');
     }
   }
 
@@ -1390,8 +1431,12 @@ function renderProbes() {
   const want = [...state.pending.values()].sort((a, b) => (a.deadline_s ?? Infinity) - (b.deadline_s ?? Infinity));
   const keep = [];
   for (const p of want) {
-    let e = pendingList.querySelector(`[data-probe-id="${p.probe_id}"]`);
+    let e = pendingList.querySelector(`[data-probe-key="${CSS.escape(keyOf(p))}"]`);
     if (!e) e = pendingEntry(p);
+    // The name changes when a second robot becomes known ("Probe 3" -> "Probe alpha #3").
+    const title = e.querySelector('.head .title');
+    const text = pendingTitle(p);
+    if (title.textContent !== text) title.textContent = text;
     keep.push(e);
   }
   setChildren(pendingList, keep);
@@ -1399,9 +1444,9 @@ function renderProbes() {
   count.textContent = state.pending.size ? String(state.pending.size) : '';
 
   const resultList = $('result-list');
-  const results = [...state.results.values()].sort((a, b) => b.probe_id - a.probe_id);
+  const results = [...state.results.values()].sort((a, b) => byProbeId(b, a));
   const rows = results.map((r) => {
-    let e = resultList.querySelector(`[data-probe-id="${r.probe_id}"]`);
+    let e = resultList.querySelector(`[data-probe-key="${CSS.escape(keyOf(r))}"]`);
     if (!e) e = resultEntry(r);
     updateResultEntry(e, r);
     return e;
@@ -1410,25 +1455,32 @@ function renderProbes() {
   tickProbes();
 }
 
+/// The attributes naming a probe's entry: data-probe-key (what the console looks entries up by),
+/// and its robot and probe id apart, for tests and scripts.
+function probeAttrs(p) {
+  return { 'data-probe-key': keyOf(p), 'data-robot': String(p.robot ?? ''), 'data-probe-id': String(p.probe_id) };
+}
+
+const pendingTitle = (p) => ` Probe ${probeLabel(p, '')} · region ${p.region_id} · ${fmt(p.area_m2, 1)} m²`;
+
 function pendingEntry(p) {
-  const id = p.probe_id;
-  const e = el('div', { class: 'probe pending', 'data-probe-id': String(id), 'data-region-id': String(p.region_id) },
-    el('div', { class: 'head' }, el('span', { class: `badge ${p.class}` }, String(p.class).toUpperCase()), ` Probe ${id} · region ${p.region_id} · ${fmt(p.area_m2, 1)} m²`),
+  const e = el('div', { class: 'probe pending', ...probeAttrs(p), 'data-region-id': String(p.region_id) },
+    el('div', { class: 'head' }, el('span', { class: `badge ${p.class}` }, String(p.class).toUpperCase()), el('span', { class: 'title' }, pendingTitle(p))),
     el('div', { class: 'where', title: 'Show on the map', style: 'cursor:pointer', onclick: () => mapView.centreOn(p.x_m, p.y_m) },
       `at (${fmt(p.x_m, 2)}, ${fmt(p.y_m, 2)}) m · ${p.robot || ''} · requested ${fmtTime(p.stamp_s)}`),
     el('div', { class: 'countdown' }, el('div', { class: 'bar' }, el('i')), el('span', { class: 'secs' })),
     el('div', { class: 'actions' },
-      el('button', { type: 'button', class: 'approve', onclick: () => decide(id, 'approve', e) }, 'Approve'),
-      el('button', { type: 'button', class: 'deny', onclick: () => decide(id, 'deny', e) }, 'Deny')),
+      el('button', { type: 'button', class: 'approve', onclick: () => decide(p, 'approve', e) }, 'Approve'),
+      el('button', { type: 'button', class: 'deny', onclick: () => decide(p, 'deny', e) }, 'Deny')),
     el('div', { class: 'note' }));
   return e;
 }
 
-async function decide(id, action, entry) {
+async function decide(p, action, entry) {
   const buttons = entry.querySelectorAll('button');
   buttons.forEach((b) => { b.disabled = true; });
   entry.classList.add('busy');
-  const ok = await write(`/api/v1/probes/${id}/${action}`, {}, `${action} probe ${id}`);
+  const ok = await write(`/api/v1/probes/${encodeURIComponent(p.probe_id)}/${action}`, probeBody(p), `${action} probe ${probeLabel(p, '')}`);
   entry.classList.remove('busy');
   if (ok) {
     // The base's probe_request message (state approved/denied) removes the entry.
@@ -1441,7 +1493,7 @@ async function decide(id, action, entry) {
 function tickProbes() {
   const t = nowS();
   for (const e of $('pending-list').children) {
-    const p = state.pending.get(Number(e.dataset.probeId));
+    const p = state.pending.get(e.dataset.probeKey);
     if (!p) continue;
     const cd = e.querySelector('.countdown');
     const secs = cd.querySelector('.secs');
@@ -1461,10 +1513,10 @@ function tickProbes() {
 }
 
 function resultEntry(r) {
-  const id = r.probe_id;
-  const e = el('div', { class: 'probe result', 'data-probe-id': String(id), onclick: (ev) => {
+  const key = keyOf(r);
+  const e = el('div', { class: 'probe result', ...probeAttrs(r), onclick: (ev) => {
     if (ev.target.closest('button')) return;
-    state.selectedProbe = id;
+    state.selectedProbe = key;
     renderProbes();
     renderForce();
     mapView.invalidate();
@@ -1473,8 +1525,8 @@ function resultEntry(r) {
   el('div', { class: 'where facts' }),
   el('div', { class: 'where pos' }),
   el('div', { class: 'actions override' },
-    el('button', { type: 'button', class: 'override-traversable', title: 'Override: the region is traversable', onclick: () => override(id, 'traversable', e) }, 'Traversable'),
-    el('button', { type: 'button', class: 'override-impassable', title: 'Override: the region is impassable', onclick: () => override(id, 'impassable', e) }, 'Impassable')));
+    el('button', { type: 'button', class: 'override-traversable', title: 'Override: the region is traversable', onclick: () => override(key, 'traversable', e) }, 'Traversable'),
+    el('button', { type: 'button', class: 'override-impassable', title: 'Override: the region is impassable', onclick: () => override(key, 'impassable', e) }, 'Impassable')));
   return e;
 }
 
@@ -1484,18 +1536,21 @@ function updateResultEntry(e, r) {
   head.replaceChildren(...[
     el('span', { class: `badge ${verdict}` }, String(verdict).toUpperCase()),
     r.override ? el('span', { class: 'badge overridden', title: `the robot said ${r.verdict}` }, 'OVERRIDE') : null,
-    ` Probe ${r.probe_id} · region ${r.region_id}`].filter(Boolean));
+    ` Probe ${probeLabel(r, '')} · region ${r.region_id}`].filter(Boolean));
   e.querySelector('.facts').textContent = `F_ext ${fmt(r.f_ext_n, 1)} N · F_hard ${fmt(r.f_hard_n, 0)} N · C ${fmt(r.collapsibility, 2)}`;
   e.querySelector('.pos').textContent = `at (${fmt(r.x_m, 2)}, ${fmt(r.y_m, 2)}) m · ${r.robot || ''}${r.override ? ` · robot said ${r.verdict}` : ''}`;
   e.querySelector('.override-traversable').setAttribute('aria-pressed', String(r.override === 'traversable'));
   e.querySelector('.override-impassable').setAttribute('aria-pressed', String(r.override === 'impassable'));
-  e.classList.toggle('selected', state.selectedProbe === r.probe_id);
+  e.classList.toggle('selected', state.selectedProbe === keyOf(r));
 }
 
-async function override(id, verdict, entry) {
+async function override(key, verdict, entry) {
+  // The result as it is now (a re-sent probe_result replaces the object the entry was made from).
+  const r = state.results.get(key);
+  if (!r) return;
   const buttons = entry.querySelectorAll('button');
   buttons.forEach((b) => { b.disabled = true; });
-  await write(`/api/v1/probes/${id}/override`, { verdict }, `override probe ${id} to ${verdict}`);
+  await write(`/api/v1/probes/${encodeURIComponent(r.probe_id)}/override`, probeBody(r, { verdict }), `override probe ${probeLabel(r, '')} to ${verdict}`);
   buttons.forEach((b) => { b.disabled = false; });
 }
 
@@ -1539,7 +1594,7 @@ function renderForce() {
   ctx.fillStyle = '#fff';
   ctx.fillRect(0, 0, W, H);
   const results = [...state.results.values()].filter((x) => Array.isArray(x.force_samples_n) && x.force_samples_n.length && x.sample_rate_hz > 0)
-    .sort((a, b) => a.probe_id - b.probe_id);
+    .sort(byProbeId);
   const sel = state.results.get(state.selectedProbe) || results[results.length - 1];
   const caption = $('force-caption');
   if (!results.length) {
@@ -1549,7 +1604,7 @@ function renderForce() {
     ctx.fillText('No probe yet: each probe\'s force appears here.', 12, H / 2);
     return;
   }
-  caption.textContent = sel ? `probe ${sel.probe_id}: F_ext ${fmt(sel.f_ext_n, 1)} N, C ${fmt(sel.collapsibility, 2)}` : '';
+  caption.textContent = sel ? `probe ${probeLabel(sel, '')}: F_ext ${fmt(sel.f_ext_n, 1)} N, C ${fmt(sel.collapsibility, 2)}` : '';
   const fHard = sel && Number.isFinite(sel.f_hard_n) ? sel.f_hard_n : 100;
   let tMax = 0;
   let fMax = fHard;
@@ -1627,7 +1682,7 @@ function renderForce() {
   }
   for (const x of results) {
     const colour = FORCE_COLOURS[x.probe_id % FORCE_COLOURS.length];
-    const text = `#${x.probe_id}`;
+    const text = probeLabel(x);
     ctx.fillStyle = colour;
     ctx.fillRect(legendX, pad.t + 7, 14, 4);
     ctx.fillStyle = '#101214';
@@ -1859,5 +1914,6 @@ window.terraprobe = {
   state,
   ready,
   decodeMap,
+  probeKey, // (robot, probe_id) -> the key of state.pending / state.results and of data-probe-key
   lastDrawStats: () => mapView.stats(),
 };

@@ -1,7 +1,7 @@
 // Headless Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`:
 // Chromium reads commands on fd 3 and answers on fd 4, each message NUL-terminated), for the dev
-// scripts smoke.mjs and live_check.mjs. No debugging port, no WebSocket client and no npm
-// package: works on Node 18 (Debian 12's), which has no WebSocket. console_e2e.mjs (run by the
+// scripts smoke.mjs, live_check.mjs and two_robots.mjs. No debugging port, no WebSocket client
+// and no npm package: works on Node 18 (Debian 12's), which has no WebSocket. console_e2e.mjs (run by the
 // Rust test) keeps its own copy of this plumbing, so that it stands alone.
 //
 //   const page = await openPage({ width: 1366, height: 768 });

@@ -11,9 +11,9 @@
 // lands where it was aimed; write --ready-file (the test starts the robot then); when the robot
 // comes online, click the map at
 // --goal and see the base station echo the goal; see the robot's map drawn (known cells, not
-// blank); wait for a pending probe request in the queue and click its Approve; see it leave the
-// queue and the robot's probe result arrive; click Save map and see the console name the saved
-// files (the Rust side checks they exist). Screenshots (PNG) go to DIR: console-loaded.png,
+// blank); wait for a pending probe request of --robot in the queue and click its Approve; see
+// it leave the queue and the robot's probe result arrive; click Save map and see the console name
+// the saved files (the Rust side checks they exist). Screenshots (PNG) go to DIR: console-loaded.png,
 // probe-pending.png, console.png (the end), failure.png (on a failure); a summary goes to
 // DIR/console_e2e.json. Exits non-zero with a message naming the failed step. Node 18 or later
 // (it talks to Chromium over a pipe, no WebSocket needed); $CHROMIUM chooses the browser
@@ -226,21 +226,30 @@ try {
   summary.map = { known_cells: drawn.knownCells, map_pixels: drawn.mapPixels, colours, layer: drawn.layer };
   log(`     ${drawn.knownCells} known cells, ${drawn.mapPixels} pixels, ${colours} colours`);
 
-  // 4. A probe request shows in the queue; Approve; it leaves the queue, the robot's result comes.
-  const probeId = Number(await until(`(() => { const e = document.querySelector('#pending-list .pending[data-probe-id] .approve');
-      return e ? e.closest('[data-probe-id]').dataset.probeId : null; })()`,
-    'a pending probe request in the queue', 60000));
+  // 4. A probe request of the robot shows in the queue; Approve; it leaves the queue, the robot's
+  // result comes. Probe ids are per robot: the console keys its entries by (robot, probe id),
+  // data-probe-key, with data-robot and data-probe-id beside it.
+  const probeKey = await until(`(() => { const e = document.querySelector('#pending-list .pending[data-robot=' + CSS.escape(${robot}) + '] .approve');
+      return e ? e.closest('[data-probe-key]').dataset.probeKey : null; })()`,
+    `a pending probe request of ${opt.robot} in the queue`, 60000);
+  const byKey = (sel) => `${sel}[data-probe-key=${JSON.stringify(probeKey)}]`;
+  const probeId = Number(await js(`document.querySelector(${JSON.stringify(byKey('#pending-list .pending'))}).dataset.probeId`));
   summary.probe_id = probeId;
-  summary.probe_request = await js(`(() => { const p = window.terraprobe.state.pending.get(${probeId});
-    return { robot: p.robot, region_id: p.region_id, class: p.class, x_m: p.x_m, y_m: p.y_m, stamp_s: p.stamp_s, deadline_s: p.deadline_s }; })()`);
+  summary.probe_robot = opt.robot;
+  summary.probe_key = probeKey;
+  summary.probe_request = await js(`(() => { const p = window.terraprobe.state.pending.get(${JSON.stringify(probeKey)});
+    return { robot: p.robot, probe_id: p.probe_id, region_id: p.region_id, class: p.class, x_m: p.x_m, y_m: p.y_m, stamp_s: p.stamp_s, deadline_s: p.deadline_s }; })()`);
+  if (summary.probe_request.robot !== opt.robot || summary.probe_request.probe_id !== probeId) {
+    throw new Error(`the queue entry ${probeKey} holds another probe: ${JSON.stringify(summary.probe_request)}`);
+  }
   await shot('probe-pending');
-  await click(`#pending-list .pending[data-probe-id="${probeId}"] .approve`);
-  log(`     clicked Approve of probe ${probeId}`);
-  await until(`!document.querySelector('#pending-list [data-probe-id="${probeId}"]')`, `probe ${probeId} leaves the queue (approved)`, 10000);
-  const result = await until(`window.terraprobe.state.results.get(${probeId}) || null`, `the robot's result of probe ${probeId}`, 30000);
+  await click(`${byKey('#pending-list .pending')} .approve`);
+  log(`     clicked Approve of probe ${probeId} of ${opt.robot}`);
+  await until(`!document.querySelector(${JSON.stringify(byKey('#pending-list '))})`, `probe ${probeId} leaves the queue (approved)`, 10000);
+  const result = await until(`window.terraprobe.state.results.get(${JSON.stringify(probeKey)}) || null`, `the robot's result of probe ${probeId}`, 30000);
   summary.probe_result = { collapsibility: result.collapsibility, f_ext_n: result.f_ext_n, verdict: result.verdict };
   log(`     probe ${probeId}: C = ${result.collapsibility.toFixed(2)}, ${result.verdict}`);
-  await until(`!!document.querySelector('#result-list .result[data-probe-id="${probeId}"]')`, 'the result shows in the console', 5000);
+  await until(`!!document.querySelector(${JSON.stringify(byKey('#result-list .result'))})`, 'the result shows in the console', 5000);
 
   // 4. Save map: the base station writes the map files and the console names them.
   await click('#save-map');

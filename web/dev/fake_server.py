@@ -14,6 +14,11 @@ and event messages while a small simulation moves the robot along its path.
     python3 web/dev/fake_server.py --grow 20              # the known area grows over 20 s
     python3 web/dev/fake_server.py --probe-interval 4     # a new probe request within 4 s once none is pending
     python3 web/dev/fake_server.py --save-error 501       # POST /api/v1/map/save fails (as before the Rust side)
+    python3 web/dev/fake_server.py --robots 2             # a second robot, "bravo", with the same probe ids
+
+Probe ids are per robot: approve / deny / override pick the probe by its id and the body's
+"robot", and answer 409 when several robots use the id and "robot" does not choose (as the base
+station does).
 """
 
 import argparse
@@ -56,10 +61,10 @@ def log(*parts):
 class World:
     """The fake base station's state, guarded by one lock; `broadcast` fans messages out."""
 
-    def __init__(self, frozen, grow_s=None, probe_interval_s=20):
+    def __init__(self, frozen, grow_s=None, probe_interval_s=20, robots=1):
         self.lock = threading.Lock()
         self.start = time.monotonic()
-        self.snap = fixture.snapshot()
+        self.snap = fixture.snapshot(robots=robots)
         self.t0 = self.snap["time_s"]
         self.layers = fixture.build_world()
         self.map_seq = 1
@@ -199,17 +204,38 @@ class World:
         self.event("info", f"{robot_id} resumed by operator")
         return 200, {"ok": True}
 
-    def decide(self, probe_id, decision):
+    def choose_probe(self, items, probe_id, body, allowed):
+        """The item of `items` with `probe_id` and the body's "robot" (any robot if it names none):
+        (item or None, None) or (None, (status, error)) for a bad body, an unknown robot or an id
+        that several robots use."""
+        unknown = sorted(set(body) - allowed)
+        if unknown:
+            return None, (400, {"error": f"{unknown[0]}: unknown field"})
+        robot = body.get("robot")
+        if robot is not None and not isinstance(robot, str):
+            return None, (400, {"error": "robot: expected a string"})
+        if robot is not None and self.robot(robot) is None:
+            return None, (404, {"error": f"robot: unknown robot {robot!r}"})
+        found = [p for p in items if p["probe_id"] == probe_id and (robot is None or p["robot"] == robot)]
+        if robot is None and len({p["robot"] for p in found}) > 1:
+            names = ", ".join(sorted({p["robot"] for p in found}))
+            return None, (409, {"error": f"robot: probe {probe_id} is used by several robots ({names}); name one"})
+        return (found[0] if found else None), None
+
+    def decide(self, probe_id, decision, body):
         pending = self.snap["probes"]["pending"]
-        req = next((p for p in pending if p["probe_id"] == probe_id), None)
+        req, refused = self.choose_probe(pending, probe_id, body, {"robot"})
+        if refused:
+            return refused
         if req is None:
-            known = any(r["probe_id"] == probe_id for r in self.snap["probes"]["results"])
+            robot = body.get("robot")
+            known = any(r["probe_id"] == probe_id and robot in (None, r["robot"]) for r in self.snap["probes"]["results"])
             return (409, {"error": f"probe_id: probe {probe_id} is no longer pending"}) if known or probe_id < self.next_probe_id \
                 else (404, {"error": f"probe_id: unknown probe {probe_id}"})
         pending.remove(req)
         req = dict(req, state=decision)
         self.broadcast(req)
-        self.event("info", f"probe {probe_id} {decision} by operator")
+        self.event("info", f"probe {probe_id} of {req['robot']} {decision} by operator")
         if decision == "approved":
             threading.Timer(0.0 if self.frozen else 2.0, self.finish_probe, args=(req,)).start()
         return 200, {"ok": True}
@@ -231,16 +257,19 @@ class World:
         verdict = body.get("verdict")
         if verdict not in ("traversable", "impassable"):
             return 400, {"error": "verdict: expected \"traversable\" or \"impassable\""}
-        result = next((r for r in self.snap["probes"]["results"] if r["probe_id"] == probe_id), None)
+        result, refused = self.choose_probe(self.snap["probes"]["results"], probe_id, body, {"verdict", "robot", "operator"})
+        if refused:
+            return refused
         if result is None:
             return 404, {"error": f"probe_id: no result for probe {probe_id}"}
         result["override"] = verdict
         o = {"type": "override", "robot": result["robot"], "region_id": result["region_id"],
-             "probe_id": probe_id, "verdict": verdict, "time_s": round(self.now(), 3), "operator": "console"}
+             "probe_id": probe_id, "verdict": verdict, "time_s": round(self.now(), 3),
+             "operator": body.get("operator") or "console"}
         self.snap["overrides"].append(o)
         self.broadcast(o)
         self.broadcast(result)
-        self.event("warn", f"region {result['region_id']} overridden to {verdict}")
+        self.event("warn", f"region {result['region_id']} of {result['robot']} overridden to {verdict}")
         return 200, {"ok": True}
 
     def policy(self, body):
@@ -294,15 +323,20 @@ class World:
             if not self.snap["probes"]["pending"] and math.floor(now / every) != math.floor((now - dt) / every):
                 pid = self.next_probe_id
                 self.next_probe_id += 1
-                req = {"type": "probe_request", "robot": "anymal", "probe_id": pid, "region_id": 10 + pid,
-                       "class": "water", "area_m2": 4.0, "x_m": 17.2, "y_m": 4.0,
-                       "outline": [[17.0, 3.0], [18.0, 3.0], [18.0, 7.0], [17.0, 7.0]],
-                       "stamp_s": round(now, 3), "state": "pending",
-                       "deadline_s": round(now + self.snap["policy"]["timeout_s"], 3)
-                       if self.snap["policy"]["timeout_s"] else None}
-                self.snap["probes"]["pending"].append(req)
-                self.broadcast(req)
-                self.event("warn", f"probe {pid} requested: water, region {10 + pid}, awaiting operator")
+                # Each robot asks at once, with the same probe id (with --robots 2: ids are per robot).
+                robots = self.snap["robots"]
+                for k, robot in enumerate(robots):
+                    dy = 5.0 * k
+                    req = {"type": "probe_request", "robot": robot["id"], "probe_id": pid, "region_id": 10 + pid,
+                           "class": "water", "area_m2": 4.0, "x_m": 17.2, "y_m": 4.0 + dy,
+                           "outline": [[17.0, 3.0 + dy], [18.0, 3.0 + dy], [18.0, 7.0 + dy], [17.0, 7.0 + dy]],
+                           "stamp_s": round(now, 3), "state": "pending",
+                           "deadline_s": round(now + self.snap["policy"]["timeout_s"], 3)
+                           if self.snap["policy"]["timeout_s"] else None}
+                    self.snap["probes"]["pending"].append(req)
+                    self.broadcast(req)
+                    of = f" of {robot['id']}" if len(robots) > 1 else ""
+                    self.event("warn", f"probe {pid}{of} requested: water, region {10 + pid}, awaiting operator")
 
     def run(self):
         while True:
@@ -491,9 +525,9 @@ def make_handler(world, args):
                 except ValueError:
                     return 400, {"error": f"probe_id: {parts[3]!r} is not a number"}
                 if parts[4] == "approve":
-                    return world.decide(probe_id, "approved")
+                    return world.decide(probe_id, "approved", body)
                 if parts[4] == "deny":
-                    return world.decide(probe_id, "denied")
+                    return world.decide(probe_id, "denied", body)
                 if parts[4] == "override":
                     return world.override(probe_id, body)
             if parts == ["api", "v1", "policy"]:
@@ -529,13 +563,15 @@ def main():
                         help="a new probe request every S s of mission time while none is pending (default 20)")
     parser.add_argument("--save-error", type=int, metavar="STATUS",
                         help="POST /api/v1/map/save answers this status with an error")
+    parser.add_argument("--robots", type=int, default=1, choices=(1, 2),
+                        help="2: a second robot, bravo, whose probes have the first robot's ids")
     parser.add_argument("--verbose", action="store_true", help="log every request")
     args = parser.parse_args()
     if args.grow is not None and args.grow <= 0:
         parser.error("--grow: S must be positive")
     if args.probe_interval <= 0:
         parser.error("--probe-interval: S must be positive")
-    world = World(args.frozen, grow_s=args.grow, probe_interval_s=args.probe_interval)
+    world = World(args.frozen, grow_s=args.grow, probe_interval_s=args.probe_interval, robots=args.robots)
     threading.Thread(target=world.run, daemon=True).start()
     server = ThreadingHTTPServer((args.host, args.port), make_handler(world, args))
     server.daemon_threads = True

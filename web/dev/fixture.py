@@ -241,8 +241,10 @@ def force_profile(f_ext_n, rate_hz=100.0, duration_s=2.5, seed=0):
     return samples
 
 
-def snapshot(time_s=120.0):
-    """The whole state, as `GET /api/v1/snapshot` answers (docs/console-api.md)."""
+def snapshot(time_s=120.0, robots=1):
+    """The whole state, as `GET /api/v1/snapshot` answers (docs/console-api.md). With `robots=2`
+    a second robot, "bravo", shares the base station and numbers its probes as "anymal" does
+    (result 1, pending 2 and 3, elsewhere on the map): probe ids are per robot."""
     trail = [[round(1.5 + 0.05 * k, 3), round(6.0 + 0.15 * math.sin(k / 15.0), 3)] for k in range(119)]
     path = [[7.4, 6.0], [8.6, 7.6], [11.4, 7.6], [13.4, 4.2], [14.6, 1.0], [17.6, 1.0],
             [18.6, 1.6], [21.2, 2.2], [22.5, 6.0]]
@@ -281,14 +283,54 @@ def snapshot(time_s=120.0):
         {"type": "event", "time_s": time_s - 4.0, "level": "warn", "text": "probe 2 requested: plants, region 2, awaiting operator"},
         {"type": "event", "time_s": time_s - 1.0, "level": "warn", "text": "probe 3 requested: water, region 4, awaiting operator"},
     ]
+    robots_out = [robot]
+    if robots >= 2:
+        bravo, b_pending, b_results, b_log = _bravo(time_s)
+        robots_out.append(bravo)
+        pending += b_pending
+        results += b_results
+        log += b_log
+        log.sort(key=lambda e: e["time_s"])
     return {
         "type": "snapshot", "time_s": time_s,
         "policy": {"mode": "ask", "timeout_s": 30},
         "map": {"resolution_m": RESOLUTION_M, "origin_x_m": ORIGIN_X_M, "origin_y_m": ORIGIN_Y_M,
                 "width": WIDTH, "height": HEIGHT, "layers": list(LAYERS), "seq": 1,
                 "known": {"x0": 0, "y0": 0, "width": WIDTH, "height": HEIGHT}},
-        "robots": [robot],
+        "robots": robots_out,
         "probes": {"pending": pending, "results": results},
         "overrides": [],
         "log": log,
     }
+
+
+def _bravo(time_s):
+    """The second robot of `snapshot(robots=2)`: standing in the map's top half, with probes
+    numbered 1, 2, 3 as the first robot's are (a result and two pending requests)."""
+    robot = {
+        "id": "bravo", "online": True, "mode": "probing", "reason": "waiting for probe 2",
+        "pose": {"x_m": 4.0, "y_m": 10.0, "heading_rad": 0.0},
+        "trail": [[round(2.0 + 0.05 * k, 3), 10.0] for k in range(40)],
+        "goal": None, "path": None, "no_path": None, "stopped": False, "last_message_age_s": 0.1,
+        "map_rate_hz": 4.8, "footprint": {"length_m": 0.9, "width_m": 0.55},
+    }
+    pending = [
+        {"type": "probe_request", "robot": "bravo", "probe_id": 2, "region_id": 2, "class": "water",
+         "area_m2": 3.0, "x_m": 12.5, "y_m": 10.5,
+         "outline": [[12.0, 10.0], [13.5, 10.0], [13.5, 11.5], [12.0, 11.5]],
+         "stamp_s": time_s - 3.0, "state": "pending", "deadline_s": time_s + 27.0},
+        {"type": "probe_request", "robot": "bravo", "probe_id": 3, "region_id": 3, "class": "plants",
+         "area_m2": 2.0, "x_m": 20.5, "y_m": 10.5,
+         "outline": [[20.0, 10.0], [21.0, 10.0], [21.0, 11.0], [20.0, 11.0]],
+         "stamp_s": time_s - 2.0, "state": "pending", "deadline_s": time_s + 58.0},
+    ]
+    results = [
+        {"type": "probe_result", "robot": "bravo", "probe_id": 1, "region_id": 1, "x_m": 6.0, "y_m": 10.5,
+         "f_ext_n": 80.0, "f_hard_n": 100.0, "collapsibility": 0.2, "verdict": "traversable",
+         "sample_rate_hz": 100.0, "force_samples_n": force_profile(80.0, seed=11), "override": None},
+    ]
+    log = [
+        {"type": "event", "time_s": 2.5, "level": "info", "text": "robot bravo online"},
+        {"type": "event", "time_s": 99.0, "level": "info", "text": "probe 1 of bravo: F_ext 80.0 N, C 0.2, traversable"},
+    ]
+    return robot, pending, results, log

@@ -121,9 +121,10 @@ try {
 
   // 4. The "needs a decision" toast goes as soon as its probe is decided. Deny what the snapshot
   // brought (no toast for those), then decide each probe that arrives over the WebSocket.
-  for (const id of await js(`[...window.terraprobe.state.pending.keys()]`)) {
-    await page.click(`#pending-list [data-probe-id="${id}"] .deny`);
-    await until(`!window.terraprobe.state.pending.has(${id})`, `probe ${id} (from the snapshot) denied`);
+  // (state.pending is keyed by probeKey(robot, probe id), as the entries' data-probe-key.)
+  for (const key of await js(`[...window.terraprobe.state.pending.keys()]`)) {
+    await page.click(`#pending-list [data-probe-key="${key}"] .deny`);
+    await until(`!window.terraprobe.state.pending.has(${JSON.stringify(key)})`, `probe ${key} (from the snapshot) denied`);
   }
   for (const action of ['approve', 'deny']) {
     const id = await until(`(() => { const t = [...document.querySelectorAll('.toast.warn')].find((e) => /needs a decision/.test(e.textContent));
@@ -131,9 +132,9 @@ try {
     if (!id) break;
     await shot(`toast-before-${action}`);
     // Pressed for 150 ms, as a person clicks, while robot messages re-render the panels.
-    await page.click(`#pending-list [data-probe-id="${id}"] .${action}`, 150);
+    await page.click(`#pending-list [data-robot="anymal"][data-probe-id="${id}"] .${action}`, 150);
     const tClick = Date.now();
-    await until(`!window.terraprobe.state.pending.has(${id})`, `probe ${id}: ${action} reaches the base station`);
+    await until(`!window.terraprobe.state.pending.has(window.terraprobe.probeKey('anymal', ${id}))`, `probe ${id}: ${action} reaches the base station`);
     const tDecided = Date.now();
     const gone = await until(`![...document.querySelectorAll('.toast')].some((e) => new RegExp('Probe ${id} requested').test(e.textContent))`,
       `probe ${id}'s toast goes once it is no longer pending`, 1000);

@@ -53,6 +53,8 @@ try {
   else await until(`/disconnected, retrying/.test(document.getElementById('ws-state').textContent)`, 'shows "disconnected, retrying" without a WebSocket');
   check(await js(`document.querySelectorAll('#probe-queue [data-probe-id] .approve').length`) === 2, 'two pending probes with approve');
   check(await js(`document.querySelectorAll('#probe-queue [data-probe-id] .override-impassable').length`) === 1, 'one result with override');
+  const heads = await js(`['anymal/2', 'anymal/1'].map((k) => document.querySelector('#probe-queue [data-probe-key="' + k + '"] .head').textContent.trim())`);
+  check(/^PLANTS Probe 2 · region 2 /.test(heads[0]) && /^TRAVERSABLE Probe 1 · region 1$/.test(heads[1]), `one robot: labels without its name (${heads.join(' / ')})`);
   await shot('console');
   // The format forbids bytes after the zlib stream; Chromium's DecompressionStream refuses them.
   check(await js(`(async () => { const b = await (await fetch('/api/v1/map?layer=traversability' + (location.search ? '&' + location.search.slice(1) : ''))).arrayBuffer();
@@ -102,12 +104,13 @@ try {
   await until(`[...document.querySelectorAll('#log li.error')].some((t) => /422/.test(t.textContent))`, 'and as a log line');
   await shot('error-toast');
 
-  await click('#probe-queue [data-probe-id="2"] .approve');
-  await until(`!document.querySelector('#pending-list [data-probe-id="2"]') && window.terraprobe.state.results.has(2)`, 'approve: probe 2 leaves the queue, its result arrives');
-  await click('#probe-queue [data-probe-id="3"] .deny');
-  await until(`!document.querySelector('#pending-list [data-probe-id="3"]')`, 'deny: probe 3 leaves the queue');
-  await click('#probe-queue .result[data-probe-id="1"] .override-impassable');
-  await until(`window.terraprobe.state.results.get(1).override === 'impassable'`, 'override: probe 1 impassable');
+  // Entries are keyed by (robot, probe id): data-probe-key "anymal/2", as state.pending's keys.
+  await click('#probe-queue [data-probe-key="anymal/2"] .approve');
+  await until(`!document.querySelector('#pending-list [data-probe-key="anymal/2"]') && window.terraprobe.state.results.has(window.terraprobe.probeKey('anymal', 2))`, 'approve: probe 2 leaves the queue, its result arrives');
+  await click('#probe-queue [data-probe-key="anymal/3"] .deny');
+  await until(`!document.querySelector('#pending-list [data-probe-key="anymal/3"]')`, 'deny: probe 3 leaves the queue');
+  await click('#probe-queue .result[data-probe-key="anymal/1"] .override-impassable');
+  await until(`window.terraprobe.state.results.get(window.terraprobe.probeKey('anymal', 1)).override === 'impassable'`, 'override: probe 1 impassable');
   await js(`(() => { const s = document.getElementById('policy-mode'); s.value = 'auto'; s.dispatchEvent(new Event('change')); })()`);
   await until(`window.terraprobe.state.policy.mode === 'auto'`, 'policy switched to auto');
   // Save map, from the keyboard: focus, Enter; the button is disabled while the save is in flight
