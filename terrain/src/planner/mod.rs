@@ -66,7 +66,7 @@ pub enum Algorithm {
     Dijkstra,
     /// A* with the octile-distance heuristic, scaled by the grid's cheapest step factor. The
     /// heuristic is consistent because every move costs at least its length times that factor,
-    /// so A* returns the same cost as Dijkstra. It expands fewer cells when the path runs roughly
+    /// so A* returns the same cost as Dijkstra (up to rounding: within 1e-12 of it, relatively). It expands fewer cells when the path runs roughly
     /// towards the goal, and about as many when obstacles force a long detour.
     #[serde(alias = "astar")]
     #[default]

@@ -13,6 +13,11 @@ const A_STAR_BUCKETS_PER_EDGE: f64 = 16.0;
 /// of `n` cells may cost up to `n` times this more than the optimum: 1e-10 for 1000 cells.
 const REOPEN_TOLERANCE: f64 = 1e-13;
 
+/// Relative rounding below which A* takes a cell's priority as equal to the goal's cost, and
+/// leaves the cell (see `search`): a path may cost up to this much, relatively, above the
+/// cheapest.
+const TIE_TOLERANCE: f64 = 1e-12;
+
 /// The parent of the start cell.
 const NO_PARENT: u32 = u32::MAX;
 
@@ -225,22 +230,27 @@ impl Planner {
             // A bucket holds a range of priorities, so the one that holds the goal's cost may
             // hold cells whose own priority is already no better: no path through them can beat
             // the goal's (the heuristic is a lower bound), so they are left. With a remembered
-            // cost to the goal, nearly exact, that bucket holds most of the cells near the path.
-            if A_STAR && cost_a + heuristic.at::<REMEMBERED>(x, y, a) >= goal_cost {
+            // cost to the goal, exact, every cell of every cheapest path has the goal's priority
+            // but for rounding, and on ground of uniform cost those cells fill a whole
+            // parallelogram: hence the tolerance.
+            if A_STAR
+                && cost_a + heuristic.at::<REMEMBERED>(x, y, a) >= goal_cost * (1.0 - TIE_TOLERANCE)
+            {
                 continue;
             }
             node.stamp = closed;
             expanded += 1;
 
             // With a remembered cost to the goal every cell of a cheapest path has the same
-            // priority, so A* then queues the children of a cell together, last the one nearest
-            // the goal (by octile distance) of those that fall in the bucket being emptied: a
-            // bucket is emptied last in, first out, so the search heads for the goal rather than
-            // wherever the last move in `MOVES` points. (With the octile heuristic alone the
-            // ordering costs more than it saves.)
+            // priority, and a bucket holds a range of priorities. So A* then queues the children
+            // of a cell together, last the one of lowest priority (among equal ones, the nearest
+            // the goal by octile distance): a bucket is emptied last in, first out, so the search
+            // follows a cheapest path straight to the goal, and the goal's cost then rules out
+            // the rest of the bucket. (With the octile heuristic alone the ordering costs more
+            // than it saves.)
             let mut children = [(0.0, 0u32); 2 * MOVES.len()];
-            let (mut pending, mut closest, mut closest_h) = (0, 0, f64::INFINITY);
-            let this_bucket_end = bound + bucket_width;
+            let (mut pending, mut best) = (0, 0);
+            let (mut best_priority, mut best_octile) = (f64::INFINITY, f64::INFINITY);
 
             // A macro rather than a closure, so that the hot relaxation is always inlined.
             macro_rules! relax {
@@ -277,8 +287,11 @@ impl Planner {
                             if REMEMBERED && h == f64::INFINITY {
                                 continue; // the goal cannot be reached from it
                             }
-                            if cost_b + h < this_bucket_end && octile < closest_h {
-                                (closest_h, closest) = (octile, pending);
+                            let priority = cost_b + h;
+                            let tie =
+                                (priority - best_priority).abs() <= TIE_TOLERANCE * priority.abs();
+                            if (priority < best_priority && !tie) || (tie && octile < best_octile) {
+                                (best, best_priority, best_octile) = (pending, priority, octile);
                             }
                             children[pending] = (cost_b + h, b as u32);
                             pending += 1;
@@ -307,7 +320,7 @@ impl Planner {
                 }
             }
             if REMEMBERED && pending > 0 {
-                children.swap(closest, pending - 1);
+                children.swap(best, pending - 1);
                 for &(priority, b) in &children[..pending] {
                     queue.push(priority, b);
                 }
