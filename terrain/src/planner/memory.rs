@@ -193,20 +193,14 @@ impl GoalMemory {
             if class == CellClass::Inflated {
                 // Escapes into `a`: from inflated neighbours nearer impassable ground.
                 let (ax, ay) = divider.coordinates(a);
-                for (d, &(dx, dy)) in MOVES.iter().enumerate() {
-                    let (Some(px), Some(py)) =
-                        (ax.checked_add_signed(-dx), ay.checked_add_signed(-dy))
-                    else {
+                for (d, step) in step_m.iter().enumerate() {
+                    let Some((px, py, p)) = grid.before(ax, ay, d) else {
                         continue;
                     };
-                    if px >= width || py >= height {
-                        continue;
-                    }
-                    let p = py * width + px;
                     if grid.class_of(p) == CellClass::Inflated
                         && grid.escape_allowed(px, py, p, d) == Some(a)
                     {
-                        relax!(p, cost_a + step_m[d] * entry);
+                        relax!(p, cost_a + step * entry);
                     }
                 }
             }
@@ -217,7 +211,7 @@ impl GoalMemory {
     /// into each cell lowered, cheapest first, until no bound is above a move's cost plus its
     /// neighbour's.
     fn lower_from(&mut self, grid: &PreparedGrid, goal: Index, seeds: impl Iterator<Item = usize>) {
-        let (width, height) = (grid.width, grid.height);
+        let width = grid.width;
         let step_m: [f64; 8] = std::array::from_fn(|d| grid.step_length_m(d));
         let goal_id = goal.y * width + goal.x;
         let mut cost_to_go = std::mem::take(&mut self.cost_to_go);
@@ -236,20 +230,14 @@ impl GoalMemory {
                         return; // the goal cannot be reached from it
                     }
                     let (ax, ay) = (a % width, a / width);
-                    for (d, &(dx, dy)) in MOVES.iter().enumerate() {
-                        let (Some(px), Some(py)) =
-                            (ax.checked_add_signed(-dx), ay.checked_add_signed(-dy))
-                        else {
+                    for (d, step) in step_m.iter().enumerate() {
+                        let Some((px, py, p)) = grid.before(ax, ay, d) else {
                             continue;
                         };
-                        if px >= width || py >= height {
-                            continue;
-                        }
-                        let p = py * width + px;
                         if p == goal_id || !grid.move_allowed(px, py, p, d) {
                             continue;
                         }
-                        let through_a = step_m[d] * f64::from(grid.step_factor[a]) + bound_a;
+                        let through_a = step * f64::from(grid.step_factor[a]) + bound_a;
                         if cost_to_go[p] > through_a {
                             cost_to_go[p] = through_a;
                             repaired += 1;

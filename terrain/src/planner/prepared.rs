@@ -388,6 +388,15 @@ impl PreparedGrid {
         Some(b)
     }
 
+    /// The cell from which the move `MOVES[d]` leads to `(x, y)`, as `(x, y, id)`, if it is in
+    /// the grid: a predecessor, for the searches that run backwards.
+    pub(super) fn before(&self, x: usize, y: usize, d: usize) -> Option<(usize, usize, usize)> {
+        let (dx, dy) = MOVES[d];
+        let px = x.checked_add_signed(-dx).filter(|&px| px < self.width)?;
+        let py = y.checked_add_signed(-dy).filter(|&py| py < self.height)?;
+        Some((px, py, py * self.width + px))
+    }
+
     /// Whether the move `MOVES[d]` from cell `a` at `(x, y)` is allowed (a free move or an
     /// escape).
     pub(super) fn move_allowed(&self, x: usize, y: usize, a: usize, d: usize) -> bool {

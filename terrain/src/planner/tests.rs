@@ -687,6 +687,22 @@ fn bad_grids_and_configs_are_rejected() {
     assert!(PreparedGrid::new(&grid(3, 2, 1.0), &unknown).is_err());
 }
 
+/// A grid of 5 cm cells prepared with `config`.
+fn prepared_5cm(
+    width: usize,
+    height: usize,
+    values: &[f32],
+    config: &PlannerConfig,
+) -> PreparedGrid {
+    let grid = TraversabilityGrid {
+        width,
+        height,
+        resolution_m: 0.05,
+        values,
+    };
+    PreparedGrid::new(&grid, config).unwrap()
+}
+
 /// A random rectangle inside a `width` x `height` grid.
 fn random_rect(rng: &mut Rng, width: usize, height: usize, max_side: usize) -> CellRect {
     let w = 1 + (rng.next_f32() * max_side.min(width) as f32) as usize;
@@ -724,18 +740,7 @@ fn an_updated_grid_equals_one_prepared_anew() {
             inflation_radius_m: radius_cells * 0.05,
             ..PlannerConfig::default()
         };
-        let grid = |values: &[f32]| {
-            PreparedGrid::new(
-                &TraversabilityGrid {
-                    width,
-                    height,
-                    resolution_m: 0.05,
-                    values,
-                },
-                &config,
-            )
-            .unwrap()
-        };
+        let grid = |values: &[f32]| prepared_5cm(width, height, values, &config);
         let mut updated = grid(&values);
         for _ in 0..5 {
             let rect = random_rect(&mut rng, width, height, 9);
@@ -812,18 +817,7 @@ fn remembering_plans_cost_what_fresh_plans_cost_as_the_map_changes() {
             inflation_radius_m: [0.0, 0.05, 0.08][round % 3],
             ..PlannerConfig::default()
         };
-        let prepare = |values: &[f32]| {
-            PreparedGrid::new(
-                &TraversabilityGrid {
-                    width,
-                    height,
-                    resolution_m: 0.05,
-                    values,
-                },
-                &config,
-            )
-            .unwrap()
-        };
+        let prepare = |values: &[f32]| prepared_5cm(width, height, values, &config);
         let mut prepared = prepare(&values);
         let mut memory = GoalMemory::new();
         let mut remembering = Planner::new();
