@@ -18,6 +18,11 @@ const REOPEN_TOLERANCE: f64 = 1e-13;
 /// cheapest.
 const TIE_TOLERANCE: f64 = 1e-12;
 
+/// A plan with a `GoalMemory` that expands more than this many times its path's cells, plus
+/// `STALE_MEMORY_SLACK`, has the next plan build the memory anew (see `plan_remembering`).
+const STALE_MEMORY_FACTOR: usize = 20;
+const STALE_MEMORY_SLACK: usize = 20_000;
+
 /// The parent of the start cell.
 const NO_PARENT: u32 = u32::MAX;
 
@@ -105,7 +110,8 @@ impl Planner {
     /// second plan on a grid builds the memory; the first is a plain A* search) and then for the
     /// repairs, which touch only the cells whose cost to the goal may have dropped. `memory`
     /// starts afresh by itself on a new grid, a new goal, or one updated more often than the
-    /// grid's change log holds.
+    /// grid's change log holds, and after a plan that searched far more than its path, or
+    /// widely for none (the costs having grown loose where the map got dearer).
     pub fn plan_remembering(
         &mut self,
         grid: &PreparedGrid,
@@ -124,9 +130,20 @@ impl Planner {
         let heuristic = Heuristic::new(grid, goal, Algorithm::AStar, memory.cost_to_go());
         let expanded = self.search::<true, true>(grid, start_id, goal_id, &heuristic, open, closed);
         if self.nodes[goal_id].stamp >> 1 != self.epoch {
+            // The goal became unreachable through cells the memory still takes as passable.
+            // Built anew, it knows (the start's cost is infinite), and such plans cost nothing.
+            if expanded > STALE_MEMORY_SLACK {
+                memory.clear();
+            }
             return Err(PlanError::Unreachable { start, goal });
         }
-        Ok(self.path(grid, goal_id, expanded))
+        let path = self.path(grid, goal_id, expanded);
+        // Costs that rose since the memory was built stay lower bounds, but looser ones: when
+        // they make A* search far more than the path, the next plan builds the memory anew.
+        if expanded > STALE_MEMORY_FACTOR * path.cells.len() + STALE_MEMORY_SLACK {
+            memory.clear();
+        }
+        Ok(path)
     }
 
     /// Sizes the buffers for `cells` cells and starts a new epoch; returns its open and closed

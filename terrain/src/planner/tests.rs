@@ -905,3 +905,69 @@ fn the_width_divider_divides_exactly() {
         }
     }
 }
+
+/// Costs that rose stay lower bounds but loose ones: a wall across the remembered way makes A*
+/// search widely once, and the memory is then built anew (and the search is narrow again).
+#[test]
+fn a_memory_made_loose_by_a_new_wall_is_built_anew() {
+    let (width, height) = (400, 300);
+    let mut values = vec![1.0f32; width * height];
+    let config = PlannerConfig {
+        inflation_radius_m: 0.0,
+        ..PlannerConfig::default()
+    };
+    let mut prepared = prepared_5cm(width, height, &values, &config);
+    let (start, goal) = (Index::new(10, 150), Index::new(390, 150));
+    let mut memory = GoalMemory::new();
+    let mut planner = Planner::new();
+    for _ in 0..2 {
+        planner
+            .plan_remembering(&prepared, start, goal, &mut memory)
+            .unwrap();
+    }
+    assert_eq!(memory.stats().0, 1, "built on the second plan");
+    // A wall at x = 200 from y = 20 to the top: the way round is far below.
+    let rect = CellRect::new(200, 20, 1, height - 20);
+    let wall = vec![0.0; rect.height];
+    apply_update(&mut values, width, &mut prepared, rect, &wall);
+    let wide = planner
+        .plan_remembering(&prepared, start, goal, &mut memory)
+        .unwrap();
+    let fresh = Planner::new()
+        .plan_with(
+            &prepared_5cm(width, height, &values, &config),
+            start,
+            goal,
+            Algorithm::Dijkstra,
+        )
+        .unwrap();
+    assert!((wide.cost - fresh.cost).abs() <= 1e-9 * fresh.cost);
+    assert!(
+        wide.expanded > 20 * wide.cells.len() + 20_000,
+        "{}",
+        wide.expanded
+    );
+    let narrow = planner
+        .plan_remembering(&prepared, start, goal, &mut memory)
+        .unwrap();
+    assert_eq!(memory.stats().0, 2, "built anew after the wide search");
+    assert!((narrow.cost - fresh.cost).abs() <= 1e-9 * fresh.cost);
+    assert!(
+        narrow.expanded < 2 * narrow.cells.len(),
+        "{}",
+        narrow.expanded
+    );
+
+    // The wall closes: the first plan searches the whole near side in vain, and the memory is
+    // built anew; from then on it knows the goal is out of reach, at no cost.
+    let gap = CellRect::new(200, 0, 1, 20);
+    apply_update(&mut values, width, &mut prepared, gap, &[0.0; 20]);
+    for (plan, builds) in [(1, 2), (2, 3), (3, 3)] {
+        let result = planner.plan_remembering(&prepared, start, goal, &mut memory);
+        assert!(
+            matches!(result, Err(PlanError::Unreachable { .. })),
+            "plan {plan}: {result:?}"
+        );
+        assert_eq!(memory.stats().0, builds, "plan {plan}");
+    }
+}
