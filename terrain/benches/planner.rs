@@ -309,6 +309,22 @@ fn bench_plans(c: &mut Criterion, walls: Walls) {
         "{walls:?}: a replan from along the path expands {} cells",
         replan.expanded
     );
+    // The plan that builds the costs to the goal (one backward Dijkstra over the whole grid,
+    // then A* on them): the second on a fresh memory; the first, a plain A*, is not timed.
+    group.bench_function("goal_memory_build_and_plan", |b| {
+        b.iter_custom(|iters| {
+            (0..iters)
+                .map(|_| {
+                    let mut fresh = GoalMemory::new();
+                    let _ = planner.plan_remembering(&prepared, walk[1], goal, &mut fresh);
+                    let started = std::time::Instant::now();
+                    black_box(planner.plan_remembering(&prepared, walk[1], goal, &mut fresh))
+                        .expect("a path exists");
+                    started.elapsed()
+                })
+                .sum()
+        })
+    });
     group.bench_function("ours_a_star_replan_same_goal", |b| {
         b.iter(|| {
             k = (k + 1) % walk.len();

@@ -87,8 +87,10 @@ pub enum CellClass {
 }
 
 /// A traversability grid scored and inflated for one [`PlannerConfig`], ready for any number of
-/// plans. Build one per map change; it owns its data, so the map may change under it.
-#[derive(Clone, Debug)]
+/// plans. Build one per map change, or update it ([`PreparedGrid::update`]); it owns its data,
+/// so the map may change under it. A clone is another grid: it gets its own identity, so that a
+/// [`GoalMemory`](super::GoalMemory) following one never takes the other's updates for its own.
+#[derive(Debug)]
 pub struct PreparedGrid {
     pub(super) width: usize,
     pub(super) height: usize,
@@ -118,6 +120,27 @@ pub struct PreparedGrid {
     pub(super) revision: u64,
     /// The latest updates: `(revision, cells whose moves may have changed)`, oldest first.
     pub(super) changes: VecDeque<(u64, CellRect)>,
+}
+
+impl Clone for PreparedGrid {
+    fn clone(&self) -> Self {
+        Self {
+            width: self.width,
+            height: self.height,
+            resolution_m: self.resolution_m,
+            config: self.config,
+            step_factor: self.step_factor.clone(),
+            clearance_sq: self.clearance_sq.clone(),
+            inflated_limit_sq: self.inflated_limit_sq,
+            free_moves: self.free_moves.clone(),
+            free_moves_in: self.free_moves_in.clone(),
+            min_step_factor: self.min_step_factor,
+            max_step_factor: self.max_step_factor,
+            id: NEXT_GRID_ID.fetch_add(1, Ordering::Relaxed),
+            revision: self.revision,
+            changes: VecDeque::new(),
+        }
+    }
 }
 
 /// A cell's score, as the planner reads a traversability value: NaN is unknown.

@@ -971,3 +971,53 @@ fn a_memory_made_loose_by_a_new_wall_is_built_anew() {
         assert_eq!(memory.stats().0, builds, "plan {plan}");
     }
 }
+
+/// A clone is another grid: a memory built on one starts afresh on the other, even when both
+/// have had the same number of updates.
+#[test]
+fn a_memory_does_not_follow_a_clone_of_its_grid() {
+    let (width, height) = (60, 40);
+    let mut values = vec![1.0f32; width * height];
+    let wall = CellRect::new(30, 0, 1, height - 2);
+    for y in wall.y0..wall.y1() {
+        values[y * width + wall.x0] = 0.0;
+    }
+    let config = no_inflation();
+    let mut walled = prepared_5cm(width, height, &values, &config);
+    let (start, goal) = (Index::new(2, 10), Index::new(57, 10));
+    let mut memory = GoalMemory::new();
+    let mut planner = Planner::new();
+    for _ in 0..2 {
+        planner
+            .plan_remembering(&walled, start, goal, &mut memory)
+            .unwrap();
+    }
+    // The clone loses its wall; the original has an update elsewhere, and the memory follows
+    // the original to the same revision as the clone's.
+    let mut open = walled.clone();
+    let mut open_values = values.clone();
+    apply_update(
+        &mut open_values,
+        width,
+        &mut open,
+        wall,
+        &vec![1.0; wall.height],
+    );
+    let corner = CellRect::new(0, 0, 1, 1);
+    apply_update(&mut values, width, &mut walled, corner, &[1.0]);
+    planner
+        .plan_remembering(&walled, start, goal, &mut memory)
+        .unwrap();
+    let on_open = planner
+        .plan_remembering(&open, start, goal, &mut memory)
+        .unwrap();
+    let fresh = Planner::new()
+        .plan_with(&open, start, goal, Algorithm::Dijkstra)
+        .unwrap();
+    assert!(
+        (on_open.cost - fresh.cost).abs() <= 1e-9 * fresh.cost,
+        "{} vs {}",
+        on_open.cost,
+        fresh.cost
+    );
+}
