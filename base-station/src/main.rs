@@ -356,7 +356,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(&result)?;
     match &args.result {
         Some(path) => {
-            base_station::persist::write_atomically(path, text.as_bytes())
+            sim::files::write_atomically(path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;
             eprintln!(
                 "{}: {} ({}) after {:.1} s simulated in {:.1} s ({:.1}x real time); result in {}",
@@ -429,10 +429,7 @@ async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
             }
         };
         let text = serde_json::to_string_pretty(&result)?;
-        base_station::persist::write_atomically(
-            &args.out.join(format!("{name}.json")),
-            text.as_bytes(),
-        )?;
+        sim::files::write_atomically(&args.out.join(format!("{name}.json")), text.as_bytes())?;
         rows.push(serde_json::to_value(&result)?);
     }
     eprintln!(
@@ -468,10 +465,7 @@ async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
     }
     let summary = serde_json::json!({ "runs": rows });
     let path = args.out.join("summary.json");
-    base_station::persist::write_atomically(
-        &path,
-        serde_json::to_string_pretty(&summary)?.as_bytes(),
-    )?;
+    sim::files::write_atomically(&path, serde_json::to_string_pretty(&summary)?.as_bytes())?;
     println!("summary: {}", path.display());
     Ok(())
 }
@@ -707,7 +701,7 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
     }
     let text = serde_json::to_string_pretty(&body)?;
     match &args.out {
-        Some(path) => base_station::persist::write_atomically(path, text.as_bytes())
+        Some(path) => sim::files::write_atomically(path, text.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?,
         None => println!("{text}"),
     }

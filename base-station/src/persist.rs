@@ -13,6 +13,8 @@ use std::time::Instant;
 use anyhow::Context;
 use protocol::mapfile::{MapFile, ros_map};
 
+use sim::files::write_atomically;
+
 use crate::global_map::PLANNING;
 
 pub const NPZ_NAME: &str = "global_map.npz";
@@ -64,30 +66,4 @@ pub fn save(file: &MapFile, dir: &Path, impassable_threshold: f64) -> anyhow::Re
 pub fn load(path: &Path) -> anyhow::Result<MapFile> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     MapFile::from_npz(&bytes).with_context(|| format!("in {}", path.display()))
-}
-
-/// Writes `bytes` to `path` through a synced temporary file beside it and a rename.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    let name = path
-        .file_name()
-        .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path)?;
-    // The rename itself is durable once the folder is synced (best effort: not every platform
-    // lets a folder be opened).
-    if let Some(parent) = path.parent()
-        && let Ok(d) = std::fs::File::open(if parent.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            parent
-        })
-    {
-        let _ = d.sync_all();
-    }
-    Ok(())
 }

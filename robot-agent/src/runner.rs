@@ -19,6 +19,7 @@ use hardware::{DepthCamera, LeggedBase};
 use protocol::{Plan, RobotId};
 use serde::Serialize;
 use sim::Simulator;
+use sim::files::write_atomically;
 use sim::outcome::OutcomeKind;
 use sim::scenario::Scenario;
 use tracing::{info, warn};
@@ -490,11 +491,4 @@ pub async fn run_sim(
     tokio::time::sleep(Duration::from_millis(100)).await;
     link.close().await?;
     Ok(result)
-}
-
-/// Writes `bytes` to `path` through a temporary file and a rename, so a reader never sees half.
-pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
 }

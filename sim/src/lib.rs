@@ -48,6 +48,7 @@
 
 pub mod base;
 pub mod camera;
+pub mod files;
 pub mod outcome;
 pub mod probe;
 pub mod render;
