@@ -14,6 +14,53 @@ import path from 'node:path';
 
 export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
+/// Starts web/dev/fake_server.py ($PYTHON, default python3) on a free port with `args`; resolves
+/// to `{ server, url, log }` once it serves, `log()` being everything it wrote to stderr so far
+/// (it logs each POST with its body).
+export async function startFakeServer(args) {
+  const here = path.dirname(new URL(import.meta.url).pathname);
+  const server = spawn(process.env.PYTHON || 'python3', [path.join(here, 'fake_server.py'), '--port', '0', ...args],
+    { stdio: ['ignore', 'ignore', 'pipe'] });
+  let log = '';
+  const url = await new Promise((resolve, reject) => {
+    server.stderr.setEncoding('utf8');
+    server.stderr.on('data', (d) => {
+      log += d;
+      const m = /console on (http:\/\/[^ ]+\/)/.exec(log);
+      if (m) resolve(m[1]);
+    });
+    server.once('exit', (code) => reject(new Error(`fake_server.py exited (${code}):\n${log}`)));
+    setTimeout(() => reject(new Error(`fake_server.py did not start within 30 s:\n${log}`)), 30000);
+  });
+  return { server, url, log: () => log };
+}
+
+/// A tally of named checks, printed as they are made: `check(ok, what)`, and `until(expression,
+/// what, ms)`, which polls `expression` in `page` until it is truthy (then returns its value) or
+/// `ms` pass (a failure, null). `failures()` counts the failed ones.
+export function checker(page) {
+  let failures = 0;
+  const check = (ok, what) => {
+    console.log(`${ok ? 'ok  ' : 'FAIL'} ${what}`);
+    if (!ok) failures++;
+    return ok;
+  };
+  const until = async (expression, what, ms = 4000) => {
+    const t0 = Date.now();
+    while (Date.now() - t0 < ms) {
+      const v = await page.js(expression);
+      if (v) {
+        check(true, what);
+        return v;
+      }
+      await sleep(50);
+    }
+    check(false, what);
+    return null;
+  };
+  return { check, until, failures: () => failures };
+}
+
 /// Starts Chromium ($CHROMIUM, default /usr/bin/chromium) with one page. `errors` collects the
 /// page's exceptions and console errors.
 export async function openPage({ width = 1366, height = 768 } = {}) {

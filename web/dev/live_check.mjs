@@ -9,56 +9,23 @@
 //
 // $PYTHON chooses the Python (default python3), $CHROMIUM the browser.
 
-import { spawn } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { fileURLToPath } from 'node:url';
-import { openPage, sleep } from './cdp.mjs';
+import { checker, openPage, sleep, startFakeServer } from './cdp.mjs';
 
-const here = path.dirname(fileURLToPath(import.meta.url));
 const shots = process.argv[2] || path.join(os.tmpdir(), 'console-live');
 fs.mkdirSync(shots, { recursive: true });
 const GROW_S = 16;
 
-let failures = 0;
-const check = (ok, what) => {
-  console.log(`${ok ? 'ok  ' : 'FAIL'} ${what}`);
-  if (!ok) failures++;
-  return ok;
-};
 
 // The fake base station: the known area grows over GROW_S s (after 1 s of nothing known); a new
 // probe request comes 2 s after none is pending.
-const server = spawn(process.env.PYTHON || 'python3', [path.join(here, 'fake_server.py'), '--port', '0', '--grow', String(GROW_S),
-  '--probe-interval', '2'], { stdio: ['ignore', 'ignore', 'pipe'] });
-let serverLog = '';
-const url = await new Promise((resolve, reject) => {
-  server.stderr.setEncoding('utf8');
-  server.stderr.on('data', (d) => {
-    serverLog += d;
-    const m = /console on (http:\/\/[^ ]+\/)/.exec(serverLog);
-    if (m) resolve(m[1]);
-  });
-  server.once('exit', (code) => reject(new Error(`fake_server.py exited (${code}):\n${serverLog}`)));
-  setTimeout(() => reject(new Error(`fake_server.py did not start within 30 s:\n${serverLog}`)), 30000);
-});
+const { server, url } = await startFakeServer(['--grow', String(GROW_S), '--probe-interval', '2']);
 
 const page = await openPage({ width: 1366, height: 768 });
 const { js } = page;
-const until = async (expression, what, ms = 4000) => {
-  const t0 = Date.now();
-  while (Date.now() - t0 < ms) {
-    const v = await js(expression);
-    if (v) {
-      check(true, what);
-      return v;
-    }
-    await sleep(50);
-  }
-  check(false, what);
-  return null;
-};
+const { check, until, failures } = checker(page);
 const shot = (name) => page.shot(path.join(shots, `${name}.png`));
 
 /// Where the map window the console holds (the known area) lies on the canvas, and the view.
@@ -156,5 +123,5 @@ try {
   await page.close();
   server.kill();
 }
-console.log(failures ? `${failures} failure(s)` : 'all passed', `(screenshots in ${shots})`);
-process.exit(failures ? 1 : 0);
+console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
+process.exit(failures() ? 1 : 0);

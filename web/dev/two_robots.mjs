@@ -11,56 +11,23 @@
 //
 // $PYTHON chooses the Python (default python3), $CHROMIUM the browser.
 
-import { spawn } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { fileURLToPath } from 'node:url';
-import { openPage, sleep } from './cdp.mjs';
+import { checker, openPage, sleep, startFakeServer } from './cdp.mjs';
 
-const here = path.dirname(fileURLToPath(import.meta.url));
 const shots = process.argv[2] || path.join(os.tmpdir(), 'console-two');
 fs.mkdirSync(shots, { recursive: true });
 
-let failures = 0;
-const check = (ok, what) => {
-  console.log(`${ok ? 'ok  ' : 'FAIL'} ${what}`);
-  if (!ok) failures++;
-  return ok;
-};
 
 // A new request (one per robot, same id) 2 s after none is pending.
-const server = spawn(process.env.PYTHON || 'python3', [path.join(here, 'fake_server.py'), '--port', '0', '--robots', '2',
-  '--probe-interval', '2'], { stdio: ['ignore', 'ignore', 'pipe'] });
-let serverLog = '';
-const url = await new Promise((resolve, reject) => {
-  server.stderr.setEncoding('utf8');
-  server.stderr.on('data', (d) => {
-    serverLog += d;
-    const m = /console on (http:\/\/[^ ]+\/)/.exec(serverLog);
-    if (m) resolve(m[1]);
-  });
-  server.once('exit', (code) => reject(new Error(`fake_server.py exited (${code}):\n${serverLog}`)));
-  setTimeout(() => reject(new Error(`fake_server.py did not start within 30 s:\n${serverLog}`)), 30000);
-});
+const { server, url, log: serverLog } = await startFakeServer(['--robots', '2', '--probe-interval', '2']);
 /// The bodies the fake server logged for POST `route`, parsed.
-const posted = (route) => [...serverLog.matchAll(/POST (\S+) (\{.*\})\n/g)].filter((m) => m[1] === route).map((m) => JSON.parse(m[2]));
+const posted = (route) => [...serverLog().matchAll(/POST (\S+) (\{.*\})\n/g)].filter((m) => m[1] === route).map((m) => JSON.parse(m[2]));
 
 const page = await openPage({ width: 1366, height: 900 });
 const { js } = page;
-const until = async (expression, what, ms = 4000) => {
-  const t0 = Date.now();
-  while (Date.now() - t0 < ms) {
-    const v = await js(expression);
-    if (v) {
-      check(true, what);
-      return v;
-    }
-    await sleep(50);
-  }
-  check(false, what);
-  return null;
-};
+const { check, until, failures } = checker(page);
 const untilNode = async (test, what, ms = 4000) => {
   const t0 = Date.now();
   while (Date.now() - t0 < ms) {
@@ -149,7 +116,7 @@ try {
   }
   await shot('end');
   // Every probe write but the bare one of step 3 (made by this script, not by the console).
-  const noRobot = [...serverLog.matchAll(/POST (\/api\/v1\/probes\/\S+) (\{.*\})\n/g)].filter((m) => !JSON.parse(m[2]).robot).map((m) => `${m[1]} ${m[2]}`);
+  const noRobot = [...serverLog().matchAll(/POST (\/api\/v1\/probes\/\S+) (\{.*\})\n/g)].filter((m) => !JSON.parse(m[2]).robot).map((m) => `${m[1]} ${m[2]}`);
   check(noRobot.join() === '/api/v1/probes/3/deny {}', `every probe write of the console named its robot (bare: ${JSON.stringify(noRobot)})`);
   check(page.errors.length === 0, `no page errors${page.errors.length ? `: ${page.errors.join(' | ')}` : ''}`);
 } catch (e) {
@@ -159,5 +126,5 @@ try {
   await page.close();
   server.kill();
 }
-console.log(failures ? `${failures} failure(s)` : 'all passed', `(screenshots in ${shots})`);
-process.exit(failures ? 1 : 0);
+console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
+process.exit(failures() ? 1 : 0);
