@@ -123,10 +123,10 @@ impl Planner {
         if !memory.sync(grid, goal) {
             return self.plan_with(grid, start, goal, Algorithm::AStar);
         }
-        let (open, closed) = self.begin(grid.width * grid.height);
         if memory.cost_to_go()[start_id].is_infinite() {
             return Err(PlanError::Unreachable { start, goal });
         }
+        let (open, closed) = self.begin(grid.width * grid.height);
         let heuristic = Heuristic::new(grid, goal, Algorithm::AStar, memory.cost_to_go());
         let expanded = self.search::<true, true>(grid, start_id, goal_id, &heuristic, open, closed);
         if self.nodes[goal_id].stamp >> 1 != self.epoch {
@@ -283,7 +283,9 @@ impl Planner {
                     } else {
                         cost_b < node_b.cost
                     };
-                    if node_b.stamp >> 1 != open >> 1 || better {
+                    // With a remembered cost to the goal, a cell that cannot reach it is left.
+                    let reaches_goal = !REMEMBERED || heuristic.cost_to_go[b] < f64::INFINITY;
+                    if (node_b.stamp >> 1 != open >> 1 || better) && reaches_goal {
                         *node_b = Node {
                             cost: cost_b,
                             parent: a as u32,
@@ -296,21 +298,13 @@ impl Planner {
                             let (dx, dy) = MOVES[d];
                             let (bx, by) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
                             let octile = heuristic.at::<false>(bx, by, b);
-                            let h = if REMEMBERED {
-                                heuristic.cost_to_go[b]
-                            } else {
-                                octile
-                            };
-                            if REMEMBERED && h == f64::INFINITY {
-                                continue; // the goal cannot be reached from it
-                            }
-                            let priority = cost_b + h;
+                            let priority = cost_b + heuristic.cost_to_go[b];
                             let tie =
                                 (priority - best_priority).abs() <= TIE_TOLERANCE * priority.abs();
                             if (priority < best_priority && !tie) || (tie && octile < best_octile) {
                                 (best, best_priority, best_octile) = (pending, priority, octile);
                             }
-                            children[pending] = (cost_b + h, b as u32);
+                            children[pending] = (priority, b as u32);
                             pending += 1;
                         } else if A_STAR {
                             let (dx, dy) = MOVES[d];
