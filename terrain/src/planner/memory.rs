@@ -4,9 +4,9 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use super::PreparedGrid;
 use super::bucket_queue::BucketQueue;
-use super::prepared::{FIRST_DIAGONAL, MOVES, WidthDivider};
-use super::{CellClass, PreparedGrid};
+use super::prepared::FIRST_DIAGONAL;
 use crate::grid_map::{CellRect, Index};
 
 /// Lower bounds on the cost from each cell to one goal on one [`PreparedGrid`], exact when
@@ -153,57 +153,24 @@ impl GoalMemory {
         self.done.resize(cells, false);
         let goal_id = goal.y * width + goal.x;
         self.cost_to_go[goal_id] = 0.0;
-        let divider = WidthDivider::new(width);
         let cheapest = grid.resolution_m * grid.min_step_factor;
         let dearest = step_m[FIRST_DIAGONAL] * grid.max_step_factor;
         self.queue.reset(cheapest, dearest, 0.0);
         self.queue.push(0.0, goal_id as u32);
-        let offsets = MOVES.map(|(dx, dy)| dy * width as isize + dx);
         let (queue, done, cost_to_go) = (&mut self.queue, &mut self.done, &mut self.cost_to_go);
-        // A macro rather than a closure, so that the hot relaxation is always inlined.
-        macro_rules! relax {
-            ($p:expr, $through_a:expr) => {{
-                let (p, through_a): (usize, f64) = ($p, $through_a);
-                if !done[p] && through_a < cost_to_go[p] {
-                    cost_to_go[p] = through_a;
-                    queue.push(through_a, p as u32);
-                }
-            }};
-        }
         while let Some((_, a)) = queue.pop() {
             let a = a as usize;
             if std::mem::replace(&mut done[a], true) {
                 continue;
             }
-            let class = grid.class_of(a);
-            if class == CellClass::Impassable {
-                continue; // no move enters it
-            }
-            let cost_a = cost_to_go[a];
-            let entry = f64::from(grid.step_factor[a]);
-            let mut mask = grid.free_moves_in[a];
-            while mask != 0 {
-                let d = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                relax!(
-                    a.wrapping_add_signed(-offsets[d]),
-                    cost_a + step_m[d] * entry
-                );
-            }
-            if class == CellClass::Inflated {
-                // Escapes into `a`: from inflated neighbours nearer impassable ground.
-                let (ax, ay) = divider.coordinates(a);
-                for (d, step) in step_m.iter().enumerate() {
-                    let Some((px, py, p)) = grid.before(ax, ay, d) else {
-                        continue;
-                    };
-                    if grid.class_of(p) == CellClass::Inflated
-                        && grid.escape_allowed(px, py, p, d) == Some(a)
-                    {
-                        relax!(p, cost_a + step * entry);
-                    }
+            let (cost_a, entry) = (cost_to_go[a], f64::from(grid.step_factor[a]));
+            grid.for_each_move_into(a, |p, d| {
+                let through_a = cost_a + step_m[d] * entry;
+                if !done[p] && through_a < cost_to_go[p] {
+                    cost_to_go[p] = through_a;
+                    queue.push(through_a, p as u32);
                 }
-            }
+            });
         }
     }
 
@@ -222,23 +189,14 @@ impl GoalMemory {
             // Checks every allowed move into `a`; lowers and queues the cells it must.
             let mut check_predecessors =
                 |cost_to_go: &mut Vec<f64>, heap: &mut BinaryHeap<Lowered>, a: usize| {
-                    if grid.clearance_sq[a] == 0 {
-                        return; // impassable: no move enters it
-                    }
                     let bound_a = cost_to_go[a];
                     if bound_a.is_infinite() {
                         return; // the goal cannot be reached from it
                     }
-                    let (ax, ay) = (a % width, a / width);
-                    for (d, step) in step_m.iter().enumerate() {
-                        let Some((px, py, p)) = grid.before(ax, ay, d) else {
-                            continue;
-                        };
-                        if p == goal_id || !grid.move_allowed(px, py, p, d) {
-                            continue;
-                        }
-                        let through_a = step * f64::from(grid.step_factor[a]) + bound_a;
-                        if cost_to_go[p] > through_a {
+                    let entry = f64::from(grid.step_factor[a]);
+                    grid.for_each_move_into(a, |p, d| {
+                        let through_a = step_m[d] * entry + bound_a;
+                        if p != goal_id && cost_to_go[p] > through_a {
                             cost_to_go[p] = through_a;
                             repaired += 1;
                             heap.push(Lowered {
@@ -246,7 +204,7 @@ impl GoalMemory {
                                 id: p,
                             });
                         }
-                    }
+                    });
                 };
             for a in seeds {
                 check_predecessors(&mut cost_to_go, &mut heap, a);

@@ -412,12 +412,37 @@ impl PreparedGrid {
     }
 
     /// The cell from which the move `MOVES[d]` leads to `(x, y)`, as `(x, y, id)`, if it is in
-    /// the grid: a predecessor, for the searches that run backwards.
-    pub(super) fn before(&self, x: usize, y: usize, d: usize) -> Option<(usize, usize, usize)> {
+    /// the grid.
+    fn before(&self, x: usize, y: usize, d: usize) -> Option<(usize, usize, usize)> {
         let (dx, dy) = MOVES[d];
         let px = x.checked_add_signed(-dx).filter(|&px| px < self.width)?;
         let py = y.checked_add_signed(-dy).filter(|&py| py < self.height)?;
         Some((px, py, py * self.width + px))
+    }
+
+    /// Calls `f(p, d)` for every allowed move into cell `a`, from `p` by `MOVES[d]`: the free
+    /// moves (`free_moves_in`) and, into an inflated cell, the escapes. The backward searches
+    /// (building and repairing a `GoalMemory`) walk the graph with it.
+    #[inline]
+    pub(super) fn for_each_move_into(&self, a: usize, mut f: impl FnMut(usize, usize)) {
+        let mut mask = self.free_moves_in[a];
+        while mask != 0 {
+            let d = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let (dx, dy) = MOVES[d];
+            f(a.wrapping_add_signed(-(dy * self.width as isize + dx)), d);
+        }
+        if self.class_of(a) == CellClass::Inflated {
+            let (ax, ay) = (a % self.width, a / self.width);
+            for d in 0..MOVES.len() {
+                if let Some((px, py, p)) = self.before(ax, ay, d)
+                    && self.class_of(p) == CellClass::Inflated
+                    && self.escape_allowed(px, py, p, d) == Some(a)
+                {
+                    f(p, d);
+                }
+            }
+        }
     }
 
     /// Whether the move `MOVES[d]` from cell `a` at `(x, y)` is allowed (a free move or an
