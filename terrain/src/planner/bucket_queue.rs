@@ -56,9 +56,11 @@ impl BucketQueue {
     #[inline]
     pub(super) fn push(&mut self, priority: f64, id: u32) {
         let window = self.ring.len() as u64;
-        // A priority below the origin saturates to key 0.
-        let key = (((priority - self.origin) * self.inverse_width) as u64)
-            .clamp(self.current, self.current + window - 1);
+        // A priority below the origin (or NaN) gets the current key. Through i64, whose
+        // conversion from f64 takes fewer instructions than u64's: keys stay far below 2^63.
+        let current = self.current as i64;
+        let key = (((priority - self.origin) * self.inverse_width) as i64)
+            .clamp(current, current + window as i64 - 1) as u64;
         self.ring[(key & (window - 1)) as usize].push(id);
         self.len += 1;
     }

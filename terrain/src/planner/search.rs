@@ -194,7 +194,11 @@ impl Planner {
         } else {
             0.0
         };
-        let nodes = &mut self.nodes;
+        // Slices and copies held locally, so that the inner loop keeps them in registers
+        // rather than reloading them through `self` and `grid` after every store.
+        let nodes: &mut [Node] = &mut self.nodes[..grid.width * grid.height];
+        let step_factor: &[f32] = &grid.step_factor;
+        let free_moves: &[u8] = &grid.free_moves;
         let queue = &mut self.queue;
         // A* can improve a cell from its own bucket, and would then expand it twice; narrower
         // buckets make that rare, for the price of more empty buckets to step over.
@@ -251,6 +255,7 @@ impl Planner {
             // but for rounding, and on ground of uniform cost those cells fill a whole
             // parallelogram: hence the tolerance.
             if A_STAR
+                && goal_cost < f64::INFINITY
                 && cost_a + heuristic.at::<REMEMBERED>(x, y, a) >= goal_cost * (1.0 - TIE_TOLERANCE)
             {
                 continue;
@@ -273,13 +278,13 @@ impl Planner {
             macro_rules! relax {
                 ($b:expr, $d:expr) => {{
                     let (b, d): (usize, usize) = ($b, $d);
-                    let cost_b = cost_a + step_m[d] * f64::from(grid.step_factor[b]);
+                    let cost_b = cost_a + step_m[d] * f64::from(step_factor[b]);
                     let node_b = &mut nodes[b];
                     // A* takes a cost as better only by more than its rounding: the sums of two
                     // routes of equal cost differ in their last bits, and on a plateau of equal
                     // priorities each such "improvement" would reopen a cell and all it reached.
                     let better = if A_STAR {
-                        cost_b < node_b.cost - node_b.cost * REOPEN_TOLERANCE
+                        cost_b < node_b.cost * (1.0 - REOPEN_TOLERANCE)
                     } else {
                         cost_b < node_b.cost
                     };
@@ -317,12 +322,17 @@ impl Planner {
                 }};
             }
 
-            let mut mask = grid.free_moves[a];
-            while mask != 0 {
-                let d = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                relax!(a.wrapping_add_signed(offsets[d]), d);
+            // Each move tested on its own, unrolled: in open ground every test comes out the
+            // same, where a loop over the mask's bits mispredicts its exit.
+            let mask = free_moves[a];
+            macro_rules! relax_if_free {
+                ($($d:literal)*) => {$(
+                    if mask >> $d & 1 != 0 {
+                        relax!(a.wrapping_add_signed(offsets[$d]), $d);
+                    }
+                )*};
             }
+            relax_if_free!(0 1 2 3 4 5 6 7);
             if inflated {
                 for d in 0..MOVES.len() {
                     if let Some(b) = grid.escape_allowed(x, y, a, d) {
@@ -444,9 +454,11 @@ impl<'a> Heuristic<'a> {
         if REMEMBERED {
             return self.cost_to_go[id];
         }
-        let dx = x.abs_diff(self.goal_x);
-        let dy = y.abs_diff(self.goal_y);
-        let (short, long) = if dx < dy { (dx, dy) } else { (dy, dx) };
-        self.diagonal * short as f64 + self.orthogonal * (long - short) as f64
+        // Coordinates fit in u32 (`MAX_CELLS`), whose conversion to f64 is one instruction;
+        // a usize's takes several.
+        let dx = x.abs_diff(self.goal_x) as u32;
+        let dy = y.abs_diff(self.goal_y) as u32;
+        let (short, long) = (dx.min(dy), dx.max(dy));
+        self.diagonal * f64::from(short) + self.orthogonal * f64::from(long - short)
     }
 }
