@@ -123,27 +123,48 @@ impl Planner {
         if !memory.sync(grid, goal) {
             return self.plan_with(grid, start, goal, Algorithm::AStar);
         }
-        if memory.cost_to_go()[start_id].is_infinite() {
-            return Err(PlanError::Unreachable { start, goal });
-        }
-        let (open, closed) = self.begin(grid.width * grid.height);
-        let heuristic = Heuristic::new(grid, goal, Algorithm::AStar, memory.cost_to_go());
-        let expanded = self.search::<true, true>(grid, start_id, goal_id, &heuristic, open, closed);
-        if self.nodes[goal_id].stamp >> 1 != self.epoch {
-            // The goal became unreachable through cells the memory still takes as passable.
-            // Built anew, it knows (the start's cost is infinite), and such plans cost nothing.
-            if expanded > STALE_MEMORY_SLACK {
-                memory.clear();
+        let path = match self.plan_with_bounds(grid, start_id, goal_id, memory.cost_to_go()) {
+            Ok(path) => path,
+            Err(expanded) => {
+                // The goal became unreachable through cells the memory still takes as passable.
+                // Built anew, it knows (the start's cost is infinite), and such plans cost
+                // nothing.
+                if expanded > STALE_MEMORY_SLACK {
+                    memory.clear();
+                }
+                return Err(PlanError::Unreachable { start, goal });
             }
-            return Err(PlanError::Unreachable { start, goal });
-        }
-        let path = self.path(grid, goal_id, expanded);
+        };
         // Costs that rose since the memory was built stay lower bounds, but looser ones: when
         // they make A* search far more than the path, the next plan builds the memory anew.
-        if expanded > STALE_MEMORY_FACTOR * path.cells.len() + STALE_MEMORY_SLACK {
+        if path.expanded > STALE_MEMORY_FACTOR * path.cells.len() + STALE_MEMORY_SLACK {
             memory.clear();
         }
         Ok(path)
+    }
+
+    /// A cheapest path by A* whose heuristic is `bounds`: per cell, a lower bound on its cost to
+    /// the goal that is consistent (no bound exceeds a move's cost plus the bound where it
+    /// leads), infinite exactly where the goal cannot be reached. Used with a `GoalMemory`'s
+    /// costs; `Err` carries the expansions of a search that found no path.
+    pub(super) fn plan_with_bounds(
+        &mut self,
+        grid: &PreparedGrid,
+        start_id: usize,
+        goal_id: usize,
+        bounds: &[f64],
+    ) -> Result<Path, usize> {
+        if bounds[start_id].is_infinite() {
+            return Err(0);
+        }
+        let (open, closed) = self.begin(grid.width * grid.height);
+        let goal = Index::new(goal_id % grid.width, goal_id / grid.width);
+        let heuristic = Heuristic::new(grid, goal, Algorithm::AStar, bounds);
+        let expanded = self.search::<true, true>(grid, start_id, goal_id, &heuristic, open, closed);
+        if self.nodes[goal_id].stamp >> 1 != self.epoch {
+            return Err(expanded);
+        }
+        Ok(self.path(grid, goal_id, expanded))
     }
 
     /// Sizes the buffers for `cells` cells and starts a new epoch; returns its open and closed

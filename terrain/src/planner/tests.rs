@@ -1021,3 +1021,75 @@ fn a_memory_does_not_follow_a_clone_of_its_grid() {
         fresh.cost
     );
 }
+
+/// The benchmark maps (`benches/planner.rs`).
+#[path = "../../benches/support/maps.rs"]
+#[allow(dead_code)]
+mod maps;
+
+/// How far any heuristic that knows the walls but not the ground's cost can take A*, on the
+/// benchmark maps: the exact geometric cost to the goal around every obstacle, at the cheapest
+/// step factor (one backward search on the map with every passable cell made flat). It is a
+/// consistent lower bound, so A* on it must find Dijkstra's cost; and on "maze" it still expands
+/// nearly all that Dijkstra does, because the path's cost is set by the ground (an average step
+/// factor of about 1.5) as much as by the walls. BENCHMARKS.md quotes these figures; run with
+/// `--nocapture` to see them.
+#[test]
+fn a_heuristic_that_knows_every_wall_still_searches_most_of_the_maze() {
+    use maps::{RESOLUTION_M, SIDE, Walls, make_map};
+    for walls in [Walls::Detour, Walls::Maze] {
+        let values = make_map(walls);
+        let config = PlannerConfig::default();
+        let grid = |values| TraversabilityGrid {
+            width: SIDE,
+            height: SIDE,
+            resolution_m: RESOLUTION_M,
+            values,
+        };
+        let real = PreparedGrid::new(&grid(&values), &config).expect("valid grid");
+        let flat: Vec<f32> = values
+            .iter()
+            .map(|&v| match v {
+                v if v.is_nan() || f64::from(v) > config.impassable_threshold => 1.0,
+                v => v,
+            })
+            .collect();
+        let flat = PreparedGrid::new(&grid(&flat), &config).expect("valid grid");
+        let (start, goal) = (Index::new(10, 10), Index::new(989, 989));
+        let mut planner = Planner::with_capacity(SIDE * SIDE);
+        let mut walls_only = GoalMemory::new();
+        for _ in 0..2 {
+            planner
+                .plan_remembering(&flat, start, goal, &mut walls_only)
+                .expect("a path on the flat map");
+        }
+        let dijkstra = planner
+            .plan_with(&real, start, goal, Algorithm::Dijkstra)
+            .expect("a path");
+        let octile = planner
+            .plan_with(&real, start, goal, Algorithm::AStar)
+            .expect("a path");
+        let (start_id, goal_id) = (start.y * SIDE + start.x, goal.y * SIDE + goal.x);
+        let bounded = planner
+            .plan_with_bounds(&real, start_id, goal_id, walls_only.cost_to_go())
+            .expect("a path");
+        eprintln!(
+            "{walls:?}: expanded by Dijkstra {}, by A* on octile distance {}, by A* knowing every \
+             wall {}; the start's bound over the path's cost: octile {:.2}, walls {:.2}",
+            dijkstra.expanded,
+            octile.expanded,
+            bounded.expanded,
+            search::Heuristic::new(&real, goal, Algorithm::AStar, &[])
+                .at::<false>(start.x, start.y, 0)
+                / dijkstra.cost,
+            walls_only.cost_to_go()[start_id] / dijkstra.cost,
+        );
+        for path in [&octile, &bounded] {
+            assert!((path.cost - dijkstra.cost).abs() <= 1e-9 * dijkstra.cost);
+        }
+        assert!(bounded.expanded <= octile.expanded);
+        if let Walls::Maze = walls {
+            assert!(bounded.expanded * 100 >= dijkstra.expanded * 95);
+        }
+    }
+}
