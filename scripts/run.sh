@@ -11,6 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/terraprobe-target}"
+./scripts/prune-target.sh "$CARGO_TARGET_DIR" # keeps that shared folder from filling the disk
 
 for arg in "$@"; do
     case "$arg" in

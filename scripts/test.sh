@@ -11,6 +11,10 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
 step() { printf '\n==> %s\n' "$*"; }
 
+# Cargo never removes builds of older configurations from that folder; keep it from filling the
+# disk (silent unless it has to prune).
+./scripts/prune-target.sh "$CARGO_TARGET_DIR"
+
 if ! command -v cargo >/dev/null 2>&1; then
     echo "error: cargo is not installed; install the Rust toolchain (rustup) first" >&2
     exit 1
