@@ -168,8 +168,8 @@ impl<'a> Oracle<'a> {
         if self.impassable[ib] {
             false
         } else if self.inflated[ib] {
-            // Escape: farther from impassable terrain, and no corner cut past an impassable cell.
-            self.clearance_sq[ib] > self.clearance_sq[ia]
+            // Escape: no nearer impassable terrain, and no corner cut past an impassable cell.
+            self.clearance_sq[ib] >= self.clearance_sq[ia]
                 && (!diagonal || beside.iter().all(|&c| !self.impassable[self.id(c)]))
         } else {
             !diagonal || beside.iter().all(|&c| self.free(c))

@@ -21,10 +21,14 @@
 //! - A move into a free cell is allowed; a diagonal one only if both cells beside the diagonal
 //!   (the two orthogonal neighbours shared by `a` and `b`) are free too, so that the footprint
 //!   never cuts a corner.
-//! - A move into an inflated cell is allowed only if it strictly increases the distance to the
+//! - A move into an inflated cell is allowed only if it does not decrease the distance to the
 //!   nearest impassable cell (and, for a diagonal, neither cell beside it is impassable). This lets
-//!   a robot that finds itself too close to an obstacle back away from it, and never lets a path
-//!   enter the inflated zone from outside.
+//!   a robot that finds itself too close to an obstacle back away from it, or walk out of a
+//!   passage narrower than its footprint along the passage's middle, never closer to an obstacle
+//!   than it already is; and it never lets a path enter the inflated zone from outside (every
+//!   inflated cell is nearer an obstacle than every free one). A robot at a local maximum of that
+//!   distance that is not free (an enclosure whose openings are all narrower than where it
+//!   stands) has no path.
 
 mod bucket_queue;
 mod memory;

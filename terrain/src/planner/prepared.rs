@@ -390,15 +390,15 @@ impl PreparedGrid {
     }
 
     /// The neighbour id if the move `MOVES[d]` from cell `a` at `(x, y)` is an escape move: into
-    /// an inflated cell farther from impassable terrain than `a`, and for a diagonal, with neither
-    /// cell beside it impassable. Only cells inside the inflated zone have escape moves.
+    /// an inflated cell at least as far from impassable terrain as `a`, and for a diagonal, with
+    /// neither cell beside it impassable. Only cells inside the inflated zone have escape moves.
     pub(super) fn escape_allowed(&self, x: usize, y: usize, a: usize, d: usize) -> Option<usize> {
         let (dx, dy) = MOVES[d];
         let bx = x.checked_add_signed(dx).filter(|&bx| bx < self.width)?;
         let by = y.checked_add_signed(dy).filter(|&by| by < self.height)?;
         let b = by * self.width + bx;
         let clearance_b = self.clearance_sq[b];
-        if self.class_of(b) != CellClass::Inflated || clearance_b <= self.clearance_sq[a] {
+        if self.class_of(b) != CellClass::Inflated || clearance_b < self.clearance_sq[a] {
             return None;
         }
         if d >= FIRST_DIAGONAL {

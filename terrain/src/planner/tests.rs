@@ -356,6 +356,59 @@ fn a_start_inside_the_inflated_zone_backs_away_from_the_obstacle() {
 }
 
 #[test]
+fn a_start_in_a_passage_narrower_than_the_footprint_walks_out_along_its_middle() {
+    // A passage 0.5 m wide between two walls and an inflation of 0.3 m: every cell of it is
+    // inflated, its middle row (0.3 m from both walls) no less than the others. The robot stands
+    // in the middle, far from both ends; the way out is along the middle row, where the distance
+    // to the walls stays the same, to the passage's open end.
+    let map = Map::parse(
+        "
+        ..............................
+        ##########################....
+        ..............................
+        ..............................
+        ............S.................
+        ..............................
+        ..............................
+        ##########################....
+        .............................G
+        ",
+    );
+    let resolution_m = 0.1;
+    let config = PlannerConfig {
+        inflation_radius_m: 0.3,
+        ..PlannerConfig::default()
+    };
+    let prepared = map.prepare(resolution_m, &config);
+    let start = map.start.unwrap();
+    assert_eq!(prepared.class(start), Some(CellClass::Inflated));
+    for algorithm in [Algorithm::Dijkstra, Algorithm::AStar] {
+        let path = Planner::new()
+            .plan_with(&prepared, start, map.goal.unwrap(), algorithm)
+            .unwrap();
+        let clearances: Vec<f64> = path
+            .cells
+            .iter()
+            .map(|&cell| prepared.clearance_m(cell).unwrap())
+            .collect();
+        // Never closer to a wall than at the start, and out of the inflated zone for good once
+        // out of it.
+        let inflated = |cell: &Index| prepared.class(*cell) == Some(CellClass::Inflated);
+        let inside = path.cells.iter().take_while(|&cell| inflated(cell)).count();
+        assert!(inside > 10, "{algorithm:?}: {:?}", path.cells);
+        assert!(
+            clearances[..inside]
+                .windows(2)
+                .all(|pair| pair[0] <= pair[1]),
+            "{algorithm:?}: {clearances:?}"
+        );
+        assert!(!path.cells[inside..].iter().any(inflated));
+    }
+    // (That a path from a free start never enters the inflated zone, equal distances or not, is
+    // `inflation_keeps_the_footprint_off_impassable_cells`.)
+}
+
+#[test]
 fn unknown_cells_are_costed_at_unknown_score() {
     let map = Map::parse("S???G");
     // Three unknown cells and the goal: 3 * (1 + 3 * 0.1) + 1 = 4.9.
