@@ -739,8 +739,9 @@ const mapView = (() => {
   const off = document.createElement('canvas');
   const offCtx = off.getContext('2d');
   // px per m, world centre. While `autoFit` is on (from the start, and again after the Fit
-  // button) every frame fits the known area, so the view follows it as it grows; a pan or zoom
-  // by hand, Follow, or centring on a probe turns it off.
+  // button) every frame fits the known area, the robots and their goals (fitExtent), so the view
+  // follows them as the area grows; a pan or zoom by hand, Follow, or centring on a probe turns
+  // it off.
   const view = { scale: 30, cx: 12, cy: 6, fitted: false, autoFit: true };
   let layerDirty = true;
   let frameQueued = false;
@@ -791,15 +792,59 @@ const mapView = (() => {
 
   const FIT_MIN_SPAN_M = 4; // a first small known patch is not blown up to fill the screen
 
-  /// Fits the view to the known area (with a small margin), if there is one.
+  /// How far the map tools (Fit, Follow, Save map) reach down over the canvas, in px.
+  function toolsBand() {
+    const tools = document.getElementById('map-tools');
+    return tools ? Math.max(0, tools.getBoundingClientRect().bottom - canvas.getBoundingClientRect().top) : 0;
+  }
+
+  /// What the fit keeps in view, in metres: the known area, every robot (its footprint) and every
+  /// robot's goal (its tolerance circle), so that a goal set outside the known area (the usual
+  /// case: the robot starts in an unknown world) stays on screen. At `pxPerM`, also room for the
+  /// markers drawn about them (the goal's flag above it, the robot's name below it), clear of the
+  /// map tools over the canvas's top. Null when there is nothing to fit.
+  function fitExtent(pxPerM) {
+    const known = knownExtent();
+    let box = known ? { ...known } : null;
+    const add = (x0, y0, x1, y1) => {
+      if (![x0, y0, x1, y1].every(Number.isFinite)) return;
+      if (!box) { box = { x0, y0, x1, y1 }; return; }
+      box.x0 = Math.min(box.x0, x0);
+      box.y0 = Math.min(box.y0, y0);
+      box.x1 = Math.max(box.x1, x1);
+      box.y1 = Math.max(box.y1, y1);
+    };
+    const px = (n) => (pxPerM ? n / pxPerM : 0);
+    const band = pxPerM ? toolsBand() : 0;
+    for (const r of state.robots.values()) {
+      if (r.pose) {
+        const { x_m: x, y_m: y } = r.pose;
+        const half = Math.hypot((r.footprint && r.footprint.length_m) || 0.8, (r.footprint && r.footprint.width_m) || 0.5) / 2;
+        add(x - half, y - half - px(32), x + half, y + half + px(band)); // the name's tag below it
+      }
+      if (r.goal) {
+        const { x_m: x, y_m: y } = r.goal;
+        const tol = Math.max(r.goal.tolerance_m || 0, px(6));
+        add(x - tol, y - tol, Math.max(x + tol, x + px(20)), Math.max(y + tol, y + px(36)) + px(band)); // the flag
+      }
+    }
+    return box;
+  }
+
+  /// Fits the view to the known area, the robots and their goals (with a small margin), if there
+  /// is any of them.
   function applyFit() {
-    const e = knownExtent();
-    if (!e) return;
-    const w = Math.max(FIT_MIN_SPAN_M, e.x1 - e.x0);
-    const h = Math.max(FIT_MIN_SPAN_M, e.y1 - e.y0);
-    view.cx = (e.x0 + e.x1) / 2;
-    view.cy = (e.y0 + e.y1) / 2;
-    view.scale = Math.max(1e-3, 0.94 * Math.min(cssW / w, cssH / h));
+    let scale = null;
+    // Twice: the markers' room in metres depends on the scale the first pass finds.
+    for (let pass = 0; pass < 2; pass++) {
+      const e = fitExtent(scale);
+      if (!e) return;
+      const w = Math.max(FIT_MIN_SPAN_M, e.x1 - e.x0);
+      const h = Math.max(FIT_MIN_SPAN_M, e.y1 - e.y0);
+      view.cx = (e.x0 + e.x1) / 2;
+      view.cy = (e.y0 + e.y1) / 2;
+      view.scale = scale = Math.max(1e-3, 0.94 * Math.min(cssW / w, cssH / h));
+    }
     view.fitted = true;
   }
 
@@ -808,11 +853,12 @@ const mapView = (() => {
     const button = document.getElementById('fit');
     if (button) {
       button.dataset.auto = String(on);
-      button.title = on ? 'Fitting the known area as it grows (a pan or zoom by hand stops it)' : 'Fit the known area, and keep fitting it as it grows';
+      button.title = on ? 'Fitting the known area, the robots and their goals as they change (a pan or zoom by hand stops it)'
+        : 'Fit the known area, the robots and their goals, and keep fitting them as they change';
     }
   }
 
-  /// The Fit button: fit now, and keep fitting as the known area grows.
+  /// The Fit button: fit now, and keep fitting as the known area grows and the robots move.
   function fit() {
     setAutoFit(true);
     invalidate();
@@ -1849,7 +1895,7 @@ function resumeSelected() {
 function setFollow(on) {
   state.follow = on;
   $('follow').setAttribute('aria-pressed', String(on));
-  if (on) mapView.handMoved(); // following the robot replaces fitting the known area
+  if (on) mapView.handMoved(); // following the robot replaces fitting the known area and goals
   mapView.invalidate();
 }
 
