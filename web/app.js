@@ -1623,7 +1623,48 @@ async function sendPolicy() {
 }
 
 // ---- force plot (the paper's figure 8): force over time, F_hard dashed ----
-const FORCE_COLOURS = ['#0b4fb3', '#c2410c', '#15803d', '#7e22ce', '#be123c', '#0e7490'];
+const FORCE_COLOURS = ['#0b4fb3', '#c2410c', '#15803d', '#7e22ce', '#be123c', '#0e7490', '#854d0e', '#475569'];
+
+/// The colour of colour slot `i`: the palette's, then hues a golden angle apart.
+const forceColour = (i) => (i < FORCE_COLOURS.length ? FORCE_COLOURS[i] : `hsl(${Math.round((i * 137.508) % 360)}, 70%, 35%)`);
+
+/// The colour slot of each curve on show, by probeKey (two robots' probe 1 are two curves). A
+/// curve takes the lowest slot that no other curve on show holds when it first shows, and keeps
+/// it while it shows: no two curves share a colour, and none changes colour as results arrive.
+const forceSlots = new Map();
+function assignForceColours(results) {
+  const shown = new Set(results.map(keyOf));
+  for (const key of [...forceSlots.keys()]) if (!shown.has(key)) forceSlots.delete(key);
+  const taken = new Set(forceSlots.values());
+  for (const x of results) {
+    const key = keyOf(x);
+    if (forceSlots.has(key)) continue;
+    let slot = 0;
+    while (taken.has(slot)) slot++;
+    forceSlots.set(key, slot);
+    taken.add(slot);
+  }
+  return (x) => forceColour(forceSlots.get(keyOf(x)));
+}
+
+/// Lays out legend items `widths` wide in rows starting at `x0`, `gap` apart, row `r` ending at
+/// `rowRight(r)` (short of `fullRight` where the F_hard label is); an item wider than a whole
+/// full row has one to itself. The items' `[x, row]`, or null when they need more than `maxRows`.
+function layoutLegend(widths, x0, gap, rowRight, fullRight, maxRows) {
+  const out = [];
+  let row = 0;
+  let x = x0;
+  for (const w of widths) {
+    while (x + w > rowRight(row) && !(x === x0 && rowRight(row) >= fullRight)) {
+      row++;
+      x = x0;
+      if (row >= maxRows) return null;
+    }
+    out.push([x, row]);
+    x += w + gap;
+  }
+  return out;
+}
 
 function renderForce() {
   const canvas = $('force-plot');
@@ -1652,6 +1693,7 @@ function renderForce() {
   }
   caption.textContent = sel ? `probe ${probeLabel(sel, '')}: F_ext ${fmt(sel.f_ext_n, 1)} N, C ${fmt(sel.collapsibility, 2)}` : '';
   const fHard = sel && Number.isFinite(sel.f_hard_n) ? sel.f_hard_n : 100;
+  const colourOf = assignForceColours(results);
   let tMax = 0;
   let fMax = fHard;
   for (const x of results) {
@@ -1705,15 +1747,16 @@ function renderForce() {
   ctx.fillStyle = '#b00014';
   ctx.textAlign = 'right';
   ctx.font = '700 12px system-ui, sans-serif';
-  ctx.fillText(`F_hard ${fmt(fHard, 0)} N`, pad.l + pw - 4, Y(fHard) - 5);
+  const fHardText = `F_hard ${fmt(fHard, 0)} N`;
+  const fHardAt = [pad.l + pw - 4, Y(fHard) - 5];
+  ctx.fillText(fHardText, fHardAt[0], fHardAt[1]);
+  const fHardBox = { x0: fHardAt[0] - ctx.measureText(fHardText).width, y0: fHardAt[1] - 10, y1: fHardAt[1] + 3 };
   // Each probe's curve; the selected one on top, thicker.
   const ordered = results.filter((x) => x !== sel).concat(sel ? [sel] : []);
-  let legendX = pad.l + 6;
   ctx.textAlign = 'left';
   for (const x of ordered) {
-    const colour = FORCE_COLOURS[x.probe_id % FORCE_COLOURS.length];
     const isSel = x === sel;
-    ctx.strokeStyle = colour;
+    ctx.strokeStyle = colourOf(x);
     ctx.globalAlpha = isSel ? 1 : 0.45;
     ctx.lineWidth = isSel ? 2.5 : 1.5;
     ctx.beginPath();
@@ -1726,16 +1769,43 @@ function renderForce() {
     ctx.stroke();
     ctx.globalAlpha = 1;
   }
-  for (const x of results) {
-    const colour = FORCE_COLOURS[x.probe_id % FORCE_COLOURS.length];
+  // The legend, one item per curve: in rows from the top left, wrapped at the plot's right edge
+  // and short of the F_hard label; "+N more" ends it when it would take over half the plot.
+  const ROW_H = 16;
+  const GAP = 12;
+  const x0 = pad.l + 6;
+  const fullRight = pad.l + pw - 6;
+  const rowTop = (row) => pad.t + 2 + row * ROW_H;
+  const rowRight = (row) => (rowTop(row) < fHardBox.y1 && fHardBox.y0 < rowTop(row) + ROW_H ? Math.min(fullRight, fHardBox.x0 - GAP) : fullRight);
+  const maxRows = Math.max(1, Math.floor(ph / 2 / ROW_H));
+  const fontOf = (x) => (x === sel ? '800 12px system-ui, sans-serif' : '600 12px system-ui, sans-serif');
+  const items = results.map((x) => {
     const text = probeLabel(x);
-    ctx.fillStyle = colour;
-    ctx.fillRect(legendX, pad.t + 7, 14, 4);
-    ctx.fillStyle = '#101214';
-    ctx.font = x === sel ? '800 12px system-ui, sans-serif' : '600 12px system-ui, sans-serif';
-    ctx.fillText(text, legendX + 18, pad.t + 13);
-    legendX += ctx.measureText(text).width + 30;
+    ctx.font = fontOf(x);
+    return { x, text, w: 18 + ctx.measureText(text).width };
+  });
+  let shown = items;
+  let at = layoutLegend(items.map((i) => i.w), x0, GAP, rowRight, fullRight, maxRows);
+  ctx.font = fontOf(null);
+  for (let k = items.length - 1; !at && k >= 0; k--) {
+    const text = `+${items.length - k} more`;
+    shown = items.slice(0, k).concat([{ x: null, text, w: ctx.measureText(text).width }]);
+    at = layoutLegend(shown.map((i) => i.w), x0, GAP, rowRight, fullRight, maxRows);
   }
+  if (!at) return;
+  shown.forEach((item, i) => {
+    const [lx, row] = at[i];
+    const base = rowTop(row) + 11;
+    ctx.fillStyle = 'rgba(255,255,255,0.85)'; // readable over the curves
+    ctx.fillRect(lx - 3, rowTop(row), item.w + 6, ROW_H - 1);
+    if (item.x) {
+      ctx.fillStyle = colourOf(item.x);
+      ctx.fillRect(lx, base - 6, 14, 4);
+    }
+    ctx.fillStyle = '#101214';
+    ctx.font = fontOf(item.x);
+    ctx.fillText(item.text, item.x ? lx + 18 : lx, base);
+  });
 }
 function niceStep(raw) {
   const p = 10 ** Math.floor(Math.log10(raw));

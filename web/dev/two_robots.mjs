@@ -3,9 +3,10 @@
 // probes 2 and 3 (pending). The console must keep them apart: one queue entry each (keyed
 // data-probe-key="robot/id"), labels naming the robot, approve / deny / override sent with the
 // right "robot" in the body (read back from the fake server's log), a result or a decision of
-// one robot's probe leaving the other's alone, the force plot's selection, and the "needs a
-// decision" toasts of two requests with the same id (they arrive together over the WebSocket).
-// No npm packages; Node 18 or later. About 15 s.
+// one robot's probe leaving the other's alone, the force plot's selection and its curves (one
+// colour per robot and probe id, kept as results arrive, the legend clear of the F_hard label),
+// and the "needs a decision" toasts of two requests with the same id (they arrive together over
+// the WebSocket). No npm packages; Node 18 or later. About 15 s.
 //
 //   node web/dev/two_robots.mjs [/tmp/console-two]     # screenshots there; exits non-zero on a failure
 //
@@ -41,10 +42,67 @@ const keys = (list) => js(`[...document.querySelectorAll('#${list} [data-probe-k
 const head = (key) => js(`document.querySelector('#probe-queue [data-probe-key="${key}"] .head').textContent`);
 const pending = (key) => `window.terraprobe.state.pending.has(${JSON.stringify(key)})`;
 
+// What the force plot draws, recorded from its canvas's 2D context (each frame starts with the
+// white background): the legend's swatches (14 x 4 px) and texts with their boxes, and the
+// colours of the curves (the strokes of more than 20 points).
+const FORCE_SPY = `(() => { if (window.forceSpy) return true;
+  const ctx = document.getElementById('force-plot').getContext('2d');
+  const spy = { frame: null }; let points = 0;
+  const o = { fillRect: ctx.fillRect, fillText: ctx.fillText, beginPath: ctx.beginPath, lineTo: ctx.lineTo, stroke: ctx.stroke };
+  ctx.fillRect = function (x, y, w, h) {
+    if (x === 0 && y === 0) spy.frame = { swatches: [], texts: [], curves: [] };
+    else if (spy.frame && w === 14 && h === 4) spy.frame.swatches.push({ x0: x, x1: x + w, y0: y, y1: y + h, colour: this.fillStyle });
+    return o.fillRect.call(this, x, y, w, h);
+  };
+  ctx.fillText = function (text, x, y) {
+    if (spy.frame) {
+      const m = this.measureText(text);
+      const x0 = this.textAlign === 'right' ? x - m.width : this.textAlign === 'center' ? x - m.width / 2 : x;
+      spy.frame.texts.push({ text, x0, x1: x0 + m.width, y0: y - m.actualBoundingBoxAscent, y1: y + m.actualBoundingBoxDescent });
+    }
+    return o.fillText.call(this, text, x, y);
+  };
+  ctx.beginPath = function () { points = 0; return o.beginPath.call(this); };
+  ctx.lineTo = function (...a) { points++; return o.lineTo.apply(this, a); };
+  ctx.stroke = function (...a) { if (spy.frame && points > 20) spy.frame.curves.push(this.strokeStyle); return o.stroke.apply(this, a); };
+  window.forceSpy = spy; return true; })()`;
+/// The force plot's last frame: `legend` maps each legend label ("bravo #1") to its swatch's
+/// colour, `curves` lists the curves' colours, `clash` the legend items the F_hard label overlaps.
+const FORCE = `(() => { const f = window.forceSpy.frame; if (!f) return null;
+  const meet = (a, b) => a.x0 < b.x1 && b.x0 < a.x1 && a.y0 < b.y1 && b.y0 < a.y1;
+  const items = f.texts.filter((t) => /^\\S+ #\\d+$/.test(t.text));
+  const legend = {}; const clash = [];
+  const fHard = f.texts.find((t) => /^F_hard /.test(t.text));
+  for (const t of items) {
+    const sw = f.swatches.find((s) => Math.abs(s.x1 + 4 - t.x0) < 0.5 && s.y0 < t.y1 && t.y0 < s.y1);
+    legend[t.text] = sw ? sw.colour : null;
+    if (fHard && (meet(t, fHard) || (sw && meet(sw, fHard)))) clash.push(t.text);
+  }
+  return { legend, curves: f.curves, clash, fHard: !!fHard }; })()`;
+/// Checks the force plot shows `labels`, each in a colour of its own (its curve's and its
+/// swatch's), keeping the colours of `before` (an earlier FORCE), clear of the F_hard label.
+const forceColours = async (labels, before) => {
+  const want = labels.slice().sort().join();
+  const f = await until(`(() => { const f = ${FORCE}; return f && Object.keys(f.legend).sort().join() === ${JSON.stringify(want)} && f.curves.length === ${labels.length} ? f : null; })()`,
+    `the force plot shows ${labels.join(', ')}`);
+  if (!f) return null;
+  const colours = labels.map((l) => f.legend[l]);
+  check(colours.every(Boolean) && new Set(colours).size === labels.length,
+    `each in a colour of its own (${labels.map((l, i) => `${l} ${colours[i]}`).join(', ')})`);
+  check(f.curves.slice().sort().join() === colours.slice().sort().join(), `the curves in their legend's colours (${f.curves.join(', ')})`);
+  if (before) {
+    const kept = Object.keys(before.legend).filter((l) => before.legend[l] === f.legend[l]);
+    check(kept.length === Object.keys(before.legend).length, `the earlier curves keep their colours (${Object.keys(before.legend).join(', ')})`);
+  }
+  check(f.fHard && !f.clash.length, `the legend clear of the F_hard label${f.clash.length ? ` (it overlaps ${f.clash.join(', ')})` : ''}`);
+  return f;
+};
+
 try {
   await page.navigate(url);
   await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded', 15000);
   await js('window.terraprobe.ready');
+  await js(FORCE_SPY);
   await until(`document.getElementById('ws-state').dataset.state === 'open'`, 'WebSocket live');
   check(await js(`window.terraprobe.probeKey('bravo', 2)`) === 'bravo/2', 'probeKey(robot, id) is "robot/id"');
 
@@ -58,6 +116,8 @@ try {
   check(/Probe anymal #2 ·/.test(heads[0]) && /Probe bravo #2 ·/.test(heads[1]) && /Probe anymal #1 ·/.test(heads[2]) && /Probe bravo #1 ·/.test(heads[3]),
     `labels name the robot: ${heads.map((h) => JSON.stringify(h.trim())).join(', ')}`);
   await shot('two-robots');
+  // The force plot: both robots' probe 1, in two colours.
+  const force1 = await forceColours(['anymal #1', 'bravo #1']);
 
   // 2. The force plot's selection: bravo's probe 1, not anymal's.
   await page.click('#result-list [data-probe-key="bravo/1"] .facts');
@@ -78,6 +138,7 @@ try {
   await until(`!${pending('bravo/2')} && !document.querySelector('#pending-list [data-probe-key="bravo/2"]')`, 'bravo/2 leaves the queue');
   await until(`window.terraprobe.state.results.has('bravo/2')`, "bravo/2's result arrives", 5000);
   check(await js(`${pending('anymal/2')} && !!document.querySelector('#pending-list [data-probe-key="anymal/2"] .approve')`), 'anymal/2 is still pending, with its entry');
+  const force2 = await forceColours(['anymal #1', 'bravo #1', 'bravo #2'], force1);
 
   // 5. Deny anymal's probe 3: bravo's stays.
   await page.click('#pending-list [data-probe-key="anymal/3"] .deny');
@@ -113,6 +174,8 @@ try {
     check(posted(`/api/v1/probes/${both}/approve`).map((b) => b.robot).join() === 'bravo', `only bravo's probe ${both} approved`);
     await page.click(`#pending-list [data-probe-key="anymal/${both}"] .deny`, 120);
     await until(`!${pending(`anymal/${both}`)} && !${toasts}.some((t) => /Probe anymal #${both} requested/.test(t))`, `anymal/${both} denied, its toast gone`, 2000);
+    await until(`window.terraprobe.state.results.has('bravo/${both}')`, `bravo/${both}'s result arrives`, 5000);
+    await forceColours(['anymal #1', 'bravo #1', 'bravo #2', `bravo #${both}`], force2);
   }
   await shot('end');
   // Every probe write but the bare one of step 3 (made by this script, not by the console).
