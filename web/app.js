@@ -432,9 +432,10 @@ function severalRobots() {
   return ids.size > 1;
 }
 /// How a probe is named to the operator: "#3" (or `prefix` + 3) with a single robot, "alpha #3"
-/// when several robots are known, whose probe 3 would otherwise look the same.
-function probeLabel(p, prefix = '#') {
-  return severalRobots() && p.robot ? `${p.robot} #${p.probe_id}` : `${prefix}${p.probe_id}`;
+/// when several robots are known, whose probe 3 would otherwise look the same. (`several`: what
+/// severalRobots() says, for callers that name many probes at once.)
+function probeLabel(p, prefix = '#', several = severalRobots()) {
+  return several && p.robot ? `${p.robot} #${p.probe_id}` : `${prefix}${p.probe_id}`;
 }
 /// The body of an approve / deny / override: the probe's robot chooses among robots' same ids.
 function probeBody(p, extra = {}) {
@@ -935,12 +936,14 @@ const mapView = (() => {
       ctx.fillRect(sx0, sy1, (e.x1 - e.x0) * view.scale, (e.y1 - e.y0) * view.scale);
     }
     drawGrid(e);
+    clearBoxes = [];
     drawResults();
     drawPending();
     let robots = 0;
     for (const r of state.robots.values()) { drawRobotPlan(r); robots++; }
     let k = 0;
     for (const r of state.robots.values()) drawRobot(r, ROBOT_COLOURS[k++ % ROBOT_COLOURS.length]);
+    drawProbeLabels();
     drawScaleBar();
     if (!state.map.header) {
       ctx.fillStyle = '#fff';
@@ -954,6 +957,7 @@ const mapView = (() => {
     stats.results = state.results.size;
     stats.drawnAtMs = performance.now();
     stats.view = { ...view };
+    stats.labels = lastLayout;
   }
 
   function drawGrid(e) {
@@ -1018,28 +1022,62 @@ const mapView = (() => {
     ctx.setLineDash([]);
   }
 
-  function label(text, sx, sy, bg, fg, align) {
-    ctx.font = '700 13px system-ui, sans-serif';
-    const w = ctx.measureText(text).width + 10;
+  const LABEL_FONT = '700 13px system-ui, sans-serif';
+  const LABEL_H = 20;
+  const labelWidths = new Map(); // text -> px: measured once, not every frame
+  function labelWidth(text) {
+    let w = labelWidths.get(text);
+    if (w === undefined) {
+      if (labelWidths.size > 4000) labelWidths.clear();
+      ctx.font = LABEL_FONT;
+      w = Math.ceil(ctx.measureText(text).width) + 10;
+      labelWidths.set(text, w);
+    }
+    return w;
+  }
+
+  /// The box of a robot's or a goal's tag (`align` 'center': centred on sx; else from sx, or to
+  /// the left of its anchor near the canvas's right edge), as `{x0, y0, x1, y1}`.
+  function tagBox(text, sx, sy, align) {
+    const w = labelWidth(text);
     let x = align === 'center' ? sx - w / 2 : sx;
-    // Keep labels inside the view: flip to the left of their anchor near the right edge.
     if (align !== 'center' && x + w > cssW - 4) x = sx - w - 22;
+    return { x0: x, y0: sy - LABEL_H / 2, x1: x + w, y1: sy + LABEL_H / 2 };
+  }
+
+  /// Draws a text label in the box `b` (from tagBox or the probe label layout).
+  function drawLabel(text, b, bg, fg) {
+    ctx.font = LABEL_FONT;
     ctx.fillStyle = bg;
     ctx.strokeStyle = '#000';
     ctx.lineWidth = 1.5;
     ctx.beginPath();
-    ctx.roundRect(x, sy - 10, w, 20, 4);
+    ctx.roundRect(b.x0, b.y0, b.x1 - b.x0, LABEL_H, 4);
     ctx.fill();
     ctx.stroke();
     ctx.fillStyle = fg;
     ctx.textBaseline = 'middle';
-    ctx.fillText(text, x + 5, sy + 0.5);
+    ctx.fillText(text, b.x0 + 5, b.y0 + LABEL_H / 2 + 0.5);
     ctx.textBaseline = 'alphabetic';
+  }
+
+  /// A robot's or a goal's tag: drawn at once, and kept clear by the probe labels.
+  function tag(text, sx, sy, bg, fg, align) {
+    const b = tagBox(text, sx, sy, align);
+    drawLabel(text, b, bg, fg);
+    keepClear(b, text);
   }
 
   function effectiveVerdict(r) {
     return r.override || r.verdict;
   }
+
+  /// A result's label on the map (and in the map's hover readout).
+  const resultText = (r, several) => `${probeLabel(r, '#', several)}  F ${fmt(r.f_ext_n, 1)} N · C ${fmt(r.collapsibility, 2)}${r.override ? ' · overridden' : ''}`;
+  /// A pending request's label.
+  const pendingText = (p, several) => `probe ${probeLabel(p, '', several)}? ${p.class}`;
+  const RESULT_R = 7; // a result's disc, px
+  const PENDING_R = 11; // a pending request's diamond, px (centre to corner)
 
   function drawResults() {
     for (const r of state.results.values()) {
@@ -1047,16 +1085,18 @@ const mapView = (() => {
       const colour = verdict === 'traversable' ? '#5cff5c' : '#ff3b3b';
       const outline = state.outlines.get(regionKey(r.robot, r.region_id));
       if (outline) polygon(outline, null, colour, 2);
+    }
+    for (const r of state.results.values()) {
+      const colour = effectiveVerdict(r) === 'traversable' ? '#5cff5c' : '#ff3b3b';
       const [sx, sy] = toScreen(r.x_m, r.y_m);
+      if (sx < -20 || sy < -20 || sx > cssW + 20 || sy > cssH + 20) continue;
       ctx.beginPath();
-      ctx.arc(sx, sy, 7, 0, 2 * Math.PI);
+      ctx.arc(sx, sy, RESULT_R, 0, 2 * Math.PI);
       ctx.fillStyle = colour;
       ctx.fill();
       ctx.lineWidth = 2.5;
       ctx.strokeStyle = '#000';
       ctx.stroke();
-      const text = `${probeLabel(r)}  F ${fmt(r.f_ext_n, 1)} N · C ${fmt(r.collapsibility, 2)}${r.override ? ' · overridden' : ''}`;
-      label(text, sx + 11, sy, state.selectedProbe === keyOf(r) ? '#fff27a' : '#ffffff', '#000');
     }
   }
 
@@ -1065,10 +1105,10 @@ const mapView = (() => {
       polygon(p.outline, 'rgba(255,152,0,0.18)', '#ff9800', 2.5, [8, 5]);
       const [sx, sy] = toScreen(p.x_m, p.y_m);
       ctx.beginPath();
-      ctx.moveTo(sx, sy - 11);
-      ctx.lineTo(sx + 11, sy);
-      ctx.lineTo(sx, sy + 11);
-      ctx.lineTo(sx - 11, sy);
+      ctx.moveTo(sx, sy - PENDING_R);
+      ctx.lineTo(sx + PENDING_R, sy);
+      ctx.lineTo(sx, sy + PENDING_R);
+      ctx.lineTo(sx - PENDING_R, sy);
       ctx.closePath();
       ctx.fillStyle = '#ff9800';
       ctx.fill();
@@ -1082,8 +1122,183 @@ const mapView = (() => {
       ctx.fillText('?', sx, sy + 1);
       ctx.textAlign = 'left';
       ctx.textBaseline = 'alphabetic';
-      label(`probe ${probeLabel(p, '')}? ${p.class}`, sx + 15, sy, '#ffcf7a', '#000');
     }
+  }
+
+  // ---- probe labels: placed anew each frame so that no two overlap ----
+  //
+  // Greedy, in a stable order of importance: the selected result, then the pending requests
+  // (soonest deadline first), then the results, newest (highest probe id) first. Each label takes
+  // the first free one of LABEL_SPOTS about its marker: beside it (right, left, above, below, the
+  // four corners), then farther out (with a thin leader line to the marker). "Free" means inside
+  // the canvas and clear of the labels placed before it, of every probe's marker, of the robots
+  // (body, heading, name tag) and their goals (circle, flag, tag), of the scale bar and of what
+  // lies over the canvas (the map's buttons, hint, banner and legend). A label with no free spot
+  // is left out (its marker stays; the probe list and the map's hover readout still name it),
+  // except that the selected result's and the pending requests' labels may, as a last resort,
+  // lie over other probes' markers. Boxes are kept in a grid of LABEL_CELL px
+  // buckets: 300 results crowded on the canvas (most of them left out, so trying every spot)
+  // take 2 to 5 ms a frame in headless Chromium on a small machine (web/dev/probe_labels.mjs
+  // prints it); the nine probes of `fake_server.py --cluster`, under 1 ms.
+  const LABEL_GAP = 3; // px between a label and its marker, and at least between two labels
+  const LABEL_CELL = 32;
+  // The directions from the marker, in the order tried; LABEL_SPOTS adds how far beyond the
+  // marker's edge (px): next to it, then farther out with a leader line.
+  const LABEL_DIRS = [[1, 0], [-1, 0], [0, -1], [0, 1], [0.7, -0.7], [0.7, 0.7], [-0.7, -0.7], [-0.7, 0.7]];
+  const LABEL_SPOTS = [0, 22, 50, 80].flatMap((d) => LABEL_DIRS.map(([dx, dy]) => [dx, dy, d]));
+  let clearBoxes = []; // this frame's boxes that probe labels keep clear of ({x0, y0, x1, y1, what})
+  let lastLayout = { placed: [], dropped: [], clear: [], ms: 0 };
+
+  /// Registers a box (a robot, a goal, their tags, an overlay) for the probe labels to keep clear of.
+  function keepClear(b, what) {
+    clearBoxes.push({ x0: b.x0, y0: b.y0, x1: b.x1, y1: b.y1, what });
+  }
+
+  /// Boxes on the canvas in buckets of LABEL_CELL px: `add(box)`, and `hits(x0, y0, x1, y1,
+  /// owner, labelsOnly)`: whether that box grown by LABEL_GAP meets one, other than the marker of
+  /// `owner` (its own), and other than any marker if `labelsOnly`. No allocation per query.
+  function boxGrid() {
+    const cols = Math.max(1, Math.ceil(cssW / LABEL_CELL));
+    const rows = Math.max(1, Math.ceil(cssH / LABEL_CELL));
+    const buckets = new Array(cols * rows);
+    const col = (x) => Math.min(cols - 1, Math.max(-1, Math.floor(x / LABEL_CELL)));
+    const row = (y) => Math.min(rows - 1, Math.max(-1, Math.floor(y / LABEL_CELL)));
+    return {
+      add(b) {
+        const i0 = Math.max(0, col(b.x0)), i1 = col(b.x1), j0 = Math.max(0, row(b.y0)), j1 = row(b.y1);
+        for (let j = j0; j <= j1; j++) {
+          for (let i = i0; i <= i1; i++) (buckets[j * cols + i] ||= []).push(b);
+        }
+      },
+      hits(bx0, by0, bx1, by1, owner, labelsOnly) {
+        const x0 = bx0 - LABEL_GAP, y0 = by0 - LABEL_GAP, x1 = bx1 + LABEL_GAP, y1 = by1 + LABEL_GAP;
+        const i0 = Math.max(0, col(x0)), i1 = col(x1), j0 = Math.max(0, row(y0)), j1 = row(y1);
+        for (let j = j0; j <= j1; j++) {
+          for (let i = i0; i <= i1; i++) {
+            const bucket = buckets[j * cols + i];
+            if (bucket === undefined) continue;
+            for (let k = 0; k < bucket.length; k++) {
+              const o = bucket[k];
+              if (o.x0 < x1 && x0 < o.x1 && o.y0 < y1 && y0 < o.y1 && !(o.owner !== undefined && (labelsOnly || o.owner === owner))) return true;
+            }
+          }
+        }
+        return false;
+      },
+    };
+  }
+
+  /// The box of a DOM element over the canvas (the map's buttons, the legend), or null.
+  function overlayBox(id) {
+    const e = document.getElementById(id);
+    if (!e || e.hidden) return null;
+    const r = e.getBoundingClientRect();
+    if (!r.width || !r.height) return null;
+    const c = canvas.getBoundingClientRect();
+    return { x0: r.left - c.left, y0: r.top - c.top, x1: r.right - c.left, y1: r.bottom - c.top };
+  }
+
+  /// Places and draws the probes' labels (see above); runs after every marker is drawn, so that
+  /// labels and their leader lines lie over the paths and trails but never over a marker.
+  function drawProbeLabels() {
+    const t0 = performance.now();
+    for (const id of ['map-tools', 'map-hint', 'map-banner', 'legend']) {
+      const b = overlayBox(id);
+      if (b) keepClear(b, `#${id}`);
+    }
+    keepClear(scaleBarBox(), 'scale bar');
+    const grid = boxGrid();
+    for (const b of clearBoxes) grid.add(b);
+    // The probes on the canvas, in their order of importance, each with its marker's box.
+    const items = [];
+    const onCanvas = (sx, sy, m) => sx + m > 0 && sy + m > 0 && sx - m < cssW && sy - m < cssH;
+    const pending = [...state.pending.values()].sort((a, b) =>
+      ((a.deadline_s ?? Infinity) - (b.deadline_s ?? Infinity)) || byProbeId(a, b));
+    for (const p of pending) {
+      const [sx, sy] = toScreen(p.x_m, p.y_m);
+      const m = PENDING_R + 1.5;
+      if (onCanvas(sx, sy, m)) items.push({ key: keyOf(p), kind: 'pending', p, sx, sy, m, rank: 1 });
+    }
+    for (const r of state.results.values()) {
+      const [sx, sy] = toScreen(r.x_m, r.y_m);
+      const m = RESULT_R + 1.5;
+      const key = keyOf(r);
+      if (onCanvas(sx, sy, m)) items.push({ key, kind: 'result', p: r, sx, sy, m, rank: key === state.selectedProbe ? 0 : 2 });
+    }
+    items.sort((a, b) => (a.rank - b.rank) || (a.rank === 2 ? byProbeId(b.p, a.p) : 0));
+    for (const it of items) grid.add({ x0: it.sx - it.m, y0: it.sy - it.m, x1: it.sx + it.m, y1: it.sy + it.m, owner: it.key });
+    const placed = [];
+    const dropped = [];
+    const several = severalRobots();
+    const xMax = cssW - 2;
+    const yMax = cssH - 2;
+    for (const it of items) {
+      const text = it.kind === 'pending' ? pendingText(it.p, several) : resultText(it.p, several);
+      const w = labelWidth(text);
+      let box = null;
+      let far = 0;
+      // The selected probe's and the pending requests' labels may, as a last resort, lie over
+      // other probes' markers (never over a label, a robot or a goal).
+      for (const labelsOnly of it.rank <= 1 ? [false, true] : [false]) {
+        for (const [dx, dy, d] of LABEL_SPOTS) {
+          const reach = it.m + LABEL_GAP + d;
+          const ax = it.sx + dx * reach;
+          const ay = it.sy + dy * reach;
+          const x0 = dx > 0 ? ax : dx < 0 ? ax - w : ax - w / 2;
+          const y0 = dy > 0 ? ay : dy < 0 ? ay - LABEL_H : ay - LABEL_H / 2;
+          const x1 = x0 + w;
+          const y1 = y0 + LABEL_H;
+          if (x0 < 2 || y0 < 2 || x1 > xMax || y1 > yMax || grid.hits(x0, y0, x1, y1, it.key, labelsOnly)) continue;
+          box = { x0, y0, x1, y1 };
+          far = d;
+          break;
+        }
+        if (box) break;
+      }
+      if (!box) {
+        dropped.push(it.key);
+        continue;
+      }
+      grid.add(box);
+      placed.push({ key: it.key, kind: it.kind, text, x0: box.x0, y0: box.y0, x1: box.x1, y1: box.y1, anchor: [it.sx, it.sy], leader: far > 0, it });
+    }
+    // Leader lines first, then the labels over them.
+    for (const l of placed) {
+      if (!l.leader) continue;
+      const tx = Math.min(Math.max(l.anchor[0], l.x0), l.x1);
+      const ty = Math.min(Math.max(l.anchor[1], l.y0), l.y1);
+      const len = Math.hypot(tx - l.anchor[0], ty - l.anchor[1]) || 1;
+      const fx = l.anchor[0] + ((tx - l.anchor[0]) * l.it.m) / len;
+      const fy = l.anchor[1] + ((ty - l.anchor[1]) * l.it.m) / len;
+      for (const [c, lw] of [['rgba(0,0,0,0.85)', 3.5], ['#ffffff', 1.5]]) {
+        ctx.strokeStyle = c;
+        ctx.lineWidth = lw;
+        ctx.beginPath();
+        ctx.moveTo(fx, fy);
+        ctx.lineTo(tx, ty);
+        ctx.stroke();
+      }
+    }
+    for (const l of placed) {
+      const bg = l.kind === 'pending' ? '#ffcf7a' : l.key === state.selectedProbe ? '#fff27a' : '#ffffff';
+      drawLabel(l.text, l, bg, '#000');
+      delete l.it;
+    }
+    lastLayout = { placed, dropped, clear: clearBoxes, ms: performance.now() - t0 };
+  }
+
+  /// The probe nearest to the canvas point (sx, sy) whose marker lies within `px`, or null.
+  function probeAt(sx, sy, px = 12) {
+    let best = null;
+    let bestD = px;
+    for (const [kind, m] of [['pending', state.pending], ['result', state.results]]) {
+      for (const p of m.values()) {
+        const [x, y] = toScreen(p.x_m, p.y_m);
+        const d = Math.hypot(x - sx, y - sy);
+        if (d <= bestD) { best = { kind, p }; bestD = d; }
+      }
+    }
+    return best;
   }
 
   function drawRobotPlan(r) {
@@ -1119,7 +1334,9 @@ const mapView = (() => {
       ctx.fill();
       ctx.lineWidth = 1.5;
       ctx.stroke();
-      label(`goal ${r.id}`, gx + 20, gy - 24, '#ffffff', '#000');
+      keepClear({ x0: gx - tolPx - 2, y0: gy - tolPx - 2, x1: gx + tolPx + 2, y1: gy + tolPx + 2 }, `goal ${r.id}: circle`);
+      keepClear({ x0: gx - 2, y0: gy - 32, x1: gx + 20, y1: gy }, `goal ${r.id}: flag`);
+      tag(`goal ${r.id}`, gx + 20, gy - 24, '#ffffff', '#000');
     }
   }
 
@@ -1152,18 +1369,31 @@ const mapView = (() => {
     ctx.strokeStyle = '#000';
     ctx.stroke();
     const [sx, sy] = toScreen(x, y);
-    const tag = !r.online ? `${r.id} · OFFLINE` : r.stopped ? `${r.id} · STOPPED` : r.id;
-    label(tag, sx, sy + Math.max(L, W) * view.scale / 2 + 18, !r.online ? '#dddddd' : r.stopped ? '#ffd9dc' : '#ffffff', r.stopped ? '#b00014' : '#000', 'center');
+    // The body and the heading arrow, for the probe labels to keep clear of.
+    const pts = body.map(([bx, by]) => toScreen(bx, by)).concat([[tx, ty]]);
+    const xs = pts.map((q) => q[0]);
+    const ys = pts.map((q) => q[1]);
+    keepClear({ x0: Math.min(...xs) - 9, y0: Math.min(...ys) - 9, x1: Math.max(...xs) + 9, y1: Math.max(...ys) + 9 }, `robot ${r.id}`);
+    const name = !r.online ? `${r.id} · OFFLINE` : r.stopped ? `${r.id} · STOPPED` : r.id;
+    tag(name, sx, sy + Math.max(L, W) * view.scale / 2 + 18, !r.online ? '#dddddd' : r.stopped ? '#ffd9dc' : '#ffffff', r.stopped ? '#b00014' : '#000', 'center');
   }
 
-  function drawScaleBar() {
+  /// The scale bar's length (m, px) and place.
+  function scaleBar() {
     const targetPx = 120;
     const raw = targetPx / view.scale;
     const pow = 10 ** Math.floor(Math.log10(raw));
     const m = [1, 2, 5, 10].map((k) => k * pow).find((v) => v * view.scale >= targetPx * 0.6) || pow;
     const px = m * view.scale;
-    const x0 = cssW - 20 - px;
-    const y0 = cssH - 52;
+    return { m, px, x0: cssW - 20 - px, y0: cssH - 52 };
+  }
+  function scaleBarBox() {
+    const { px, x0, y0 } = scaleBar();
+    return { x0: x0 - 9, y0: y0 - 21, x1: x0 + px + 9, y1: y0 + 11 };
+  }
+
+  function drawScaleBar() {
+    const { m, px, x0, y0 } = scaleBar();
     ctx.fillStyle = 'rgba(255,255,255,0.94)';
     ctx.strokeStyle = '#000';
     ctx.lineWidth = 1.5;
@@ -1277,7 +1507,12 @@ const mapView = (() => {
       }
       value = ` · ${value}`;
     }
-    readout.textContent = `x ${fmt(x, 2)}  y ${fmt(y, 2)} m${value}`;
+    // Over a probe's marker: its label too (the map may have had no room to draw it).
+    const hit = probeAt(ev.clientX - r.left, ev.clientY - r.top);
+    const name = hit ? (hit.kind === 'pending' ? pendingText(hit.p) : resultText(hit.p)) : '';
+    readout.textContent = `${name ? `${name} · ` : ''}x ${fmt(x, 2)}  y ${fmt(y, 2)} m${value}`;
+    if (name) canvas.title = name;
+    else if (canvas.hasAttribute('title')) canvas.removeAttribute('title');
   }
 
   // A resize redraws; while auto-fitting, the draw fits the new size.
