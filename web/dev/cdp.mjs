@@ -1,8 +1,9 @@
 // Headless Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`:
 // Chromium reads commands on fd 3 and answers on fd 4, each message NUL-terminated), for the dev
-// scripts smoke.mjs, live_check.mjs and two_robots.mjs. No debugging port, no WebSocket client
-// and no npm package: works on Node 18 (Debian 12's), which has no WebSocket. console_e2e.mjs (run by the
-// Rust test) keeps its own copy of this plumbing, so that it stands alone.
+// scripts smoke.mjs, live_check.mjs, two_robots.mjs and probe_labels.mjs. No debugging port, no
+// WebSocket client and no npm package: works on Node 18 (Debian 12's), which has no WebSocket.
+// console_e2e.mjs (run by the Rust test) keeps its own copy of this plumbing, so that it stands
+// alone.
 //
 //   const page = await openPage({ width: 1366, height: 768 });
 //   await page.navigate(url); await page.js('1 + 1'); await page.shot('/tmp/x.png'); await page.close();

@@ -15,6 +15,7 @@ and event messages while a small simulation moves the robot along its path.
     python3 web/dev/fake_server.py --probe-interval 4     # a new probe request within 4 s once none is pending
     python3 web/dev/fake_server.py --save-error 501       # POST /api/v1/map/save fails (as before the Rust side)
     python3 web/dev/fake_server.py --robots 2             # a second robot, "bravo", with the same probe ids
+    python3 web/dev/fake_server.py --cluster              # six more results, in threes 0.2-0.4 m apart
 
 Probe ids are per robot: approve / deny / override pick the probe by its id and the body's
 "robot", and answer 409 when several robots use the id and "robot" does not choose (as the base
@@ -49,6 +50,12 @@ GROW_CENTRE_M = (7.4, 6.0)
 GROW_R0_M, GROW_R1_M = 3.0, 18.0
 GROW_DELAY_S = 1.0
 GROW_STEP_S = 0.5
+# --cluster: more results of the first robot, probe ids 4 to 9, as a robot probes two or three
+# spots 0.2-0.4 m apart at the edge of one region: three at the water's west edge by pending
+# probe 3 (15.1, 6.5), three at the plants' edge by result 1 (8.2, 7.2), a metre from the robot.
+# (probe_id, x_m, y_m, f_ext_n, collapsibility)
+CLUSTER = [(4, 15.05, 6.85, 2.4, 0.98), (5, 15.3, 6.75, 2.7, 0.97), (6, 15.15, 7.15, 3.1, 0.96),
+           (7, 8.5, 7.45, 55.8, 0.44), (8, 8.8, 7.25, 58.9, 0.41), (9, 8.45, 6.95, 54.6, 0.45)]
 CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".json": "application/json", ".png": "image/png",
                  ".svg": "image/svg+xml"}
@@ -61,7 +68,7 @@ def log(*parts):
 class World:
     """The fake base station's state, guarded by one lock; `broadcast` fans messages out."""
 
-    def __init__(self, frozen, grow_s=None, probe_interval_s=20, robots=1):
+    def __init__(self, frozen, grow_s=None, probe_interval_s=20, robots=1, cluster=False):
         self.lock = threading.Lock()
         self.start = time.monotonic()
         self.snap = fixture.snapshot(robots=robots)
@@ -72,6 +79,8 @@ class World:
         self.clients = []
         self.frozen = frozen
         self.next_probe_id = 4
+        if cluster:
+            self.add_cluster()
         self.path_index = 1
         self.probe_interval_s = probe_interval_s
         # The known window: the whole grid, or with --grow the growing disc's bounding box
@@ -84,6 +93,19 @@ class World:
         if grow_s is not None:
             self.known_rect = None
             self.snap["map"]["known"] = {"x0": 0, "y0": 0, "width": 0, "height": 0}
+
+    def add_cluster(self):
+        """--cluster: the results of CLUSTER (robot "anymal", region 1 or 4 as the spots lie)."""
+        for pid, x, y, f_ext, c in CLUSTER:
+            self.snap["probes"]["results"].append({
+                "type": "probe_result", "robot": "anymal", "probe_id": pid, "region_id": 4 if c > 0.5 else 1,
+                "x_m": x, "y_m": y, "f_ext_n": f_ext, "f_hard_n": 100.0, "collapsibility": c,
+                "verdict": "impassable" if c > 0.5 else "traversable", "sample_rate_hz": 100.0,
+                "force_samples_n": fixture.force_profile(f_ext, seed=pid), "override": None})
+            self.snap["log"].append({"type": "event", "time_s": self.t0 - 10.0 + pid, "level": "info",
+                                     "text": f"probe {pid}: F_ext {f_ext} N, C {c}, {'impassable' if c > 0.5 else 'traversable'}"})
+        self.snap["log"].sort(key=lambda e: e["time_s"])
+        self.next_probe_id = max(pid for pid, *_ in CLUSTER) + 1
 
     def in_disc(self, i):
         if not self.fixture_known[i] or self.grow_r is None:
@@ -565,13 +587,16 @@ def main():
                         help="POST /api/v1/map/save answers this status with an error")
     parser.add_argument("--robots", type=int, default=1, choices=(1, 2),
                         help="2: a second robot, bravo, whose probes have the first robot's ids")
+    parser.add_argument("--cluster", action="store_true",
+                        help="six more results of the first robot (probes 4-9), in threes 0.2-0.4 m apart")
     parser.add_argument("--verbose", action="store_true", help="log every request")
     args = parser.parse_args()
     if args.grow is not None and args.grow <= 0:
         parser.error("--grow: S must be positive")
     if args.probe_interval <= 0:
         parser.error("--probe-interval: S must be positive")
-    world = World(args.frozen, grow_s=args.grow, probe_interval_s=args.probe_interval, robots=args.robots)
+    world = World(args.frozen, grow_s=args.grow, probe_interval_s=args.probe_interval, robots=args.robots,
+                  cluster=args.cluster)
     threading.Thread(target=world.run, daemon=True).start()
     server = ThreadingHTTPServer((args.host, args.port), make_handler(world, args))
     server.daemon_threads = True
