@@ -312,9 +312,12 @@ impl Station {
     }
 
     fn event(&mut self, out: &mut Outputs, time_s: f64, level: &'static str, text: String) {
+        // Mission time to the millisecond: stamps summed from 0.05 s steps print as
+        // 0.25000000000000006 otherwise.
+        let time = format_args!("{time_s:.3}");
         match level {
-            "warn" | "error" => tracing::warn!(time_s, "{text}"),
-            _ => tracing::info!(time_s, "{text}"),
+            "warn" | "error" => tracing::warn!(time_s = %time, "{text}"),
+            _ => tracing::info!(time_s = %time, "{text}"),
         }
         let event = LogEvent {
             time_s,
