@@ -137,6 +137,21 @@ fn no_inflation() -> PlannerConfig {
     }
 }
 
+/// Plans twice from `start` to `goal` with `memory`: the second plan on a grid builds it.
+fn build_memory(
+    planner: &mut Planner,
+    grid: &PreparedGrid,
+    start: Index,
+    goal: Index,
+    memory: &mut GoalMemory,
+) {
+    for _ in 0..2 {
+        planner
+            .plan_remembering(grid, start, goal, memory)
+            .expect("a path");
+    }
+}
+
 /// Plans on `picture` (1 m cells) and compares the drawn path and its cost.
 fn check(picture: &str, config: &PlannerConfig, expected_picture: &str, expected_cost: f64) {
     let map = Map::parse(picture);
@@ -965,19 +980,12 @@ fn the_width_divider_divides_exactly() {
 fn a_memory_made_loose_by_a_new_wall_is_built_anew() {
     let (width, height) = (400, 300);
     let mut values = vec![1.0f32; width * height];
-    let config = PlannerConfig {
-        inflation_radius_m: 0.0,
-        ..PlannerConfig::default()
-    };
+    let config = no_inflation();
     let mut prepared = prepared_5cm(width, height, &values, &config);
     let (start, goal) = (Index::new(10, 150), Index::new(390, 150));
     let mut memory = GoalMemory::new();
     let mut planner = Planner::new();
-    for _ in 0..2 {
-        planner
-            .plan_remembering(&prepared, start, goal, &mut memory)
-            .unwrap();
-    }
+    build_memory(&mut planner, &prepared, start, goal, &mut memory);
     assert_eq!(memory.stats().0, 1, "built on the second plan");
     // A wall at x = 200 from y = 20 to the top: the way round is far below.
     let rect = CellRect::new(200, 20, 1, height - 20);
@@ -1040,11 +1048,7 @@ fn a_memory_does_not_follow_a_clone_of_its_grid() {
     let (start, goal) = (Index::new(2, 10), Index::new(57, 10));
     let mut memory = GoalMemory::new();
     let mut planner = Planner::new();
-    for _ in 0..2 {
-        planner
-            .plan_remembering(&walled, start, goal, &mut memory)
-            .unwrap();
-    }
+    build_memory(&mut planner, &walled, start, goal, &mut memory);
     // The clone loses its wall; the original has an update elsewhere, and the memory follows
     // the original to the same revision as the clone's.
     let mut open = walled.clone();
@@ -1111,11 +1115,7 @@ fn a_heuristic_that_knows_every_wall_still_searches_most_of_the_maze() {
         let (start, goal) = (Index::new(10, 10), Index::new(989, 989));
         let mut planner = Planner::with_capacity(SIDE * SIDE);
         let mut walls_only = GoalMemory::new();
-        for _ in 0..2 {
-            planner
-                .plan_remembering(&flat, start, goal, &mut walls_only)
-                .expect("a path on the flat map");
-        }
+        build_memory(&mut planner, &flat, start, goal, &mut walls_only);
         let dijkstra = planner
             .plan_with(&real, start, goal, Algorithm::Dijkstra)
             .expect("a path");
