@@ -102,13 +102,7 @@ impl GoalMemory {
                     .is_some_and(|&(first, _)| first <= self.revision + 1));
         if follows {
             let revision = self.revision;
-            let changed: Vec<CellRect> = grid
-                .changes
-                .iter()
-                .filter(|&&(r, _)| r > revision)
-                .map(|&(_, rect)| rect)
-                .collect();
-            for rect in changed {
+            for &(_, rect) in grid.changes.iter().filter(|&&(r, _)| r > revision) {
                 self.repair(grid, goal, rect);
             }
             self.revision = grid.revision;
