@@ -461,23 +461,25 @@ impl PreparedGrid {
             self.free_moves_in[y * width + rect.x0..y * width + rect.x1()].fill(0);
         }
         let offsets = MOVES.map(|(dx, dy)| dy * width as isize + dx);
-        let whole =
-            rect.x0 == 0 && rect.y0 == 0 && rect.width == width && rect.height == self.height;
         let from = rect.grown(1, width, self.height);
         for y in from.y0..from.y1() {
             for x in from.x0..from.x1() {
                 let p = y * width + x;
-                let mut mask = self.free_moves[p];
                 if self.clearance_sq[p] == 0 {
                     continue; // never expanded, so its moves are never made
                 }
+                // Every neighbour of a cell of `rect` off its border is in `rect`: only the
+                // cells on and around the border need their moves' ends checked.
+                let inner = x > rect.x0 && x + 1 < rect.x1() && y > rect.y0 && y + 1 < rect.y1();
+                let mut mask = self.free_moves[p];
                 while mask != 0 {
                     let d = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
                     // A free move stays inside the grid.
-                    let a = p.wrapping_add_signed(offsets[d]);
-                    if whole || rect.contains(a % width, a / width) {
-                        self.free_moves_in[a] |= 1 << d;
+                    let (dx, dy) = MOVES[d];
+                    if inner || rect.contains(x.wrapping_add_signed(dx), y.wrapping_add_signed(dy))
+                    {
+                        self.free_moves_in[p.wrapping_add_signed(offsets[d])] |= 1 << d;
                     }
                 }
             }
