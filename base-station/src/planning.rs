@@ -157,11 +157,7 @@ impl RobotPlanner {
         {
             let rect = rewritten.intersection(window);
             if !rect.is_empty() {
-                self.window_values.clear();
-                for y in rect.y0..rect.y1() {
-                    self.window_values
-                        .extend_from_slice(&planning[y * width + rect.x0..y * width + rect.x1()]);
-                }
+                copy_rect(planning, width, rect, &mut self.window_values);
                 let in_window = CellRect::new(
                     rect.x0 - window.x0,
                     rect.y0 - window.y0,
@@ -175,11 +171,7 @@ impl RobotPlanner {
             p.seq = seq;
             return Ok(());
         }
-        self.window_values.clear();
-        for y in window.y0..window.y1() {
-            self.window_values
-                .extend_from_slice(&planning[y * width + window.x0..y * width + window.x1()]);
-        }
+        copy_rect(planning, width, window, &mut self.window_values);
         let grid = TraversabilityGrid {
             width: window.width,
             height: window.height,
@@ -195,6 +187,14 @@ impl RobotPlanner {
             seq,
         });
         Ok(())
+    }
+}
+
+/// The cells of `rect` of a row-major layer `width` cells wide, row by row, into `out`.
+fn copy_rect(layer: &[f32], width: usize, rect: CellRect, out: &mut Vec<f32>) {
+    out.clear();
+    for y in rect.y0..rect.y1() {
+        out.extend_from_slice(&layer[y * width + rect.x0..y * width + rect.x1()]);
     }
 }
 
