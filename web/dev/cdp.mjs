@@ -62,6 +62,24 @@ export function checker(page) {
   return { check, until, failures: () => failures };
 }
 
+/// A check script's run and its end: `body` runs, then a check that the page logged no errors;
+/// an exception fails a check (`what: message`) and leaves a 'failure' screenshot; the page and
+/// the fake server are closed; the tally is printed and the process exits non-zero on a failure.
+export async function runChecks({ what, page, server, check, failures, shot, shots }, body) {
+  try {
+    await body();
+    check(page.errors.length === 0, `no page errors${page.errors.length ? `: ${page.errors.join(' | ')}` : ''}`);
+  } catch (e) {
+    check(false, `${what}: ${e.message}`);
+    try { await shot('failure'); } catch { /* the browser may be gone */ }
+  } finally {
+    await page.close();
+    server.kill();
+  }
+  console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
+  process.exit(failures() ? 1 : 0);
+}
+
 /// Starts Chromium ($CHROMIUM, default /usr/bin/chromium) with one page. `errors` collects the
 /// page's exceptions and console errors.
 export async function openPage({ width = 1366, height = 768 } = {}) {

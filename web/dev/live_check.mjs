@@ -13,7 +13,7 @@
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { checker, openPage, sleep, startFakeServer } from './cdp.mjs';
+import { checker, openPage, runChecks, sleep, startFakeServer } from './cdp.mjs';
 
 const shots = process.argv[2] || path.join(os.tmpdir(), 'console-live');
 fs.mkdirSync(shots, { recursive: true });
@@ -68,7 +68,7 @@ const fitNow = async () => {
   throw new Error('the console did not draw the map it holds within 1 s');
 };
 
-try {
+await runChecks({ what: 'live run', page, server, check, failures, shot, shots }, async () => {
   await page.navigate(url);
   await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded', 15000);
   await js('window.terraprobe.ready');
@@ -154,13 +154,4 @@ try {
   await until(`[...document.querySelectorAll('.toast.info')].some((t) => /Map saved/.test(t.textContent) && /global_map\\.pgm/.test(t.textContent))`, 'the save shows its files');
   await until(`!document.getElementById('save-map').disabled`, 'Save map enabled again');
   await shot('saved');
-  check(page.errors.length === 0, `no page errors${page.errors.length ? `: ${page.errors.join(' | ')}` : ''}`);
-} catch (e) {
-  check(false, `live run: ${e.message}`);
-  try { await shot('failure'); } catch { /* the browser may be gone */ }
-} finally {
-  await page.close();
-  server.kill();
-}
-console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
-process.exit(failures() ? 1 : 0);
+});

@@ -17,7 +17,7 @@
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { checker, openPage, sleep, startFakeServer } from './cdp.mjs';
+import { checker, openPage, runChecks, sleep, startFakeServer } from './cdp.mjs';
 
 const shots = process.argv[2] || path.join(os.tmpdir(), 'console-labels');
 fs.mkdirSync(shots, { recursive: true });
@@ -116,7 +116,7 @@ const wheel = async (x, y, deltaY) => {
 const onPage = (x, y) => js(`(() => { const v = window.terraprobe.lastDrawStats().view; const r = document.getElementById('map').getBoundingClientRect();
   return [r.x + r.width / 2 + (${x} - v.cx) * v.scale, r.y + r.height / 2 - (${y} - v.cy) * v.scale]; })()`);
 
-try {
+await runChecks({ what: 'labels run', page, server, check, failures, shot, shots }, async () => {
   await send('Page.addScriptToEvaluateOnNewDocument', { source: SPY });
   await page.navigate(url);
   await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded', 15000);
@@ -204,13 +204,4 @@ try {
     await until(`document.getElementById('cursor-readout').textContent.startsWith('${p.pending ? `probe ${p.probe_id}?` : `#${p.probe_id} `}')`, `hovering ${key}, left out, names it in the readout`);
   }
   await shot('crowded');
-  check(page.errors.length === 0, `no page errors${page.errors.length ? `: ${page.errors.join(' | ')}` : ''}`);
-} catch (e) {
-  check(false, `labels run: ${e.message}`);
-  try { await shot('failure'); } catch { /* the browser may be gone */ }
-} finally {
-  await page.close();
-  server.kill();
-}
-console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
-process.exit(failures() ? 1 : 0);
+});

@@ -15,7 +15,7 @@
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { checker, openPage, sleep, startFakeServer } from './cdp.mjs';
+import { checker, openPage, runChecks, sleep, startFakeServer } from './cdp.mjs';
 
 const shots = process.argv[2] || path.join(os.tmpdir(), 'console-two');
 fs.mkdirSync(shots, { recursive: true });
@@ -98,7 +98,7 @@ const forceColours = async (labels, before) => {
   return f;
 };
 
-try {
+await runChecks({ what: 'two-robot run', page, server, check, failures, shot, shots }, async () => {
   await page.navigate(url);
   await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded', 15000);
   await js('window.terraprobe.ready');
@@ -181,13 +181,4 @@ try {
   // Every probe write but the bare one of step 3 (made by this script, not by the console).
   const noRobot = [...serverLog().matchAll(/POST (\/api\/v1\/probes\/\S+) (\{.*\})\n/g)].filter((m) => !JSON.parse(m[2]).robot).map((m) => `${m[1]} ${m[2]}`);
   check(noRobot.join() === '/api/v1/probes/3/deny {}', `every probe write of the console named its robot (bare: ${JSON.stringify(noRobot)})`);
-  check(page.errors.length === 0, `no page errors${page.errors.length ? `: ${page.errors.join(' | ')}` : ''}`);
-} catch (e) {
-  check(false, `two-robot run: ${e.message}`);
-  try { await shot('failure'); } catch { /* the browser may be gone */ }
-} finally {
-  await page.close();
-  server.kill();
-}
-console.log(failures() ? `${failures()} failure(s)` : 'all passed', `(screenshots in ${shots})`);
-process.exit(failures() ? 1 : 0);
+});
