@@ -795,8 +795,8 @@ const mapView = (() => {
 
   /// How far the map tools (Fit, Follow, Save map) reach down over the canvas, in px.
   function toolsBand() {
-    const tools = document.getElementById('map-tools');
-    return tools ? Math.max(0, tools.getBoundingClientRect().bottom - canvas.getBoundingClientRect().top) : 0;
+    const tools = overlayBox('map-tools');
+    return tools ? Math.max(0, tools.y1) : 0;
   }
 
   /// What the fit keeps in view, in metres: the known area, every robot (its footprint) and every
