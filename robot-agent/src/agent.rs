@@ -986,11 +986,9 @@ impl Agent {
         VelocityCommand::STOP
     }
 
-    /// Publishes what is due. The agent steps at the control rate, which the publication
-    /// periods need not divide: see `next_due`.
     fn publish(&mut self, now_s: f64, odom: &Odometry) {
         if now_s >= self.next_pose_s {
-            self.next_pose_s = next_due(self.next_pose_s, now_s, self.config.pose_rate_hz);
+            self.next_pose_s = now_s + 1.0 / self.config.pose_rate_hz;
             self.pose_seq += 1;
             self.outbox.push(Outgoing::Pose(RobotPose {
                 seq: self.pose_seq,
@@ -1006,7 +1004,7 @@ impl Agent {
             }));
         }
         if now_s >= self.next_map_s && self.counters.frames > 0 {
-            self.next_map_s = next_due(self.next_map_s, now_s, self.config.map_rate_hz);
+            self.next_map_s = now_s + 1.0 / self.config.map_rate_hz;
             self.map_seq += 1;
             self.counters.maps_published += 1;
             self.outbox.push(Outgoing::Map(self.map_stream.next(
@@ -1017,7 +1015,7 @@ impl Agent {
             )));
         }
         if now_s >= self.next_status_s {
-            self.next_status_s = next_due(self.next_status_s, now_s, self.config.status_rate_hz);
+            self.next_status_s = now_s + 1.0 / self.config.status_rate_hz;
             self.outbox.push(Outgoing::Status(self.status(now_s)));
         }
     }
@@ -1034,60 +1032,5 @@ impl Agent {
             probes_completed: self.counters.probes_completed,
             maps_published: self.counters.maps_published,
         }
-    }
-}
-
-/// When a publication at `rate_hz` that was due at `due_s` and went out at `now_s` is due
-/// next: one period after it was due, so that the rate holds on average even when the agent's
-/// steps do not fall on the period (a period of 0.05 s at steps of 0.02 s: out at 0, 0.06, 0.10,
-/// 0.16, 0.20 s; scheduling from `now_s` would give 0, 0.06, 0.12 s, 16.7 Hz). After a stall of
-/// more than a period it restarts from `now_s` rather than sending a burst to catch up.
-fn next_due(due_s: f64, now_s: f64, rate_hz: f64) -> f64 {
-    let period_s = 1.0 / rate_hz;
-    if due_s + period_s > now_s {
-        due_s + period_s
-    } else {
-        now_s + period_s
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::next_due;
-
-    /// Publishes at `rate_hz` from steps of `step_s` for `duration_s`; returns the count.
-    fn published(rate_hz: f64, step_s: f64, duration_s: f64) -> usize {
-        let (mut due, mut count) = (0.0, 0);
-        let steps = (duration_s / step_s).round() as usize;
-        for k in 0..steps {
-            let now = k as f64 * step_s;
-            if now >= due {
-                due = next_due(due, now, rate_hz);
-                count += 1;
-            }
-        }
-        count
-    }
-
-    #[test]
-    fn publications_keep_their_rate_when_the_steps_do_not_divide_the_period() {
-        // Poses at 20 Hz and maps at 5 Hz from a 50 Hz step, and from a 30 Hz one (whose steps
-        // 0.0333 s do not divide 0.05 s): 600 and 150 in 30 s, give or take the last one.
-        for step_s in [0.02, 1.0 / 30.0] {
-            let poses = published(20.0, step_s, 30.0);
-            let maps = published(5.0, step_s, 30.0);
-            assert!(
-                (599..=601).contains(&poses),
-                "{poses} poses at step {step_s}"
-            );
-            assert!((149..=151).contains(&maps), "{maps} maps at step {step_s}");
-        }
-    }
-
-    #[test]
-    fn after_a_stall_publication_restarts_without_a_burst() {
-        // Due at 1.0 s, but the agent stalled until 3.0 s: the next is one period after 3.0 s.
-        assert_eq!(next_due(1.0, 3.0, 5.0), 3.2);
-        assert_eq!(next_due(1.0, 1.02, 5.0), 1.2);
     }
 }
