@@ -11,13 +11,20 @@
 //! - [`arm`]: [`ArmGeometry`] with the inverse and forward kinematics shared by the agent's arm
 //!   controller and the simulator, and the [`ProbeArm`] trait.
 //! - [`base`]: [`BaseLimits`], [`VelocityCommand`], [`Odometry`] and the [`LeggedBase`] trait.
+//! - [`body`]: [`Body`], the one body model (box, feet, limits, arm reach) that the agent's
+//!   planners and its safety shield share, and [`Pose2`] with the unicycle motion.
+//! - [`time`]: [`Nanos`], integer time, and [`Schedule`] for things due at a rate.
 
 pub mod arm;
 pub mod base;
+pub mod body;
 pub mod camera;
 pub mod geometry;
+pub mod time;
 
 pub use arm::{ArmError, ArmGeometry, ArmJoints, ProbeArm, ProbeReading, ProbeStatus, ReachError};
 pub use base::{BaseLimits, LeggedBase, Odometry, VelocityCommand};
+pub use body::{Body, OrientedBox, Pose2, wrap_angle};
 pub use camera::{CameraIntrinsics, CameraMount, DepthCamera, RgbdFrame};
 pub use geometry::RigidTransform;
+pub use time::{Nanos, Schedule};

@@ -20,6 +20,7 @@ pub mod agent;
 pub mod analyze;
 pub mod follower;
 pub mod map_stream;
+pub mod motion;
 pub mod net;
 pub mod perception;
 pub mod probing;

@@ -58,7 +58,7 @@ pub mod world;
 
 use hardware::{
     ArmError, ArmGeometry, ArmJoints, BaseLimits, CameraIntrinsics, CameraMount, DepthCamera,
-    LeggedBase, Odometry, ProbeArm, ProbeReading, ProbeStatus, RgbdFrame, VelocityCommand,
+    LeggedBase, Nanos, Odometry, ProbeArm, ProbeReading, ProbeStatus, RgbdFrame, VelocityCommand,
 };
 
 use crate::base::{BaseModel, BaseState};
@@ -69,8 +69,13 @@ use crate::scenario::{Scenario, Surface};
 use crate::world::World;
 
 /// Internal tick: the probe's sample period, and short enough that a walking foot (0.4 m/s)
-/// moves 4 mm between outcome checks.
+/// moves 4 mm between outcome checks. The clock counts whole ticks ([`Simulator::ticks`]), so
+/// simulated time is exact and never a sum of floating-point steps.
 pub const TICK_S: f64 = 0.01;
+/// [`TICK_S`] in nanoseconds.
+pub const TICK: Nanos = Nanos::from_millis(10);
+/// Ticks per simulated second.
+pub const TICKS_PER_S: u64 = 100;
 
 /// Options that change what is simulated, not the world.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,7 +106,7 @@ enum ProbeSlot {
     /// Samples are computed when the probe starts (the robot stands still throughout) and
     /// released when it ends.
     Running {
-        start_s: f64,
+        start_tick: u64,
         joints: ArmJoints,
         samples: Vec<f32>,
     },
@@ -135,7 +140,7 @@ pub struct SimArm {
     probe: ProbeSlot,
     /// Whether the base stood still at the last tick (from its odometry).
     base_still: bool,
-    now_s: f64,
+    now_tick: u64,
 }
 
 impl SimArm {
@@ -169,8 +174,8 @@ impl ProbeArm for SimArm {
         match &self.probe {
             ProbeSlot::Idle => ProbeStatus::Idle,
             ProbeSlot::Requested(_) => ProbeStatus::Probing { elapsed_s: 0.0 },
-            ProbeSlot::Running { start_s, .. } => ProbeStatus::Probing {
-                elapsed_s: self.now_s - start_s,
+            ProbeSlot::Running { start_tick, .. } => ProbeStatus::Probing {
+                elapsed_s: (self.now_tick - start_tick) as f64 * TICK_S,
             },
             ProbeSlot::Done(_) => match std::mem::replace(&mut self.probe, ProbeSlot::Idle) {
                 ProbeSlot::Done(reading) => ProbeStatus::Done(reading),
@@ -220,13 +225,18 @@ pub struct SimHardware {
     pub camera: SimCamera,
     pub arm: SimArm,
     pub base: SimBase,
-    now_s: f64,
+    now_tick: u64,
 }
 
 impl SimHardware {
     /// The robot's clock.
+    pub fn now(&self) -> Nanos {
+        Nanos(self.now_tick * TICK.0)
+    }
+
+    /// The robot's clock in seconds (for messages; compare [`SimHardware::now`]).
     pub fn now_s(&self) -> f64 {
-        self.now_s
+        self.now().as_secs_f64()
     }
 
     /// The three devices at once, for an agent that holds them separately.
@@ -297,7 +307,8 @@ pub struct Simulator {
     camera: CameraModel,
     base: BaseModel,
     hw: SimHardware,
-    time_s: f64,
+    /// Simulated time in whole ticks of [`TICK_S`].
+    tick: u64,
     /// Index of the next camera frame; frame `k` is captured at `k / rate_hz`.
     next_frame: u64,
     probes_started: u64,
@@ -346,7 +357,7 @@ impl Simulator {
                 geometry: ArmGeometry::default(),
                 probe: ProbeSlot::Idle,
                 base_still: true,
-                now_s: 0.0,
+                now_tick: 0,
             },
             base: SimBase {
                 limits,
@@ -355,7 +366,7 @@ impl Simulator {
                 feet: base.feet_in_odometry(),
                 probing: false,
             },
-            now_s: 0.0,
+            now_tick: 0,
         };
         let mut sim = Simulator {
             scenario,
@@ -365,7 +376,7 @@ impl Simulator {
             camera,
             base,
             hw,
-            time_s: 0.0,
+            tick: 0,
             next_frame: 0,
             probes_started: 0,
             probe_contacts: Vec::new(),
@@ -384,8 +395,19 @@ impl Simulator {
         self.seed
     }
 
+    /// Simulated time in seconds (for messages and reports; compare [`Simulator::time`]).
     pub fn time_s(&self) -> f64 {
-        self.time_s
+        self.time().as_secs_f64()
+    }
+
+    /// Simulated time.
+    pub fn time(&self) -> Nanos {
+        Nanos(self.tick * TICK.0)
+    }
+
+    /// Simulated time in whole ticks of [`TICK_S`].
+    pub fn ticks(&self) -> u64 {
+        self.tick
     }
 
     /// The hardware, for the agent.
@@ -408,19 +430,35 @@ impl Simulator {
         self.no_path_reported = true;
     }
 
-    /// Advances the simulation by `dt_s` (in ticks of at most [`TICK_S`]) and returns the outcome
-    /// if the run has ended. After the end, nothing moves any more.
+    /// Advances the simulation by `dt_s` rounded to whole ticks of [`TICK_S`] and returns the
+    /// outcome if the run has ended. After the end, nothing moves any more.
     pub fn step(&mut self, dt_s: f64) -> Option<&Outcome> {
-        let mut remaining = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
-        while remaining > 1e-12 && self.outcome.is_none() {
-            let h = remaining.min(TICK_S);
-            self.tick(h);
-            remaining -= h;
+        let ticks = if dt_s.is_finite() && dt_s > 0.0 {
+            (dt_s / TICK_S).round() as u64
+        } else {
+            0
+        };
+        self.step_ticks(ticks)
+    }
+
+    /// Advances the simulation by `dt`, rounded down to whole ticks.
+    pub fn step_for(&mut self, dt: Nanos) -> Option<&Outcome> {
+        self.step_ticks(dt.0 / TICK.0)
+    }
+
+    /// Advances the simulation by `ticks` ticks of [`TICK_S`].
+    pub fn step_ticks(&mut self, ticks: u64) -> Option<&Outcome> {
+        for _ in 0..ticks {
+            if self.outcome.is_some() {
+                break;
+            }
+            self.tick();
         }
         self.outcome.as_ref()
     }
 
-    fn tick(&mut self, dt_s: f64) {
+    fn tick(&mut self) {
+        let dt_s = TICK_S;
         if let ProbeSlot::Requested(joints) = self.hw.arm.probe {
             self.start_probe(joints);
         }
@@ -430,23 +468,24 @@ impl Simulator {
             self.hw.base.command = VelocityCommand::STOP;
         }
         let cmd = self.hw.base.command;
-        self.time_s += dt_s;
-        self.base.step(&self.world, cmd, dt_s, self.time_s);
-        self.hw.now_s = self.time_s;
-        self.hw.arm.now_s = self.time_s;
+        self.tick += 1;
+        let now_s = self.time_s();
+        self.base.step(&self.world, cmd, dt_s, now_s);
+        self.hw.now_tick = self.tick;
+        self.hw.arm.now_tick = self.tick;
         self.hw.base.odometry = self.base.odometry();
         self.hw.base.feet = self.base.feet_in_odometry();
         self.hw.arm.base_still = self.hw.base.odometry.is_still();
 
         if let ProbeSlot::Running {
-            start_s,
+            start_tick,
             joints,
             samples,
         } = &self.hw.arm.probe
-            && self.time_s - start_s >= self.scenario.sensors.probe.duration_s - 1e-9
+            && self.tick - start_tick >= self.probe_ticks()
         {
             let reading = ProbeReading {
-                stamp_s: *start_s,
+                stamp_s: Nanos(start_tick * TICK.0).as_secs_f64(),
                 sample_rate_hz: self.scenario.sensors.probe.sample_rate_hz,
                 force_samples_n: samples.clone(),
                 joints: *joints,
@@ -456,6 +495,11 @@ impl Simulator {
         self.hw.base.probing = self.hw.arm.busy();
         self.capture_frames();
         self.check_outcome();
+    }
+
+    /// How many ticks one probe takes (at least one).
+    fn probe_ticks(&self) -> u64 {
+        ((self.scenario.sensors.probe.duration_s / TICK_S).round() as u64).max(1)
     }
 
     fn start_probe(&mut self, joints: ArmJoints) {
@@ -468,13 +512,13 @@ impl Simulator {
         let mut rng = Rng::derive(self.seed, stream::PROBE, self.probes_started);
         self.probes_started += 1;
         self.probe_contacts.push(ProbeContact {
-            start_s: self.time_s,
+            start_s: self.time_s(),
             contact,
             expected_force_n: probe::hold_force_n(&contact, spec),
         });
         let samples = probe::force_profile(&contact, spec, &mut rng);
         self.hw.arm.probe = ProbeSlot::Running {
-            start_s: self.time_s,
+            start_tick: self.tick,
             joints,
             samples,
         };
@@ -483,8 +527,10 @@ impl Simulator {
     /// Renders the newest due frame (frames that fell due within one long step are dropped, as a
     /// stream that was not read in time would; `seq` shows the gap).
     fn capture_frames(&mut self) {
+        // Frame k is due at k / rate: the newest due is floor(ticks * TICK_S * rate), computed
+        // from the whole tick count (exact for integer rates, and never a sum of steps).
         let rate = self.scenario.sensors.camera.rate_hz;
-        let due = (self.time_s * rate + 1e-9).floor() as u64;
+        let due = ((self.tick as f64 * rate) / TICKS_PER_S as f64).floor() as u64;
         if due < self.next_frame {
             return;
         }
@@ -497,9 +543,13 @@ impl Simulator {
             .state
             .world_from_body()
             .compose(&self.camera.mount.body_from_camera);
-        let frame =
-            self.camera
-                .render(&self.world, &world_from_camera, self.seed, due, self.time_s);
+        let frame = self.camera.render(
+            &self.world,
+            &world_from_camera,
+            self.seed,
+            due,
+            self.time_s(),
+        );
         self.hw.camera.frame = Some(frame);
     }
 
@@ -517,7 +567,7 @@ impl Simulator {
                 })
             })
             .or_else(|| {
-                (self.time_s >= self.scenario.time_limit_s - 1e-9).then(|| {
+                (self.time() >= Nanos::from_secs_f64(self.scenario.time_limit_s)).then(|| {
                     (
                         OutcomeKind::Timeout,
                         format!("{} s of simulated time passed", self.scenario.time_limit_s),
@@ -527,7 +577,7 @@ impl Simulator {
         if let Some((kind, reason)) = found {
             self.outcome = Some(Outcome {
                 kind,
-                time_s: self.time_s,
+                time_s: self.time_s(),
                 reason,
             });
         }
@@ -561,7 +611,7 @@ impl Simulator {
             &world_from_camera,
             self.seed,
             u64::MAX,
-            self.time_s,
+            self.time_s(),
         )
     }
 }

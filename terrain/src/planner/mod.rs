@@ -43,7 +43,7 @@ use thiserror::Error;
 use crate::grid_map::{CellRect, Index, Position};
 
 pub use memory::GoalMemory;
-pub use prepared::{CellClass, PreparedGrid};
+pub use prepared::{CellClass, NO_OBSTACLE, PreparedGrid, squared_distance_transform};
 pub use search::Planner;
 
 /// A traversability grid as plain data, borrowed from whoever owns the map.

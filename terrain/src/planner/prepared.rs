@@ -12,7 +12,7 @@ pub(crate) const MAX_CELLS: usize = u32::MAX as usize - 1;
 
 /// The squared distance the distance transform gives a cell with no impassable cell anywhere in
 /// the grid.
-const NO_OBSTACLE: u32 = u32::MAX;
+pub const NO_OBSTACLE: u32 = u32::MAX;
 
 /// Squared distances that do not fit in a `u32` are stored as this; such cells are never
 /// inflated (see `inflated_limit_sq`), so the escape rule never compares two of them.
@@ -558,11 +558,7 @@ pub(crate) fn inflated_limit_sq(radius_cells: f64) -> u32 {
 /// Felzenszwalb and Huttenlocher, "Distance Transforms of Sampled Functions" (2012): the 2-D
 /// transform is a 1-D pass along y and then, on its output, the lower envelope of parabolas along
 /// x. The y pass runs row by row over all columns at once so that it reads memory in order.
-pub(crate) fn squared_distance_transform(
-    width: usize,
-    height: usize,
-    obstacle: &[bool],
-) -> Vec<u32> {
+pub fn squared_distance_transform(width: usize, height: usize, obstacle: &[bool]) -> Vec<u32> {
     // Pass 1: the distance along y to the nearest obstacle in the same column, in cells.
     let mut column = vec![NO_OBSTACLE; width * height];
     for y in 0..height {

@@ -1,0 +1,286 @@
+//! The robot's body model, once for every layer that needs it: the box the body occupies, where
+//! its feet stand, how fast it may walk and turn, and what its arm reaches.
+//!
+//! The global planner takes its conservative disc ([`Body::planner_disc_radius_m`]); the local
+//! planner and the safety shield sweep the exact box ([`Body::box_at`]) along the unicycle motion
+//! that the base executes ([`Pose2::advance`]). The simulator builds its own copy from the same
+//! scenario dimensions for its ground-truth outcome checks, which never trust this one.
+
+use serde::{Deserialize, Serialize};
+
+use crate::arm::{ArmGeometry, ArmJoints, ReachError};
+use crate::base::{BaseLimits, VelocityCommand};
+
+/// A pose in the plane: position of the body centre (world metres) and heading (0 faces +x,
+/// counter-clockwise positive).
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose2 {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+}
+
+impl Pose2 {
+    pub const fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Pose2 {
+        Pose2 {
+            x_m,
+            y_m,
+            heading_rad,
+        }
+    }
+
+    /// The pose after holding `cmd` for `dt_s`: the unicycle with midpoint heading integration,
+    /// exactly as the simulated base integrates its commands.
+    pub fn advance(self, cmd: VelocityCommand, dt_s: f64) -> Pose2 {
+        let dh = cmd.yaw_rate_radps * dt_s;
+        let mid = self.heading_rad + dh / 2.0;
+        let ds = cmd.forward_mps * dt_s;
+        Pose2 {
+            x_m: self.x_m + ds * mid.cos(),
+            y_m: self.y_m + ds * mid.sin(),
+            heading_rad: wrap_angle(self.heading_rad + dh),
+        }
+    }
+
+    /// A point given in the body frame (x forward, y left), in the world.
+    pub fn to_world(self, forward_m: f64, left_m: f64) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        [
+            self.x_m + forward_m * c - left_m * s,
+            self.y_m + forward_m * s + left_m * c,
+        ]
+    }
+
+    /// A world point in the body frame: (forward, left).
+    pub fn to_body(self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        let (dx, dy) = (p[0] - self.x_m, p[1] - self.y_m);
+        [dx * c + dy * s, -dx * s + dy * c]
+    }
+
+    pub fn distance_to(self, other: Pose2) -> f64 {
+        (self.x_m - other.x_m).hypot(self.y_m - other.y_m)
+    }
+}
+
+/// An angle wrapped into `[-pi, pi]`.
+pub fn wrap_angle(a: f64) -> f64 {
+    let mut a = a % std::f64::consts::TAU;
+    if a > std::f64::consts::PI {
+        a -= std::f64::consts::TAU;
+    } else if a < -std::f64::consts::PI {
+        a += std::f64::consts::TAU;
+    }
+    a
+}
+
+/// An oriented rectangle in the plane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OrientedBox {
+    pub centre: [f64; 2],
+    /// Unit vector along the length.
+    pub axis: [f64; 2],
+    pub half_length_m: f64,
+    pub half_width_m: f64,
+}
+
+impl OrientedBox {
+    /// Whether the box overlaps the axis-aligned square of side `side_m` centred at `c` (a grid
+    /// cell): the separating-axis test on the box's two axes and the square's two.
+    pub fn overlaps_square(&self, c: [f64; 2], side_m: f64) -> bool {
+        let h = side_m / 2.0;
+        let (dx, dy) = (c[0] - self.centre[0], c[1] - self.centre[1]);
+        let [ax, ay] = self.axis;
+        // The square's axes (world x and y): the box's extent along each.
+        let ex = self.half_length_m * ax.abs() + self.half_width_m * ay.abs();
+        let ey = self.half_length_m * ay.abs() + self.half_width_m * ax.abs();
+        if dx.abs() > ex + h || dy.abs() > ey + h {
+            return false;
+        }
+        // The box's axes: the square's extent along each.
+        let along = dx * ax + dy * ay;
+        let across = -dx * ay + dy * ax;
+        let sq_along = h * (ax.abs() + ay.abs());
+        along.abs() <= self.half_length_m + sq_along && across.abs() <= self.half_width_m + sq_along
+    }
+
+    /// The four corners, counter-clockwise from front-left.
+    pub fn corners(&self) -> [[f64; 2]; 4] {
+        let [ax, ay] = self.axis;
+        let (l, w) = (self.half_length_m, self.half_width_m);
+        let p = |u: f64, v: f64| {
+            [
+                self.centre[0] + u * ax - v * ay,
+                self.centre[1] + u * ay + v * ax,
+            ]
+        };
+        [p(l, w), p(-l, w), p(-l, -w), p(l, -w)]
+    }
+}
+
+/// The body, its limits and its arm: the one model of the robot that the agent's planners and
+/// its shield share.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Body {
+    pub limits: BaseLimits,
+    pub arm: ArmGeometry,
+}
+
+impl Body {
+    pub fn new(limits: BaseLimits, arm: ArmGeometry) -> Body {
+        Body { limits, arm }
+    }
+
+    pub fn half_length_m(&self) -> f64 {
+        self.limits.body_length_m / 2.0
+    }
+
+    pub fn half_width_m(&self) -> f64 {
+        self.limits.body_width_m / 2.0
+    }
+
+    /// The radius of the smallest disc about the body centre that holds the body at every
+    /// heading (its half-diagonal).
+    pub fn circumscribed_radius_m(&self) -> f64 {
+        self.half_length_m().hypot(self.half_width_m())
+    }
+
+    /// The radius of the largest disc about the body centre inside the body.
+    pub fn inscribed_radius_m(&self) -> f64 {
+        self.half_length_m().min(self.half_width_m())
+    }
+
+    /// The global planner's conservative disc on a grid of `resolution_m`: the body at any
+    /// heading, plus half a cell (the planner measures between cell centres).
+    pub fn planner_disc_radius_m(&self, resolution_m: f64) -> f64 {
+        self.circumscribed_radius_m() + resolution_m / 2.0
+    }
+
+    /// The body's box at `pose`, grown by `grow_m` on every side.
+    pub fn box_at(&self, pose: Pose2, grow_m: f64) -> OrientedBox {
+        let (s, c) = pose.heading_rad.sin_cos();
+        OrientedBox {
+            centre: [pose.x_m, pose.y_m],
+            axis: [c, s],
+            half_length_m: self.half_length_m() + grow_m,
+            half_width_m: self.half_width_m() + grow_m,
+        }
+    }
+
+    /// The feet in the world at `pose`: front-left, front-right, rear-left, rear-right (they
+    /// stand at the body's corners).
+    pub fn feet_at(&self, pose: Pose2) -> [[f64; 2]; 4] {
+        let (l, w) = (self.half_length_m(), self.half_width_m());
+        [
+            pose.to_world(l, w),
+            pose.to_world(l, -w),
+            pose.to_world(-l, w),
+            pose.to_world(-l, -w),
+        ]
+    }
+
+    /// The command clamped to the base's speed and turn limits.
+    pub fn clamp(&self, cmd: VelocityCommand) -> VelocityCommand {
+        cmd.clamped(&self.limits)
+    }
+
+    /// The joints that put the probe's tip on the ground at world point `target` (height
+    /// `ground_z_m`) with the body at `pose` standing `body_height_m` above that ground, if the
+    /// arm reaches it.
+    pub fn arm_joints_for(
+        &self,
+        pose: Pose2,
+        target: [f64; 2],
+        ground_z_m: f64,
+        body_z_m: f64,
+    ) -> Result<ArmJoints, ReachError> {
+        let [f, l] = pose.to_body(target);
+        self.arm.joints_for_target([f, l, ground_z_m - body_z_m])
+    }
+
+    /// Whether the arm reaches `target` from `pose` with `margin_m` to spare on its reach and
+    /// `margin_rad` on its bearing (flat ground, the body at its standing height). Probe poses
+    /// are chosen with a margin, so that a stop a few centimetres off the planned pose still
+    /// reaches.
+    pub fn arm_reaches(
+        &self,
+        pose: Pose2,
+        target: [f64; 2],
+        margin_m: f64,
+        margin_rad: f64,
+    ) -> bool {
+        let [f, l] = pose.to_body(target);
+        let d = f.hypot(l);
+        let a = &self.arm;
+        d >= a.min_reach_m + margin_m
+            && d <= a.max_reach_m - margin_m
+            && l.atan2(f).abs() <= a.bearing_limit_rad - margin_rad
+            && a.joints_for_target([f, l, -self.limits.body_height_m])
+                .is_ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn body() -> Body {
+        Body::new(BaseLimits::default(), ArmGeometry::default())
+    }
+
+    #[test]
+    fn radii_and_feet_follow_the_box() {
+        let b = body();
+        assert!((b.circumscribed_radius_m() - 0.325f64.hypot(0.155)).abs() < 1e-12);
+        assert!((b.inscribed_radius_m() - 0.155).abs() < 1e-12);
+        let feet = b.feet_at(Pose2::new(1.0, 2.0, std::f64::consts::FRAC_PI_2));
+        // Facing +y: front-left is at -x (left of a robot facing north is west).
+        assert!((feet[0][0] - (1.0 - 0.155)).abs() < 1e-12);
+        assert!((feet[0][1] - (2.0 + 0.325)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn advancing_matches_arcs_and_turns() {
+        let p = Pose2::new(0.0, 0.0, 0.0);
+        let straight = p.advance(
+            VelocityCommand {
+                forward_mps: 0.4,
+                yaw_rate_radps: 0.0,
+            },
+            1.0,
+        );
+        assert!((straight.x_m - 0.4).abs() < 1e-12 && straight.y_m.abs() < 1e-12);
+        let turn = p.advance(
+            VelocityCommand {
+                forward_mps: 0.0,
+                yaw_rate_radps: 0.5,
+            },
+            1.0,
+        );
+        assert_eq!((turn.x_m, turn.y_m), (0.0, 0.0));
+        assert!((turn.heading_rad - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn box_square_overlap_is_exact_at_the_edges() {
+        let b = body().box_at(Pose2::new(0.0, 0.0, 0.0), 0.0);
+        // A cell of 0.05 m whose near edge is 1 mm beyond the nose does not overlap; 1 mm inside does.
+        assert!(!b.overlaps_square([0.325 + 0.026, 0.0], 0.05));
+        assert!(b.overlaps_square([0.325 + 0.024, 0.0], 0.05));
+        // Rotated 45 degrees: the corner region is cut off diagonally.
+        let r = body().box_at(Pose2::new(0.0, 0.0, std::f64::consts::FRAC_PI_4), 0.0);
+        let corner = r.corners()[0];
+        assert!(r.overlaps_square(corner, 0.01));
+        assert!(!r.overlaps_square([corner[0] + 0.05, corner[1] + 0.05], 0.05));
+    }
+
+    #[test]
+    fn the_arm_reaches_ahead_but_not_behind() {
+        let b = body();
+        let p = Pose2::new(0.0, 0.0, 0.0);
+        assert!(b.arm_reaches(p, [0.6, 0.0], 0.05, 0.1));
+        assert!(!b.arm_reaches(p, [-0.6, 0.0], 0.05, 0.1));
+        assert!(!b.arm_reaches(p, [0.78, 0.0], 0.05, 0.1));
+        assert!(!b.arm_reaches(p, [0.2, 0.0], 0.05, 0.1));
+    }
+}

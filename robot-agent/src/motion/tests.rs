@@ -1,0 +1,411 @@
+//! The motion layer on small maps drawn as pictures, and the shield's property on random ones.
+
+use hardware::{ArmGeometry, BaseLimits, Body, Pose2, VelocityCommand};
+use proptest::prelude::*;
+use terrain::grid_map::{Index, Position};
+
+use super::constraints::tests::from_ascii;
+use super::constraints::{ConstraintMap, reason};
+use super::field::CostField;
+use super::local_planner::{LocalPlanner, LocalPlannerConfig, Target};
+use super::shield::{FootTrail, Shield, ShieldConfig};
+use super::*;
+
+fn body() -> Body {
+    Body::new(BaseLimits::default(), ArmGeometry::default())
+}
+
+/// A map drawn in blocks of 0.1 m (2 x 2 cells of 5 cm), top row first: `#` impassable, `?`
+/// unprobed, `.` free, ` ` unknown. The lower-left corner is at (0, 0).
+fn blocks(picture: &str) -> ConstraintMap {
+    let lines: Vec<&str> = picture
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.trim_start().trim_start_matches('|'))
+        .collect();
+    let width = lines.iter().map(|l| l.len()).max().unwrap_or(0);
+    let mut fine = String::new();
+    for line in lines {
+        let padded = format!("{line:.<width$}");
+        let doubled: String = padded.chars().flat_map(|c| [c, c]).collect();
+        fine.push_str(&doubled);
+        fine.push('\n');
+        fine.push_str(&doubled);
+        fine.push('\n');
+    }
+    from_ascii(&fine, 0.05, Position::new(0.0, 0.0))
+}
+
+/// Whether the body's box (grown by `grow_m`) at `pose` overlaps a hard cell, checked cell by
+/// cell over the whole map: the oracle the fast paths are tested against.
+fn touches(map: &ConstraintMap, pose: Pose2, grow_m: f64) -> bool {
+    let b = body().box_at(pose, grow_m);
+    let g = *map.geometry();
+    if !map.on_map(&b) {
+        return true;
+    }
+    (0..g.height).any(|y| {
+        (0..g.width).any(|x| {
+            let i = Index::new(x, y);
+            let p = g.position_of(i);
+            map.flags(i) != 0 && b.overlaps_square([p.x, p.y], g.resolution_m)
+        })
+    })
+}
+
+/// Guidance along a straight path from `a` to `b`, with the level `horizon_m` along.
+fn guidance(map: &ConstraintMap, a: [f64; 2], b: [f64; 2]) -> (CostField, Vec<PathSample>) {
+    let samples = sample_path(&[a, b], a, 0.05);
+    let mut seeds = Vec::new();
+    guidance_seeds(map, &samples, &mut seeds);
+    let mut field = CostField::default();
+    field.build(map, &seeds, body().inscribed_radius_m() - 0.05);
+    (field, samples)
+}
+
+/// Runs `plan`'s commands through `driver` in a perfect kinematic loop, checking every pose with
+/// the oracle; returns the final pose.
+fn execute(driver: &mut Driver, map: &ConstraintMap, start: Pose2, seconds: f64) -> Pose2 {
+    let dt = 0.05;
+    let mut pose = start;
+    for _ in 0..(seconds / dt) as usize {
+        let cmd = driver.command(pose, map, dt);
+        for k in 1..=10 {
+            let p = pose.advance(cmd, dt * f64::from(k) / 10.0);
+            assert!(
+                !touches(map, p, 0.0),
+                "the robot touched a hard cell at {p:?} (command {cmd:?})"
+            );
+        }
+        pose = pose.advance(cmd, dt);
+    }
+    pose
+}
+
+fn driver() -> Driver {
+    Driver::new(
+        body(),
+        DriverConfig::default(),
+        LocalPlannerConfig::default(),
+        ShieldConfig::default(),
+    )
+}
+
+#[test]
+fn a_passage_narrower_than_the_body_has_no_plan_through_it() {
+    // A wall at x = 2.0 .. 2.2 m with a 0.3 m gap; the body is 0.31 m wide.
+    let map = blocks(
+        "
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|........................................
+|........................................
+|........................................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+|....................##..................
+",
+    );
+    let (field, _) = guidance(&map, [0.6, 1.0], [3.6, 1.0]);
+    // The field's disc is smaller than the body: it passes the gap (it is only a heuristic).
+    assert!(field.at(3.0, 1.0).is_finite());
+    let mut planner = LocalPlanner::new(LocalPlannerConfig::default());
+    let start = Pose2::new(0.6, 1.0, 0.0);
+    let plan = planner.plan(
+        &map,
+        &body(),
+        start,
+        &field,
+        &Target::Near {
+            point: [3.4, 1.0],
+            radius_m: 0.2,
+        },
+        None,
+    );
+    if let Some(plan) = plan {
+        assert!(!plan.complete, "{plan:?}");
+        assert!(
+            plan.end.x_m < 2.0,
+            "the plan went through the gap: {plan:?}"
+        );
+    }
+}
+
+#[test]
+fn a_dead_end_is_backed_out_of_and_the_robot_turns_once_clear() {
+    // A pocket 0.6 m wide, open to the west; the robot stands in it facing east, and the way
+    // on lies to the west. It is too narrow to turn in.
+    let map = blocks(
+        "
+|..........................................
+|..........................................
+|..........................................
+|..........................................
+|..........................................
+|.......................#########..........
+|...............................#..........
+|...............................#..........
+|...............................#..........
+|...............................#..........
+|...............................#..........
+|...............................#..........
+|.......................#########..........
+|..........................................
+|..........................................
+|..........................................
+|..........................................
+|..........................................
+",
+    );
+    let start = Pose2::new(2.7, 0.9, 0.0);
+    assert!(!touches(&map, start, 0.03));
+    assert!(touches(&map, Pose2::new(2.7, 0.9, 1.5), 0.0));
+    let (field, _) = guidance(&map, [2.7, 0.9], [0.3, 0.9]);
+    let mut d = driver();
+    let planned = d.replan(
+        &map,
+        &field,
+        start,
+        Aim::Guidance {
+            level: 0.3,
+            goal: Some(([0.5, 0.9], 0.2)),
+        },
+    );
+    assert!(matches!(planned, Planned::Complete { .. }), "{planned:?}");
+    let plan = d.plan().expect("a plan").clone();
+    // It cannot turn in the pocket: the first motion is backward.
+    assert!(
+        plan.segments[0].cmd.forward_mps < 0.0,
+        "{:?}",
+        plan.segments
+    );
+    let end = execute(&mut d, &map, start, plan.duration_s() + 1.0);
+    assert!((end.x_m - 0.5).hypot(end.y_m - 0.9) <= 0.25, "{end:?}");
+}
+
+#[test]
+fn a_probe_pose_beside_a_patch_is_reached_without_touching_it() {
+    // An unprobed patch north-east of the robot; the spot lies 0.15 m inside its south edge.
+    let map = blocks(
+        "
+|..............................
+|..................??????......
+|..................??????......
+|..................??????......
+|..................??????......
+|..................??????......
+|..................??????......
+|..............................
+|..............................
+|..............................
+|..............................
+|..............................
+|..............................
+|..............................
+",
+    );
+    let spot = [2.1, 0.85];
+    assert_ne!(map.flags_at(spot[0], spot[1]) & reason::UNPROBED, 0);
+    let b = body();
+    let mut seeds = Vec::new();
+    probe_seeds(&map, &b, spot, 0.1, &mut seeds);
+    let mut field = CostField::default();
+    field.build(&map, &seeds, b.inscribed_radius_m() - 0.05);
+    let start = Pose2::new(0.5, 0.5, 0.0);
+    let mut d = driver();
+    let planned = d.replan(&map, &field, start, Aim::Probe { spot });
+    assert!(matches!(planned, Planned::Complete { .. }), "{planned:?}");
+    let plan = d.plan().expect("plan").clone();
+    let end = execute(&mut d, &map, start, plan.duration_s() + 0.5);
+    assert!(b.arm_reaches(end, spot, 0.0, 0.0), "{end:?}");
+}
+
+#[test]
+fn beside_brush_just_probed_soft_the_robot_does_not_step_in_while_the_path_leaves_diagonally() {
+    // The big-field fall: the robot stopped at the brush's border to probe it (its nose 0.1 m
+    // from the patch), the probe read soft, and the base's path now leaves diagonally past the
+    // patch's corner. A turn here would swing the front corner onto the brush.
+    let map = blocks(
+        "
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|...........................########
+|.............................######
+|....................................
+|....................................
+|....................................
+|....................................
+|....................................
+|....................................
+|....................................
+|....................................
+|....................................
+",
+    );
+    // The nose 3 cm from the brush: nearer than the planner itself would stand.
+    let start = Pose2::new(2.7 - 0.325 - 0.03, 1.5, 0.0);
+    assert!(!touches(&map, start, 0.0));
+    // The turn toward the path: refused by the shield.
+    let mut shield = Shield::new(ShieldConfig::default());
+    let turn = VelocityCommand {
+        forward_mps: 0.0,
+        yaw_rate_radps: -0.8,
+    };
+    assert!(shield.check(turn, start, &body(), &map, None).is_err());
+    // The planned way out reaches the path beyond the corner and never touches the brush.
+    let goal = [3.2, 0.45];
+    let (field, _) = guidance(&map, [start.x_m, start.y_m], goal);
+    let mut d = driver();
+    let planned = d.replan(
+        &map,
+        &field,
+        start,
+        Aim::Guidance {
+            level: 0.1,
+            goal: Some((goal, 0.2)),
+        },
+    );
+    assert!(
+        matches!(planned, Planned::Complete { .. }),
+        "{planned:?} {:?} field at start {} at goal {}",
+        d.plan(),
+        field.at(start.x_m, start.y_m),
+        field.at(goal[0], goal[1])
+    );
+    let duration = d.plan().expect("plan").duration_s();
+    let end = execute(&mut d, &map, start, duration + 1.0);
+    assert!(
+        (end.x_m - goal[0]).hypot(end.y_m - goal[1]) <= 0.25,
+        "{end:?}"
+    );
+}
+
+#[test]
+fn a_robot_whose_map_changed_under_it_may_move_off_the_bad_ground_but_not_onto_more() {
+    // Impassable cells appeared under the robot's rear (a smeared border); ahead is clear.
+    let map = blocks(
+        "
+|..............................
+|..............................
+|..............................
+|####..........................
+|####..........................
+|####..........................
+|####..........................
+|..............................
+|..............................
+|..............................
+",
+    );
+    let start = Pose2::new(0.62, 0.5, 0.0);
+    assert!(touches(&map, start, 0.0));
+    let mut shield = Shield::new(ShieldConfig::default());
+    let cmd = |forward_mps, yaw_rate_radps| VelocityCommand {
+        forward_mps,
+        yaw_rate_radps,
+    };
+    // Without a trail of where the feet stood, no motion is allowed: the rear feet would slide
+    // over cells the map calls bad.
+    assert!(
+        shield
+            .check(cmd(0.2, 0.0), start, &body(), &map, None)
+            .is_err()
+    );
+    // The robot walked in from the west: its feet stood on every cell along their lines. Ahead
+    // (off the bad ground, the rear feet where the front feet were) is allowed; back (over more
+    // of it) and turning (the rear feet sideways onto bad cells no foot stood on) are not.
+    let mut trail = FootTrail::new(0.05, 10_000);
+    for k in 0..=102 {
+        trail.record(body().feet_at(Pose2::new(-0.4 + 0.01 * f64::from(k), 0.5, 0.0)));
+    }
+    assert!(
+        shield
+            .check(cmd(0.2, 0.0), start, &body(), &map, Some(&trail))
+            .is_ok()
+    );
+    assert!(
+        shield
+            .check(cmd(-0.2, 0.0), start, &body(), &map, Some(&trail))
+            .is_err()
+    );
+    assert!(
+        shield
+            .check(cmd(0.0, 0.8), start, &body(), &map, Some(&trail))
+            .is_err()
+    );
+}
+
+/// A random map of 3 x 3 m: a few rectangles and discs of hard cells of random kinds.
+fn random_map(blobs: &[(u8, f64, f64, f64)]) -> ConstraintMap {
+    let (w, h) = (60usize, 60usize);
+    let mut text = String::new();
+    for row in 0..h {
+        let y = h - 1 - row;
+        for x in 0..w {
+            let p = [(x as f64 + 0.5) * 0.05, (y as f64 + 0.5) * 0.05];
+            let c = blobs
+                .iter()
+                .find(|(_, cx, cy, r)| (p[0] - cx).hypot(p[1] - cy) <= *r)
+                .map_or('.', |(k, ..)| match k % 3 {
+                    0 => '#',
+                    1 => '?',
+                    _ => ' ',
+                });
+            text.push(c);
+        }
+        text.push('\n');
+    }
+    from_ascii(&text, 0.05, Position::new(0.0, 0.0))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    /// No command that the shield passes sweeps the body over a hard cell within its horizon,
+    /// checked by an oracle that tests every cell at every 2 mm of motion.
+    #[test]
+    fn no_command_that_passes_the_shield_touches_a_hard_cell(
+        blobs in proptest::collection::vec((0u8..3, 0.0f64..3.0, 0.0f64..3.0, 0.05f64..0.4), 1..6),
+        x in 0.5f64..2.5,
+        y in 0.5f64..2.5,
+        heading in -3.2f64..3.2,
+        forward in -0.3f64..0.5,
+        yaw in -1.0f64..1.0,
+    ) {
+        let map = random_map(&blobs);
+        let b = body();
+        let start = Pose2::new(x, y, heading);
+        prop_assume!(!touches(&map, start, 0.0));
+        let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
+        let mut shield = Shield::new(ShieldConfig::default());
+        if shield.check(cmd, start, &b, &map, None).is_ok() {
+            let cmd = b.clamp(cmd);
+            let h = shield.config().horizon_s;
+            let speed = cmd.forward_mps.abs() + cmd.yaw_rate_radps.abs() * b.circumscribed_radius_m();
+            let n = ((speed * h / 0.002).ceil() as usize).max(1);
+            for k in 1..=n {
+                let p = start.advance(cmd, h * k as f64 / n as f64);
+                prop_assert!(!touches(&map, p, 0.0), "passed {cmd:?} from {start:?} touches at {p:?}");
+            }
+        }
+    }
+}
