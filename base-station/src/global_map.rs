@@ -4,8 +4,11 @@
 //! - `override`: the operator's verdicts (1 traversable, 0 impassable, NaN none). It wins over
 //!   every registration, past and future.
 //! - `planning`: what the planner reads, per cell: the override if set; else Algorithm 1's first
-//!   branch from the fused collapsibility where a probe spoke (`T = 1 - C`, 0 if `C > C_max`);
-//!   else the fused traversability; NaN where nothing is known.
+//!   branch from the fused collapsibility where a probe spoke (`T = 1 - C`, 0 if `C > C_max`),
+//!   but never above the score vision gives the cell's class (a probe that holds says the robot
+//!   may step there, not that the ground is better than it looks: otherwise the planner bends its
+//!   path toward every probed spot and each bend needs probes of its own); else the fused
+//!   traversability; NaN where nothing is known.
 //!
 //! Invariant: the map never moves, so its storage is in logical row-major order and a cell's
 //! storage offset is `y * width + x`.
@@ -16,6 +19,7 @@ use protocol::LocalMap;
 use protocol::mapfile::MapFile;
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
 use terrain::registration::{LayerFusion, RegistrationStats, register};
+use terrain::semantics::{PLANTS, WATER};
 use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
 
 use crate::config::MapConfig;
@@ -70,6 +74,38 @@ pub struct GlobalMap {
     /// prepared rather than prepare it anew.
     rewrites: VecDeque<(u64, CellRect)>,
     rewrites_from: u64,
+    prior: Option<SemanticPrior>,
+}
+
+/// The scores vision gives the questionable classes (Algorithm 1), which caps a probed cell's
+/// planning score.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SemanticPrior {
+    pub plants_score: f32,
+    pub water_score: f32,
+    pub known_probability: f32,
+}
+
+impl SemanticPrior {
+    pub fn from_config(config: &terrain::config::TerrainConfig) -> SemanticPrior {
+        SemanticPrior {
+            plants_score: config.traversability.plants_score as f32,
+            water_score: config.traversability.water_score as f32,
+            known_probability: config.semantics.known_probability,
+        }
+    }
+
+    /// The score of a cell with this plants and water evidence (1: no questionable class).
+    fn score(&self, plants: f32, water: f32) -> f32 {
+        let mut s = 1.0f32;
+        if plants >= self.known_probability {
+            s = s.min(self.plants_score);
+        }
+        if water >= self.known_probability {
+            s = s.min(self.water_score);
+        }
+        s
+    }
 }
 
 /// How many planning-layer rewrites a map remembers (`GlobalMap::rewritten_since`).
@@ -111,7 +147,15 @@ impl GlobalMap {
             generation: 0,
             rewrites: VecDeque::new(),
             rewrites_from: 0,
+            prior: None,
         })
+    }
+
+    /// Caps probed cells' planning scores by their class's vision score (see the module
+    /// documentation); without it, a probe that holds scores `1 - C`.
+    pub fn set_semantic_prior(&mut self, prior: SemanticPrior) {
+        self.prior = Some(prior);
+        self.refresh_planning(self.known);
     }
 
     pub fn grid(&self) -> &GridMap {
@@ -343,6 +387,8 @@ impl GlobalMap {
         };
         let c_id = self.map.layer_id(COLLAPSIBILITY);
         let t_id = self.map.layer_id(TRAVERSABILITY);
+        let (p_id, w_id) = (self.map.layer_id(PLANTS), self.map.layer_id(WATER));
+        let prior = self.prior;
         let (cmax, threshold, seq) = (self.max_collapsibility, self.change_threshold, self.seq);
         if self.rewrites.len() == REWRITE_LOG
             && let Some((dropped, _)) = self.rewrites.pop_front()
@@ -358,9 +404,12 @@ impl GlobalMap {
                 let ov = &self.map.storage(ov_id)[base..base + rect.width];
                 let c = c_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
                 let t = t_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
+                let pl = p_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
+                let wa = w_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
                 for (k, out) in row.iter_mut().enumerate() {
                     let read = |layer: Option<&[f32]>| layer.map_or(f32::NAN, |v| v[k]);
-                    *out = planning_score(ov[k], read(c), read(t), cmax);
+                    let cap = prior.map_or(1.0, |p| p.score(read(pl), read(wa)));
+                    *out = planning_score(ov[k], read(c), read(t), cmax, cap);
                 }
             }
             let plan = &mut self.map.storage_mut(plan_id)[base..base + rect.width];
@@ -381,15 +430,22 @@ impl GlobalMap {
     }
 }
 
-/// The score the planner reads for one cell (see the module documentation).
-pub fn planning_score(override_t: f32, collapsibility: f32, traversability: f32, cmax: f32) -> f32 {
+/// The score the planner reads for one cell (see the module documentation); `cap` is the
+/// vision score of the cell's class (1 without one).
+pub fn planning_score(
+    override_t: f32,
+    collapsibility: f32,
+    traversability: f32,
+    cmax: f32,
+    cap: f32,
+) -> f32 {
     if !override_t.is_nan() {
         override_t
     } else if !collapsibility.is_nan() {
         if collapsibility > cmax {
             0.0
         } else {
-            1.0 - collapsibility.clamp(0.0, 1.0)
+            (1.0 - collapsibility.clamp(0.0, 1.0)).min(cap)
         }
     } else {
         traversability

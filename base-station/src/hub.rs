@@ -11,8 +11,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use protocol::{
-    LocalMap, ParsedKey, ProbeRequest, ProbeResult, RobotId, RobotPose, RobotStatus, Topic, decode,
-    parse_key,
+    LocalMap, ParsedKey, ProbeRequest, ProbeResult, ProbeUnreachable, RobotId, RobotPose,
+    RobotStatus, Topic, decode, parse_key,
 };
 use tokio::sync::{broadcast, mpsc};
 
@@ -138,6 +138,7 @@ impl Hub {
             Topic::LocalMap => handle!(LocalMap, on_local_map),
             Topic::ProbeRequest => handle!(ProbeRequest, on_probe_request),
             Topic::ProbeResult => handle!(ProbeResult, on_probe_result),
+            Topic::ProbeUnreachable => handle!(ProbeUnreachable, on_probe_unreachable),
             Topic::Status => handle!(RobotStatus, on_status),
             // Our own commands and the liveliness key carry nothing for us here.
             _ => {}

@@ -302,6 +302,11 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
             .arg("--realtime-factor")
             .arg(options.realtime_factor.to_string());
     }
+    if options.linger {
+        // A demo: "no path" holds the robot until the operator sets another goal; it never
+        // ends the run.
+        command.arg("--hold-on-no-path");
+    }
     if options.no_probing {
         command.arg("--no-probing");
     }

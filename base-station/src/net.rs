@@ -26,11 +26,12 @@ pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 pub const TICK_PERIOD: Duration = Duration::from_millis(50);
 
 /// The robot topics the base listens to.
-pub const SUBSCRIBED: [Topic; 5] = [
+pub const SUBSCRIBED: [Topic; 6] = [
     Topic::Pose,
     Topic::LocalMap,
     Topic::ProbeRequest,
     Topic::ProbeResult,
+    Topic::ProbeUnreachable,
     Topic::Status,
 ];
 
@@ -90,6 +91,7 @@ pub fn encode_command(id: &RobotId, message: &ToRobot) -> (String, Vec<u8>) {
         ToRobot::Stop(m) => of(id, m),
         ToRobot::Decision(m) => of(id, m),
         ToRobot::Override(m) => of(id, m),
+        ToRobot::Fence(m) => of(id, m),
     }
 }
 

@@ -180,6 +180,14 @@ impl Recorder {
                 ))
                 .with_level(rerun::TextLogLevel::WARN),
             ),
+            ToRobot::Fence(f) => self.rec.log(
+                "log",
+                &rerun::TextLog::new(format!(
+                    "{id}: fence keep_in {:?}, {} keep-out zones",
+                    f.keep_in,
+                    f.keep_out.len()
+                )),
+            ),
         };
         Self::warn(result);
     }
@@ -235,6 +243,27 @@ impl Recordable for LocalMap {
     /// The local map itself is not recorded; the global map it was fused into is.
     fn record(&self, _: &RobotId, _: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
         Ok(())
+    }
+}
+
+impl Recordable for protocol::ProbeUnreachable {
+    fn stamp_s(&self) -> f64 {
+        self.stamp_s
+    }
+
+    fn record(
+        &self,
+        id: &RobotId,
+        rec: &rerun::RecordingStream,
+    ) -> rerun::RecordingStreamResult<()> {
+        rec.log(
+            "log",
+            &rerun::TextLog::new(format!(
+                "{id}: no safe pose reaches the probe spot ({:.2}, {:.2}) of region {}: {}",
+                self.target_x_m, self.target_y_m, self.region_id, self.reason
+            ))
+            .with_level(rerun::TextLogLevel::WARN),
+        )
     }
 }
 

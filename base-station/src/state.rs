@@ -43,6 +43,7 @@ pub enum ToRobot {
     Stop(StopCommand),
     Decision(ProbeDecision),
     Override(OperatorOverride),
+    Fence(protocol::Fence),
 }
 
 /// Something the console should hear about. `Robot` and `Map` are rendered when sent, so that
@@ -230,6 +231,8 @@ pub struct Counters {
     pub bad_messages: BTreeMap<String, u64>,
     pub last_error: Option<String>,
     pub maps_refused: u64,
+    /// Probe spots robots reported that no safe pose reaches.
+    pub probes_unreachable: u64,
     last_warned: BTreeMap<String, Instant>,
 }
 
@@ -243,17 +246,22 @@ pub struct Station {
     log: VecDeque<LogEvent>,
     counters: Counters,
     next_goal_id: u64,
+    /// The field's boundary, if the operator gave one (`keep_within`).
+    bounds: Option<[[f64; 2]; 2]>,
 }
 
 impl Station {
     pub fn new(config: BaseConfig) -> anyhow::Result<Self> {
         config.validate()?;
         let fusion = config.map.fusion(&config.terrain);
-        let map = GlobalMap::new(
+        let mut map = GlobalMap::new(
             &config.map,
             fusion,
             config.terrain.traversability.max_collapsibility,
         )?;
+        map.set_semantic_prior(crate::global_map::SemanticPrior::from_config(
+            &config.terrain,
+        ));
         Ok(Self {
             policy: Policy {
                 mode: config.mission.approval,
@@ -267,6 +275,7 @@ impl Station {
             log: VecDeque::new(),
             counters: Counters::default(),
             next_goal_id: 1,
+            bounds: None,
         })
     }
 
@@ -414,6 +423,15 @@ impl Station {
             // mission again: the goal, and the operator's stop if one holds.
             if let Some(goal) = robot.goal.clone() {
                 out.robot(id, ToRobot::Goal(goal));
+            }
+            if let Some(b) = self.bounds {
+                out.robot(
+                    id,
+                    ToRobot::Fence(protocol::Fence {
+                        keep_in: Some(b),
+                        keep_out: Vec::new(),
+                    }),
+                );
             }
             if robot.stopped {
                 out.robot(
@@ -641,6 +659,26 @@ impl Station {
             .push(ConsoleEvent::Json(probe_result_json(entry)));
         self.event(&mut out, time_s, "info", text);
         self.trim_probes();
+        out
+    }
+
+    /// A robot found no safe pose from which its arm reaches ground its way needs probed; it
+    /// avoids that ground. The operator hears of it (and may override the region).
+    pub fn on_probe_unreachable(
+        &mut self,
+        id: &RobotId,
+        message: protocol::ProbeUnreachable,
+        now: Instant,
+    ) -> Outputs {
+        let mut out = Outputs::default();
+        self.heard(id, message.stamp_s, now, &mut out);
+        self.counters.probes_unreachable += 1;
+        let time_s = self.robot_entry(id).time_s;
+        let text = format!(
+            "robot {id} cannot probe region {} at ({:.2}, {:.2}) m: {}; it avoids that ground",
+            message.region_id, message.target_x_m, message.target_y_m, message.reason
+        );
+        self.event(&mut out, time_s, "warn", text);
         out
     }
 
@@ -904,6 +942,7 @@ impl Station {
     /// impassable, so that no path leads off the field: as an operator's override, which no
     /// registration changes.
     pub fn keep_within(&mut self, min: [f64; 2], max: [f64; 2]) {
+        self.bounds = Some([min, max]);
         let g = *self.map.geometry();
         let (o, (w, h)) = (g.origin(), g.extent_m());
         let (x0, y0, x1, y1) = (o.x, o.y, o.x + w, o.y + h);
@@ -951,6 +990,20 @@ impl Station {
                 o.y + h
             )));
         }
+        if let Some([lo, hi]) = self.bounds
+            && !(x_m >= lo[0] && y_m >= lo[1] && x_m <= hi[0] && y_m <= hi[1])
+        {
+            return Err(MissionError::Invalid(format!(
+                "goal ({x_m}, {y_m}) m is outside the field [{}, {}] x [{}, {}] m; the current \
+                 goal stands",
+                lo[0], hi[0], lo[1], hi[1]
+            )));
+        }
+        if let Some(why) = self.goal_blocked(x_m, y_m) {
+            return Err(MissionError::Invalid(format!(
+                "goal ({x_m:.2}, {y_m:.2}) m: {why}; the current goal stands"
+            )));
+        }
         let goal = Goal {
             goal_id: GoalId(self.next_goal_id),
             x_m,
@@ -959,6 +1012,9 @@ impl Station {
         };
         self.next_goal_id += 1;
         let mut out = Outputs::default();
+        if let Some(fence) = self.fence() {
+            out.robot(id, ToRobot::Fence(fence));
+        }
         out.robot(id, ToRobot::Goal(goal.clone()));
         let robot = self.robot_entry(id);
         robot.goal = Some(goal);
@@ -971,6 +1027,43 @@ impl Station {
         );
         self.replan(id, false, "goal", &mut out);
         Ok(out)
+    }
+
+    /// The fence the robots are told: the field's boundary, if the operator gave one.
+    pub fn fence(&self) -> Option<protocol::Fence> {
+        self.bounds.map(|b| protocol::Fence {
+            keep_in: Some(b),
+            keep_out: Vec::new(),
+        })
+    }
+
+    /// Why the planner could never bring the robot's centre to `(x, y)`: impassable ground
+    /// there, or within the footprint's radius (ground nothing is known of is not a reason).
+    fn goal_blocked(&self, x_m: f64, y_m: f64) -> Option<String> {
+        let planner = &self.config.terrain.planner;
+        let g = *self.map.geometry();
+        let planning = self.map.planning();
+        let threshold = planner.impassable_threshold as f32;
+        let at = Position::new(x_m, y_m);
+        let radius = planner.inflation_radius_m;
+        let mut nearest: Option<f64> = None;
+        for index in g.circle_indices(at, radius) {
+            let v = planning[g.linear(index)];
+            if !v.is_nan() && v <= threshold {
+                let d = g.position_of(index).distance_to(at);
+                nearest = Some(nearest.map_or(d, |n: f64| n.min(d)));
+            }
+        }
+        nearest.map(|d| {
+            if d <= g.resolution_m {
+                "the planner holds the ground there impassable".to_owned()
+            } else {
+                format!(
+                    "impassable ground lies {d:.2} m from it, within the robot's footprint \
+                     radius ({radius:.2} m), so the robot's centre can never stand there"
+                )
+            }
+        })
     }
 
     pub fn set_stopped(

@@ -4,7 +4,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::ids::{GoalId, ProbeId, RegionId};
 use crate::robot_to_base::Verdict;
-use crate::validate::{self, MAX_COORD_M, MAX_WAYPOINTS, Validate, ValidationError};
+use crate::validate::{
+    self, MAX_COORD_M, MAX_KEEP_OUT_ZONES, MAX_OUTLINE_VERTICES, MAX_WAYPOINTS, Validate,
+    ValidationError,
+};
 
 /// The path that the robot should follow now, or the news that there is none.
 ///
@@ -144,6 +147,63 @@ impl Validate for OperatorOverride {
     fn validate(&self) -> Result<(), ValidationError> {
         validate::stamp("stamp_s", self.stamp_s)?;
         validate::name("operator", &self.operator)
+    }
+}
+
+/// Where the robot may go at all: the field's boundary and the operator's keep-out zones. A new
+/// `Fence` replaces the previous one; the robot's motion layer treats everything outside
+/// `keep_in` and inside any `keep_out` polygon as ground no part of the body may touch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fence {
+    /// `[[min_x, min_y], [max_x, max_y]]` of the field in world metres, if it is bounded.
+    #[serde(default)]
+    pub keep_in: Option<[[f64; 2]; 2]>,
+    /// Simple polygons (world metres, at least 3 vertices each) the robot must not enter.
+    #[serde(default)]
+    pub keep_out: Vec<Vec<[f64; 2]>>,
+}
+
+impl Validate for Fence {
+    fn validate(&self) -> Result<(), ValidationError> {
+        if let Some(corners) = &self.keep_in {
+            for (c, corner) in corners.iter().enumerate() {
+                for (axis, &v) in corner.iter().enumerate() {
+                    validate::coord("keep_in", v).map_err(|e| e.at_index(c).at_index(axis))?;
+                }
+            }
+            // An empty field would leave the robot no ground at all: a sender's bug, not a fence.
+            let [min, max] = *corners;
+            for (axis, name) in ["x", "y"].into_iter().enumerate() {
+                if min[axis] >= max[axis] {
+                    return Err(ValidationError::invalid(
+                        "keep_in",
+                        format!(
+                            "min {name} ({}) is not below max {name} ({})",
+                            min[axis], max[axis]
+                        ),
+                    ));
+                }
+            }
+        }
+        validate::max_len("keep_out", self.keep_out.len(), MAX_KEEP_OUT_ZONES)?;
+        for (p, polygon) in self.keep_out.iter().enumerate() {
+            // Fewer than 3 vertices enclose nothing, so such a zone would keep the robot out of
+            // nothing while the operator believes it does.
+            if polygon.len() < 3 {
+                return Err(ValidationError::invalid(
+                    "keep_out",
+                    format!("has {} vertices, a polygon needs at least 3", polygon.len()),
+                )
+                .at_index(p));
+            }
+            validate::max_len("keep_out", polygon.len(), MAX_OUTLINE_VERTICES)
+                .map_err(|e| e.at_index(p))?;
+            for (v, &[x, y]) in polygon.iter().enumerate() {
+                validate::coord("keep_out", x).map_err(|e| e.at_index(p).at_index(v))?;
+                validate::coord("keep_out", y).map_err(|e| e.at_index(p).at_index(v))?;
+            }
+        }
+        Ok(())
     }
 }
 

@@ -21,11 +21,11 @@ use serde::de::DeserializeOwned;
 
 use crate::PROTOCOL_VERSION;
 use crate::base_to_robot::{
-    BaseHeartbeat, Goal, OperatorOverride, PathUpdate, ProbeDecision, StopCommand,
+    BaseHeartbeat, Fence, Goal, OperatorOverride, PathUpdate, ProbeDecision, StopCommand,
 };
 use crate::keys::{BaseTopic, Route, Topic};
 use crate::map::{self, LocalMap, MapFormatError};
-use crate::robot_to_base::{ProbeRequest, ProbeResult, RobotPose, RobotStatus};
+use crate::robot_to_base::{ProbeRequest, ProbeResult, ProbeUnreachable, RobotPose, RobotStatus};
 use crate::validate::{Validate, ValidationError};
 
 /// The largest JSON message accepted, in bytes. The largest legitimate one, a path of
@@ -250,12 +250,14 @@ macro_rules! json_message {
 json_message!(RobotPose, robot Pose);
 json_message!(ProbeRequest, robot ProbeRequest);
 json_message!(ProbeResult, robot ProbeResult);
+json_message!(ProbeUnreachable, robot ProbeUnreachable);
 json_message!(RobotStatus, robot Status);
 json_message!(PathUpdate, robot Path);
 json_message!(Goal, robot Goal);
 json_message!(StopCommand, robot Stop);
 json_message!(ProbeDecision, robot ProbeDecision);
 json_message!(OperatorOverride, robot Override);
+json_message!(Fence, robot Fence);
 json_message!(BaseHeartbeat, base Heartbeat);
 
 impl sealed::Sealed for LocalMap {}

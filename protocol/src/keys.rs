@@ -6,6 +6,7 @@
 //! terraprobe/v1/robot/{robot_id}/map/local            LocalMap          binary map format
 //! terraprobe/v1/robot/{robot_id}/probe/request        ProbeRequest      json
 //! terraprobe/v1/robot/{robot_id}/probe/result         ProbeResult       json
+//! terraprobe/v1/robot/{robot_id}/probe/unreachable    ProbeUnreachable  json
 //! terraprobe/v1/robot/{robot_id}/status               RobotStatus       json
 //! terraprobe/v1/robot/{robot_id}/alive                liveliness token  (no payload)
 //! terraprobe/v1/robot/{robot_id}/cmd/path             PathUpdate        json
@@ -13,6 +14,7 @@
 //! terraprobe/v1/robot/{robot_id}/cmd/stop             StopCommand       json
 //! terraprobe/v1/robot/{robot_id}/cmd/probe-decision   ProbeDecision     json
 //! terraprobe/v1/robot/{robot_id}/cmd/override         OperatorOverride  json
+//! terraprobe/v1/robot/{robot_id}/cmd/fence            Fence             json
 //! terraprobe/v1/base/heartbeat                        BaseHeartbeat     json
 //! terraprobe/v1/base/alive                            liveliness token  (no payload)
 //! ```
@@ -52,6 +54,8 @@ pub enum Topic {
     LocalMap,
     ProbeRequest,
     ProbeResult,
+    /// A probe spot that no safe pose lets the arm reach.
+    ProbeUnreachable,
     Status,
     /// The robot's liveliness token: present while the robot's session is up.
     Alive,
@@ -60,15 +64,17 @@ pub enum Topic {
     Stop,
     ProbeDecision,
     Override,
+    Fence,
 }
 
 impl Topic {
     /// Every topic, in declaration order.
-    pub const ALL: [Topic; 11] = [
+    pub const ALL: [Topic; 13] = [
         Topic::Pose,
         Topic::LocalMap,
         Topic::ProbeRequest,
         Topic::ProbeResult,
+        Topic::ProbeUnreachable,
         Topic::Status,
         Topic::Alive,
         Topic::Path,
@@ -76,6 +82,7 @@ impl Topic {
         Topic::Stop,
         Topic::ProbeDecision,
         Topic::Override,
+        Topic::Fence,
     ];
 
     /// The key chunks after the robot id.
@@ -85,6 +92,7 @@ impl Topic {
             Topic::LocalMap => "map/local",
             Topic::ProbeRequest => "probe/request",
             Topic::ProbeResult => "probe/result",
+            Topic::ProbeUnreachable => "probe/unreachable",
             Topic::Status => "status",
             Topic::Alive => "alive",
             Topic::Path => "cmd/path",
@@ -92,6 +100,7 @@ impl Topic {
             Topic::Stop => "cmd/stop",
             Topic::ProbeDecision => "cmd/probe-decision",
             Topic::Override => "cmd/override",
+            Topic::Fence => "cmd/fence",
         }
     }
 
@@ -103,6 +112,7 @@ impl Topic {
             Topic::LocalMap => Some("local_map"),
             Topic::ProbeRequest => Some("probe_request"),
             Topic::ProbeResult => Some("probe_result"),
+            Topic::ProbeUnreachable => Some("probe_unreachable"),
             Topic::Status => Some("robot_status"),
             Topic::Alive => None,
             Topic::Path => Some("path_update"),
@@ -110,6 +120,7 @@ impl Topic {
             Topic::Stop => Some("stop_command"),
             Topic::ProbeDecision => Some("probe_decision"),
             Topic::Override => Some("operator_override"),
+            Topic::Fence => Some("fence"),
         }
     }
 
@@ -124,9 +135,12 @@ impl Topic {
 
     pub const fn direction(self) -> Direction {
         match self {
-            Topic::Path | Topic::Goal | Topic::Stop | Topic::ProbeDecision | Topic::Override => {
-                Direction::BaseToRobot
-            }
+            Topic::Path
+            | Topic::Goal
+            | Topic::Stop
+            | Topic::ProbeDecision
+            | Topic::Override
+            | Topic::Fence => Direction::BaseToRobot,
             _ => Direction::RobotToBase,
         }
     }
@@ -333,7 +347,12 @@ mod tests {
             let key = RobotKey::new(&id, topic).to_string();
             let is_command = matches!(
                 topic,
-                Topic::Path | Topic::Goal | Topic::Stop | Topic::ProbeDecision | Topic::Override
+                Topic::Path
+                    | Topic::Goal
+                    | Topic::Stop
+                    | Topic::ProbeDecision
+                    | Topic::Override
+                    | Topic::Fence
             );
             assert_eq!(key.starts_with(&prefix), is_command, "{key}");
         }

@@ -6,10 +6,10 @@
 //! `format!` nor encode a message any other way than [`codec::encode`].
 //!
 //! Modules:
-//! - [`robot_to_base`]: what a robot publishes (pose, probe requests and results, status; its
-//!   local map lives in [`map`]).
+//! - [`robot_to_base`]: what a robot publishes (pose, probe requests and results, probe spots
+//!   the arm cannot reach, status; its local map lives in [`map`]).
 //! - [`base_to_robot`]: what the base station sends (path or "no path", goal, stop, probe
-//!   decisions, operator overrides, heartbeat).
+//!   decisions, operator overrides, the fence, heartbeat).
 //! - [`map`]: [`map::LocalMap`] and its compact binary format, documented byte by byte.
 //! - [`mapfile`]: map files for other tools: numpy `.npz` (every layer) and ROS `map_server`.
 //! - [`keys`]: every key expression, with a typed builder and a parser.
@@ -37,14 +37,15 @@ pub mod validate;
 pub const PROTOCOL_VERSION: u16 = 1;
 
 pub use base_to_robot::{
-    BaseHeartbeat, DecidedBy, Goal, OperatorOverride, PathUpdate, Plan, ProbeDecision, StopCommand,
+    BaseHeartbeat, DecidedBy, Fence, Goal, OperatorOverride, PathUpdate, Plan, ProbeDecision,
+    StopCommand,
 };
 pub use codec::{BaseMessage, DecodeError, Encoding, Message, RobotMessage, decode, encode};
 pub use ids::{GoalId, ProbeId, RegionId, RobotId, RobotIdError};
 pub use keys::{BaseTopic, KeyError, ParsedKey, RobotKey, Route, Topic, parse_key};
 pub use map::{CapturePose, LocalMap, MapLayer, Quantisation};
 pub use robot_to_base::{
-    BoundingBox, ProbeRequest, ProbeResult, RobotMode, RobotPose, RobotStatus, SemanticClass,
-    Verdict,
+    BoundingBox, ProbeRequest, ProbeResult, ProbeUnreachable, RobotMode, RobotPose, RobotStatus,
+    SemanticClass, Verdict,
 };
 pub use validate::{Validate, ValidationError};

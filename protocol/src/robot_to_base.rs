@@ -181,6 +181,30 @@ impl Validate for ProbeResult {
     }
 }
 
+/// No safe pose lets the arm reach ground the robot's way needs probed: the robot avoids that
+/// ground (as if a probe had found it collapsing) and says so, so that the operator knows why
+/// the path bends, and can override the region if the ground is known to be firm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProbeUnreachable {
+    pub region_id: RegionId,
+    pub class: SemanticClass,
+    /// The spot the arm could not reach, world metres.
+    pub target_x_m: f64,
+    pub target_y_m: f64,
+    /// Why, for people ("no safe pose from which the arm reaches it (3 spots tried)").
+    pub reason: String,
+    pub stamp_s: f64,
+}
+
+impl Validate for ProbeUnreachable {
+    fn validate(&self) -> Result<(), ValidationError> {
+        validate::coord("target_x_m", self.target_x_m)?;
+        validate::coord("target_y_m", self.target_y_m)?;
+        validate::text("reason", &self.reason)?;
+        validate::stamp("stamp_s", self.stamp_s)
+    }
+}
+
 /// What the robot is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -200,6 +224,9 @@ pub enum RobotMode {
     Resuming,
     /// Halted: by an operator's stop, a "no path" answer, a lost link, or a fault (`reason` says).
     Stopped,
+    /// Holding: no progress toward the goal for the configured time (`reason` says why); it
+    /// stays until the path changes, a new goal comes, or the operator stops and resumes it.
+    Stuck,
 }
 
 /// The robot's state, for the operator and the base's bookkeeping. Published at a low rate and

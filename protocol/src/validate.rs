@@ -21,8 +21,11 @@ pub const MAX_SAMPLE_RATE_HZ: f64 = 10_000.0;
 /// The most waypoints in one path. A straight 8-connected path across a 4096-cell map has 4096
 /// cells, and a winding one a few times that.
 pub const MAX_WAYPOINTS: usize = 16_384;
-/// The most vertices in a region outline.
+/// The most vertices in a region outline, and in a keep-out polygon.
 pub const MAX_OUTLINE_VERTICES: usize = 1_024;
+/// The most keep-out polygons in one fence. An operator draws a handful; the bound keeps a hostile
+/// fence from making the robot test every cell against millions of vertices.
+pub const MAX_KEEP_OUT_ZONES: usize = 64;
 /// The longest free text (reasons), in bytes.
 pub const MAX_TEXT_LEN: usize = 256;
 /// The longest name (operator, layer), in bytes.

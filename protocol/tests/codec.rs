@@ -26,6 +26,7 @@ fn json_messages_round_trip_exactly() {
     round_trip(common::robot_pose());
     round_trip(common::probe_request());
     round_trip(common::probe_result());
+    round_trip(common::probe_unreachable());
     round_trip(common::robot_status());
     round_trip(common::path_update());
     round_trip(common::path_update_no_path());
@@ -33,6 +34,7 @@ fn json_messages_round_trip_exactly() {
     round_trip(common::stop_command());
     round_trip(common::probe_decision());
     round_trip(common::operator_override());
+    round_trip(common::fence());
     round_trip(common::base_heartbeat());
 }
 
@@ -54,6 +56,15 @@ fn fields_added_later_default_when_missing() {
     // Unknown fields from a newer sender are ignored.
     let newer = br#"{"v":1,"type":"goal","body":{"goal_id":1,"x_m":0.0,"y_m":0.0,"tolerance_m":0.1,"speed":2}}"#;
     assert!(decode::<Goal>(newer).is_ok());
+    // An empty fence body is no fence: an unbounded field with no keep-out zones.
+    let open = br#"{"v":1,"type":"fence","body":{}}"#;
+    assert_eq!(
+        decode::<Fence>(open).unwrap(),
+        Fence {
+            keep_in: None,
+            keep_out: vec![],
+        }
+    );
 }
 
 fn map_round_trip(map: &LocalMap) -> LocalMap {
@@ -238,6 +249,51 @@ fn bad_path_is_rejected() {
         length_m: 0.0,
     };
     assert!(matches!(invalid(&path), ValidationError::TooLong { .. }));
+}
+
+#[test]
+fn bad_fences_are_rejected() {
+    let check = |edit: &dyn Fn(&mut Fence), field: &str| {
+        let mut fence = common::fence();
+        edit(&mut fence);
+        assert_eq!(invalid(&fence).field(), field);
+    };
+    check(&|f| f.keep_in = Some([[0.0, 0.0], [0.0, 1.0]]), "keep_in");
+    check(&|f| f.keep_in = Some([[0.0, 2.0], [1.0, 1.0]]), "keep_in");
+    check(
+        &|f| f.keep_in = Some([[0.0, 0.0], [f64::NAN, 1.0]]),
+        "keep_in[1][0]",
+    );
+    check(
+        &|f| f.keep_in = Some([[0.0, -2e7], [1.0, 1.0]]),
+        "keep_in[0][1]",
+    );
+    check(&|f| f.keep_out[1].truncate(2), "keep_out[1]");
+    check(&|f| f.keep_out[0].clear(), "keep_out[0]");
+    check(&|f| f.keep_out[1][3][1] = f64::INFINITY, "keep_out[1][3]");
+    check(&|f| f.keep_out[0] = vec![[0.0, 0.0]; 1025], "keep_out[0]");
+    let mut fence = common::fence();
+    fence.keep_out = vec![fence.keep_out[0].clone(); 65];
+    let err = invalid(&fence);
+    assert!(matches!(err, ValidationError::TooLong { .. }), "{err}");
+    assert_eq!(err.field(), "keep_out");
+    // The limits themselves are fine.
+    let mut fence = common::fence();
+    fence.keep_out = vec![vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]; 64];
+    fence.validate().unwrap();
+}
+
+#[test]
+fn bad_probe_unreachable_is_rejected() {
+    let mut message = common::probe_unreachable();
+    message.target_y_m = f64::NAN;
+    assert_eq!(invalid(&message).field(), "target_y_m");
+    let mut message = common::probe_unreachable();
+    message.reason = "x".repeat(300);
+    assert_eq!(invalid(&message).field(), "reason");
+    let mut message = common::probe_unreachable();
+    message.stamp_s = -1.0;
+    assert_eq!(invalid(&message).field(), "stamp_s");
 }
 
 #[test]
@@ -472,12 +528,14 @@ fn decode_all(bytes: &[u8]) {
     let _ = decode::<RobotPose>(bytes);
     let _ = decode::<ProbeRequest>(bytes);
     let _ = decode::<ProbeResult>(bytes);
+    let _ = decode::<ProbeUnreachable>(bytes);
     let _ = decode::<RobotStatus>(bytes);
     let _ = decode::<PathUpdate>(bytes);
     let _ = decode::<Goal>(bytes);
     let _ = decode::<StopCommand>(bytes);
     let _ = decode::<ProbeDecision>(bytes);
     let _ = decode::<OperatorOverride>(bytes);
+    let _ = decode::<Fence>(bytes);
     let _ = decode::<BaseHeartbeat>(bytes);
     let _ = decode::<LocalMap>(bytes);
 }
@@ -530,7 +588,7 @@ proptest! {
     /// check behind it.
     #[test]
     fn mutated_messages_never_panic(
-        which in 0usize..12,
+        which in 0usize..14,
         edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
         cut in any::<prop::sample::Index>(),
         truncate in any::<bool>(),

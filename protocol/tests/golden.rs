@@ -160,6 +160,7 @@ fn golden_bytes_decode_to_the_samples() {
     check("robot_pose.json", common::robot_pose());
     check("probe_request.json", common::probe_request());
     check("probe_result.json", common::probe_result());
+    check("probe_unreachable.json", common::probe_unreachable());
     check("robot_status.json", common::robot_status());
     check("path_update.json", common::path_update());
     check("path_update_no_path.json", common::path_update_no_path());
@@ -167,6 +168,7 @@ fn golden_bytes_decode_to_the_samples() {
     check("stop_command.json", common::stop_command());
     check("probe_decision.json", common::probe_decision());
     check("operator_override.json", common::operator_override());
+    check("fence.json", common::fence());
     check("base_heartbeat.json", common::base_heartbeat());
 
     // The map is quantised, so it comes back within each layer's declared precision.

@@ -24,6 +24,10 @@ fn robot_keys_are_these_strings() {
             Topic::ProbeResult,
             "terraprobe/v1/robot/spot-1/probe/result",
         ),
+        (
+            Topic::ProbeUnreachable,
+            "terraprobe/v1/robot/spot-1/probe/unreachable",
+        ),
         (Topic::Status, "terraprobe/v1/robot/spot-1/status"),
         (Topic::Alive, "terraprobe/v1/robot/spot-1/alive"),
         (Topic::Path, "terraprobe/v1/robot/spot-1/cmd/path"),
@@ -34,6 +38,7 @@ fn robot_keys_are_these_strings() {
             "terraprobe/v1/robot/spot-1/cmd/probe-decision",
         ),
         (Topic::Override, "terraprobe/v1/robot/spot-1/cmd/override"),
+        (Topic::Fence, "terraprobe/v1/robot/spot-1/cmd/fence"),
     ];
     assert_eq!(expected.len(), Topic::ALL.len());
     for (topic, key) in expected {
@@ -84,8 +89,20 @@ fn messages_know_their_keys() {
     assert_eq!(LocalMap::ENCODING, Encoding::MapBinary);
     assert_eq!(RobotPose::ENCODING, Encoding::Json);
     assert_eq!(PathUpdate::TYPE_NAME, "path_update");
+    assert_eq!(Fence::TYPE_NAME, "fence");
+    assert_eq!(ProbeUnreachable::TYPE_NAME, "probe_unreachable");
+    assert_eq!(
+        RobotKey::for_message::<Fence>(&spot()).to_string(),
+        "terraprobe/v1/robot/spot-1/cmd/fence"
+    );
+    assert_eq!(
+        RobotKey::for_message::<ProbeUnreachable>(&spot()).to_string(),
+        "terraprobe/v1/robot/spot-1/probe/unreachable"
+    );
     assert_eq!(Topic::Path.direction(), Direction::BaseToRobot);
     assert_eq!(Topic::ProbeResult.direction(), Direction::RobotToBase);
+    assert_eq!(Topic::Fence.direction(), Direction::BaseToRobot);
+    assert_eq!(Topic::ProbeUnreachable.direction(), Direction::RobotToBase);
     assert_eq!(Topic::Alive.encoding(), None);
 }
 

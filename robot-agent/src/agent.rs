@@ -1,56 +1,49 @@
-//! The agent's core: one `tick` reads the hardware, runs perception on a new frame, advances the
-//! probing state machine and the path follower, commands the base, and queues what must be said
-//! to the base station. No Zenoh here: messages come in through [`Agent::handle`] and go out
-//! through [`Agent::drain_outbox`], so tests drive the whole agent with a simulator and no
-//! network.
+//! The agent's core: one `tick` reads the hardware, runs perception on a new frame, feeds what
+//! happened to the mission machine ([`crate::mission`]), lets the motion layer
+//! ([`crate::motion`]) plan and drive in the states that move, sends every velocity command
+//! through the safety shield, and queues what must be said to the base station. No Zenoh here:
+//! messages come in through [`Agent::handle`] and go out through [`Agent::drain_outbox`], so
+//! tests drive the whole agent with a simulator and no network.
 //!
-//! The modes (method.md 5 with our additions):
+//! Time is the robot's clock as integer nanoseconds ([`Nanos`]); every schedule and deadline
+//! compares integers.
 //!
-//! ```text
-//! Idle ──path──► Walking ──unprobed region ahead──► ApproachingProbe ──at the border──►
-//!   WaitingForApproval ──approved──► Probing ──force read──► Resuming ──► Walking
-//!                      └─denied──► (region avoided as impassable) ──► Resuming
-//! any ──operator stop / link lost / stale path / no path──► Stopped (or Idle) ──► back when cleared
-//! ```
-//!
-//! Invariant: the robot never steps into an unprobed questionable region (in probing mode): the
-//! follower's speed is limited so that it stops at the region's border, and only a verdict
-//! (probe, denial or override) opens the region.
+//! Invariant: every command that reaches the legs has passed the shield (`Driver::command`),
+//! whose hard constraints include unprobed questionable ground (in probing mode): the robot
+//! never sets foot on ground that needs a probe and has none.
 
 use hardware::{
-    ArmJoints, BaseLimits, CameraMount, DepthCamera, LeggedBase, Odometry, ProbeArm, ProbeStatus,
-    VelocityCommand,
+    ArmError, ArmGeometry, BaseLimits, Body, CameraMount, DepthCamera, LeggedBase, Nanos, Odometry,
+    Pose2, ProbeArm, ProbeReading, ProbeStatus, Schedule, VelocityCommand,
 };
 use protocol::{
-    BoundingBox, DecidedBy, Goal, LocalMap, OperatorOverride, PathUpdate, Plan, ProbeDecision,
-    ProbeId, ProbeRequest, ProbeResult, RegionId, RobotMode, RobotPose, RobotStatus, StopCommand,
-    Verdict,
+    BoundingBox, Goal, LocalMap, OperatorOverride, PathUpdate, Plan, ProbeDecision, ProbeId,
+    ProbeRequest, ProbeResult, RegionId, RobotPose, RobotStatus, StopCommand, Verdict,
 };
 use serde::{Deserialize, Serialize};
-use terrain::collapsibility::evaluate_probe;
+use terrain::collapsibility::{ProbeVerdict, evaluate_probe};
 use terrain::config::TerrainConfig;
 use terrain::grid_map::{GridMap, Position};
+use terrain::regions::Region;
 use terrain::semantics::SemanticClass;
 use tracing::{info, warn};
 
-use crate::follower::{
-    Blocker, FollowerConfig, Pose2, away_from_impassable, first_blocker, motion_blocked, pursue,
-};
 use crate::map_stream::MapStream;
 pub use crate::map_stream::wire_map;
+use crate::mission::{
+    Action, Event, Facts, Hold, Mission, MissionConfig, MotionReport, Probe, ProbeTarget, State,
+};
+use crate::motion::constraints::{ConstraintConfig, ConstraintMap, Fence, reason};
+use crate::motion::field::CostField;
+use crate::motion::local_planner::LocalPlannerConfig;
+use crate::motion::shield::ShieldConfig;
+use crate::motion::{
+    Aim, Driver, DriverConfig, PathSample, Planned, first_unprobed_on_path, guidance_seeds,
+    probe_seeds, sample_path,
+};
 use crate::perception::{FrameStats, Perception, PerceptionConfig};
-use crate::probing::{ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
+use crate::probing::{ProbingConfig, ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
 use crate::segmenter::{ColourIndexConfig, ColourIndexSegmenter};
-
-/// How fast the robot steps back when a turn where it stands would touch bad ground.
-const BACK_OFF_MPS: f64 = 0.1;
-/// Blocked this long (robot seconds) by impassable ground on the path, the robot steps away
-/// from it for `STEP_AWAY_S`, at most `MAX_STEPS_AWAY` times in a row.
-const STEP_AWAY_AFTER_S: f64 = 2.0;
-const STEP_AWAY_S: f64 = 1.5;
-const MAX_STEPS_AWAY: u32 = 4;
-/// Impassable cells within this of the robot set the direction "away".
-const STEP_AWAY_RADIUS_M: f64 = 0.6;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -72,18 +65,26 @@ pub struct AgentConfig {
     /// changed (see `map_stream`). 1: every map whole.
     pub map_keyframe_every: u64,
     pub status_rate_hz: f64,
-    /// The robot stops this far (along the path) before an unprobed region's border.
-    pub probe_border_gap_m: f64,
     /// A cell counts as questionable (to be probed before it is stepped on) once its plants or
     /// water evidence reaches this, below the probability at which Algorithm 1 takes the class
     /// as known: ground that is only probably vegetation is probed, not walked into.
     pub questionable_probability: f32,
     /// Probe spots lie at least this far inside a region (its border cells are the least sure).
     pub probe_inset_m: f64,
-    /// After a probe, the robot stands this long before walking on (the map catches up).
-    pub resume_pause_s: f64,
+    /// A probe spot lies about this far along the path past where the path first meets the
+    /// region (the arm reaches 0.35 to 0.8 m from the body centre; the body's nose is 0.33 m
+    /// ahead of it).
+    pub probe_depth_m: f64,
+    /// How many spots of one region the robot tries to reach before it reports the region
+    /// unreachable.
+    pub probe_spot_attempts: usize,
+    pub probes: ProbingConfig,
+    pub mission: MissionConfig,
+    pub constraints: ConstraintConfig,
+    pub local_planner: LocalPlannerConfig,
+    pub shield: ShieldConfig,
+    pub driver: DriverConfig,
     pub perception: PerceptionConfig,
-    pub follower: FollowerConfig,
     pub segmenter: ColourIndexConfig,
     /// The method's constants; in the configuration file this is the top-level `[terrain]`.
     #[serde(skip)]
@@ -101,12 +102,17 @@ impl Default for AgentConfig {
             map_rate_hz: 5.0,
             map_keyframe_every: 10,
             status_rate_hz: 2.0,
-            probe_border_gap_m: 0.1,
-            probe_inset_m: 0.15,
             questionable_probability: 0.5,
-            resume_pause_s: 0.5,
+            probe_inset_m: 0.15,
+            probe_depth_m: 0.2,
+            probe_spot_attempts: 3,
+            probes: ProbingConfig::default(),
+            mission: MissionConfig::default(),
+            constraints: ConstraintConfig::default(),
+            local_planner: LocalPlannerConfig::default(),
+            shield: ShieldConfig::default(),
+            driver: DriverConfig::default(),
             perception: PerceptionConfig::default(),
-            follower: FollowerConfig::default(),
             segmenter: ColourIndexConfig::default(),
             terrain: TerrainConfig::default(),
         }
@@ -121,6 +127,7 @@ pub enum Incoming {
     Stop(StopCommand),
     Decision(ProbeDecision),
     Override(OperatorOverride),
+    Fence(protocol::Fence),
     Heartbeat,
 }
 
@@ -131,6 +138,7 @@ pub enum Outgoing {
     Map(LocalMap),
     ProbeRequest(ProbeRequest),
     ProbeResult(ProbeResult),
+    ProbeUnreachable(protocol::ProbeUnreachable),
     Status(RobotStatus),
 }
 
@@ -140,45 +148,9 @@ pub trait RobotHardware: DepthCamera + ProbeArm + LeggedBase {}
 
 impl<T: DepthCamera + ProbeArm + LeggedBase> RobotHardware for T {}
 
-#[derive(Clone, Debug, PartialEq)]
-pub enum Mode {
-    Idle,
-    Walking,
-    ApproachingProbe { region_id: u64 },
-    WaitingForApproval(PendingProbe),
-    Probing(PendingProbe),
-    Resuming { until_s: f64 },
-    Stopped,
-}
-
-#[derive(Clone, Debug, PartialEq)]
-pub struct PendingProbe {
-    /// Approved, and waiting for the base to stand still before the arm moves.
-    pub approved: bool,
-    pub probe_id: u64,
-    pub region_id: u64,
-    pub class: SemanticClass,
-    pub spot: Position,
-    pub joints: ArmJoints,
-}
-
-impl Mode {
-    fn wire(&self) -> RobotMode {
-        match self {
-            Mode::Idle => RobotMode::Idle,
-            Mode::Walking => RobotMode::Walking,
-            Mode::ApproachingProbe { .. } => RobotMode::ApproachingProbe,
-            Mode::WaitingForApproval(_) => RobotMode::WaitingForApproval,
-            Mode::Probing(_) => RobotMode::Probing,
-            Mode::Resuming { .. } => RobotMode::Resuming,
-            Mode::Stopped => RobotMode::Stopped,
-        }
-    }
-}
-
 struct ActivePath {
     update: PathUpdate,
-    received_s: f64,
+    received: Nanos,
 }
 
 /// Counters for logs, the status message and tests.
@@ -189,48 +161,78 @@ pub struct AgentCounters {
     pub probes_requested: u32,
     pub probes_completed: u32,
     pub probes_denied: u32,
+    pub probes_unreachable: u32,
+    /// Commands the safety shield replaced by a stop.
+    pub shield_stops: u64,
+    /// Local plans made.
+    pub local_plans: u64,
+}
+
+/// The guidance as last built: the path it came from and its samples.
+struct Guidance {
+    path_seq: u64,
+    samples: Vec<PathSample>,
 }
 
 pub struct Agent {
     config: AgentConfig,
     perception: Perception,
     probing: ProbingMap,
-    limits: BaseLimits,
+    body: Body,
     mount: CameraMount,
-    mode: Mode,
-    reason: String,
+    mission: Mission,
+    driver: Driver,
+    constraints: ConstraintMap,
+    fence: Fence,
+    field: CostField,
+    /// What the field was built for: rebuilt when the constraints or the aim change.
+    field_for: Option<FieldKey>,
+    constraints_seq: u64,
+    seeds: Vec<(usize, f32)>,
+    guidance: Option<Guidance>,
+    /// When the motion layer may replan next without a reason that cannot wait.
+    next_replan: Nanos,
+    /// Spots of the current probe target tried so far.
+    tried_spots: Vec<Position>,
+    /// The point of the path the current probe target was chosen for.
+    probe_near: Option<Position>,
     path: Option<ActivePath>,
     goal: Option<Goal>,
-    goal_reached: bool,
-    /// The way out [`Agent::guard_motion`] last took (ahead or back), kept while the turn stays
-    /// blocked so that the robot does not rock to and fro.
-    escape: Option<VelocityCommand>,
-    /// Since when the path ahead has been blocked by impassable ground, and how many steps away
-    /// from it the robot has taken in this episode (see [`Agent::step_away`]).
-    blocked_since_s: Option<f64>,
-    steps_away: u32,
     operator_stop: Option<String>,
-    last_heartbeat_s: Option<f64>,
-    next_probe_id: u64,
+    last_heartbeat: Option<Nanos>,
+    last_tick: Option<Nanos>,
+    /// The finished probe's reading and verdict, until the mission records it.
+    reading: Option<(ProbeReading, ProbeVerdict)>,
     pose_seq: u64,
     map_seq: u64,
     map_stream: MapStream,
     /// The newest local map seq the base station answered, and how many resyncs followed gaps.
     answered_map_seq: u64,
     resyncs: u64,
-    next_pose_s: f64,
-    next_map_s: f64,
-    next_status_s: f64,
+    pose_due: Schedule,
+    map_due: Schedule,
+    status_due: Schedule,
     outbox: Vec<Outgoing>,
     counters: AgentCounters,
     last_frame: Option<FrameStats>,
     last_odometry: Odometry,
+    /// When the local map last changed materially (see [`Agent::map_changed_at`]), and the count
+    /// of hard cells it was measured against.
+    map_changed_at: Nanos,
+    hard_reference: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum FieldKey {
+    Guidance { path_seq: u64, constraints: u64 },
+    Probe { spot: [i64; 2], constraints: u64 },
 }
 
 impl Agent {
     pub fn new(
         config: AgentConfig,
         limits: BaseLimits,
+        arm: ArmGeometry,
         mount: CameraMount,
         start: Odometry,
     ) -> Result<Self, terrain::grid_map::GridMapError> {
@@ -252,52 +254,89 @@ impl Agent {
         perception
             .update_traversability()
             .map_err(|e| terrain::grid_map::GridMapError::InvalidGeometry(e.to_string()))?;
-        Ok(Self {
+        let limits = BaseLimits {
+            max_forward_mps: limits.max_forward_mps.min(config.max_speed_mps),
+            ..limits
+        };
+        let body = Body::new(limits, arm);
+        let driver = Driver::new(
+            body,
+            config.driver.clone(),
+            config.local_planner.clone(),
+            config.shield.clone(),
+        );
+        let constraints = ConstraintMap::new(*perception.map().geometry());
+        let mut config = config;
+        config.constraints.max_collapsibility = config.terrain.traversability.max_collapsibility;
+        let mut agent = Self {
             perception,
-            probing: ProbingMap::new(),
-            limits,
+            probing: ProbingMap::with_config(config.probes.clone()),
+            body,
             mount,
-            mode: Mode::Idle,
-            reason: "waiting for a path".into(),
+            mission: Mission::new(config.mission.clone()),
+            driver,
+            constraints,
+            fence: Fence::default(),
+            field: CostField::default(),
+            field_for: None,
+            constraints_seq: 0,
+            seeds: Vec::new(),
+            guidance: None,
+            next_replan: Nanos::ZERO,
+            tried_spots: Vec::new(),
+            probe_near: None,
             path: None,
             goal: None,
-            goal_reached: false,
-            escape: None,
-            blocked_since_s: None,
-            steps_away: 0,
             operator_stop: None,
-            last_heartbeat_s: None,
-            next_probe_id: 1,
+            last_heartbeat: None,
+            last_tick: None,
+            reading: None,
             pose_seq: 0,
             map_seq: 0,
             map_stream: MapStream::new(config.map_keyframe_every),
             answered_map_seq: 0,
             resyncs: 0,
-            next_pose_s: 0.0,
-            next_map_s: 0.0,
-            next_status_s: 0.0,
+            pose_due: Schedule::every_hz(config.pose_rate_hz),
+            map_due: Schedule::every_hz(config.map_rate_hz),
+            status_due: Schedule::every_hz(config.status_rate_hz),
             outbox: Vec::new(),
             counters: AgentCounters::default(),
             last_frame: None,
             last_odometry: start,
+            map_changed_at: Nanos::ZERO,
+            hard_reference: 0,
             config,
-        })
+        };
+        agent.refresh_map();
+        Ok(agent)
     }
 
-    pub fn mode(&self) -> &Mode {
-        &self.mode
+    pub fn state(&self) -> &State {
+        self.mission.state()
     }
 
-    pub fn reason(&self) -> &str {
-        &self.reason
+    pub fn reason(&self) -> String {
+        self.mission.state().reason()
     }
 
     pub fn counters(&self) -> AgentCounters {
-        self.counters
+        AgentCounters {
+            shield_stops: self.driver.shield_stops(),
+            local_plans: self.driver.plans(),
+            ..self.counters
+        }
+    }
+
+    pub fn body(&self) -> &Body {
+        &self.body
     }
 
     pub fn local_map(&self) -> &GridMap {
         self.perception.map()
+    }
+
+    pub fn constraints(&self) -> &ConstraintMap {
+        &self.constraints
     }
 
     pub fn probing(&self) -> &ProbingMap {
@@ -309,7 +348,7 @@ impl Agent {
     }
 
     pub fn goal_reached(&self) -> bool {
-        self.goal_reached
+        matches!(self.mission.state(), State::Done)
     }
 
     pub fn drain_outbox(&mut self) -> Vec<Outgoing> {
@@ -331,24 +370,39 @@ impl Agent {
         self.map_seq
     }
 
-    /// A message from the base station (already decoded and validated), received at `now_s` on
+    /// When the local map last changed materially: its count of cells the body may not touch
+    /// moved by more than 1 % (or 20 cells) since the previous change. A robot that stands
+    /// sees the same ground frame after frame; a map that still changes may still open a way.
+    pub fn map_changed_at(&self) -> Nanos {
+        self.map_changed_at
+    }
+
+    /// Where the robot may go at all (the world's boundary, keep-out zones).
+    pub fn set_fence(&mut self, fence: Fence) {
+        if self.fence != fence {
+            self.fence = fence;
+            self.refresh_constraints();
+        }
+    }
+
+    /// A message from the base station (already decoded and validated), received at `now` on
     /// the robot's clock.
-    pub fn handle(&mut self, message: Incoming, now_s: f64, arm: &mut dyn RobotHardware) {
+    pub fn handle(&mut self, message: Incoming, now: Nanos, hw: &mut dyn RobotHardware) {
         match message {
             Incoming::Heartbeat => {
-                if let Some(t) = self.last_heartbeat_s
-                    && now_s - t > self.config.link_timeout_s
+                if let Some(t) = self.last_heartbeat
+                    && now - t > Nanos::from_secs_f64(self.config.link_timeout_s)
                 {
                     // The link is back after a loss. The base station may have restarted (its
                     // path numbers start again), and the path held is stale anyway: drop it
                     // and wait for the next one.
                     info!(
-                        silent_s = now_s - t,
+                        silent_s = (now - t).as_secs_f64(),
                         "link to the base station back; waiting for a fresh path"
                     );
                     self.path = None;
                 }
-                self.last_heartbeat_s = Some(now_s);
+                self.last_heartbeat = Some(now);
             }
             Incoming::Path(update) => {
                 // Each local map the base station fuses is answered by a path update naming
@@ -372,7 +426,7 @@ impl Agent {
                 }
                 self.path = Some(ActivePath {
                     update,
-                    received_s: now_s,
+                    received: now,
                 });
             }
             Incoming::Goal(goal) => {
@@ -388,7 +442,7 @@ impl Agent {
                     "new goal"
                 );
                 self.goal = Some(goal);
-                self.goal_reached = false;
+                self.apply(now, Event::NewGoal, hw);
             }
             Incoming::Stop(StopCommand { stop, reason }) => {
                 if stop {
@@ -400,13 +454,34 @@ impl Agent {
                     });
                 } else if self.operator_stop.take().is_some() {
                     info!("operator resume");
+                    self.apply(now, Event::Resumed, hw);
                 }
             }
-            Incoming::Decision(decision) => self.on_decision(decision, now_s, arm),
+            Incoming::Decision(decision) => self.apply(
+                now,
+                Event::Decision {
+                    probe_id: decision.probe_id.0,
+                    approved: decision.approved,
+                    by: decision.decided_by,
+                },
+                hw,
+            ),
+            Incoming::Fence(f) => {
+                info!(
+                    keep_in = ?f.keep_in,
+                    keep_out = f.keep_out.len(),
+                    "fence from the base station"
+                );
+                self.set_fence(Fence {
+                    keep_in: f.keep_in,
+                    keep_out: f.keep_out,
+                });
+            }
             Incoming::Override(o) => {
                 let traversable = o.verdict == Verdict::Traversable;
                 if self.probing.override_region(o.region_id.0, traversable) {
                     info!(region = o.region_id.0, ?o.verdict, operator = %o.operator, "operator override");
+                    self.refresh_map();
                 } else {
                     warn!(
                         region = o.region_id.0,
@@ -417,95 +492,7 @@ impl Agent {
         }
     }
 
-    fn on_decision(&mut self, decision: ProbeDecision, now_s: f64, arm: &mut dyn RobotHardware) {
-        let Mode::WaitingForApproval(pending) = &self.mode else {
-            warn!(
-                probe = decision.probe_id.0,
-                "decision for a probe that is not waiting: ignored"
-            );
-            return;
-        };
-        if decision.probe_id.0 != pending.probe_id {
-            warn!(
-                probe = decision.probe_id.0,
-                waiting = pending.probe_id,
-                "decision for another probe: ignored"
-            );
-            return;
-        }
-        let mut pending = pending.clone();
-        if decision.approved {
-            // The arm moves once the base stands still (see `start_approved_probe`).
-            info!(
-                probe = pending.probe_id,
-                region = pending.region_id,
-                "probe approved"
-            );
-            pending.approved = true;
-            self.mode = Mode::WaitingForApproval(pending);
-            self.start_approved_probe(now_s, arm);
-        } else {
-            let by = match decision.decided_by {
-                DecidedBy::Operator => "the operator",
-                DecidedBy::Timeout => "the approval timeout",
-                _ => "the policy",
-            };
-            info!(
-                probe = pending.probe_id,
-                region = pending.region_id,
-                "probe denied by {by}; the region is avoided"
-            );
-            self.counters.probes_denied += 1;
-            self.deny(&pending, now_s);
-        }
-    }
-
-    /// Starts an approved probe once the base stands still.
-    fn start_approved_probe(&mut self, now_s: f64, arm: &mut dyn RobotHardware) {
-        let Mode::WaitingForApproval(pending) = &self.mode else {
-            return;
-        };
-        if !pending.approved || !arm.odometry().is_still() {
-            return;
-        }
-        let pending = pending.clone();
-        match arm.start_probe(pending.joints) {
-            Ok(()) => {
-                info!(
-                    probe = pending.probe_id,
-                    region = pending.region_id,
-                    "probing"
-                );
-                self.mode = Mode::Probing(pending);
-                self.reason = "probing".into();
-            }
-            Err(e) => {
-                warn!(probe = pending.probe_id, error = %e, "the arm refused the probe; the region is avoided");
-                self.deny(&pending, now_s);
-            }
-        }
-    }
-
-    /// A region that may not be probed is avoided as if nothing held there.
-    fn deny(&mut self, pending: &PendingProbe, now_s: f64) {
-        self.probing.record(
-            self.perception.map(),
-            self.perception.terrain(),
-            RegionVerdict {
-                probe_id: pending.probe_id,
-                region_id: pending.region_id,
-                kind: RecordKind::Denied,
-                spot: pending.spot,
-                collapsibility: 1.0,
-            },
-        );
-        self.refresh_map();
-        self.mode = Mode::Resuming {
-            until_s: now_s + self.config.resume_pause_s,
-        };
-        self.reason = "probe denied: avoiding the region".into();
-    }
-
+    /// Rebuilds the probing layers, traversability and the motion constraints from the map.
     fn refresh_map(&mut self) {
         let terrain = self.perception.terrain().clone();
         let questionable = self.config.questionable_probability;
@@ -514,16 +501,35 @@ impl Agent {
         if let Err(e) = self.perception.update_traversability() {
             warn!(error = %e, "traversability update failed");
         }
+        self.refresh_constraints();
+    }
+
+    fn refresh_constraints(&mut self) {
+        let probing = self.config.probing.then_some(&self.probing);
+        self.constraints.rebuild(
+            self.perception.map(),
+            probing,
+            &self.fence,
+            &self.config.constraints,
+        );
+        self.constraints_seq += 1;
     }
 
     fn ground_z(&self, odom: &Odometry) -> f64 {
-        odom.z_m - self.limits.body_height_m
+        odom.z_m - self.body.limits.body_height_m
     }
 
-    /// One control step at `now_s` (the robot's clock).
-    pub fn tick(&mut self, now_s: f64, hw: &mut dyn RobotHardware) {
+    /// One control step at `now` (the robot's clock).
+    pub fn tick(&mut self, now: Nanos, hw: &mut dyn RobotHardware) {
         let odom = hw.odometry();
         self.last_odometry = odom;
+        let pose = Pose2::new(odom.x_m, odom.y_m, odom.heading_rad);
+        let dt_s = self
+            .last_tick
+            .map_or(0.05, |t| (now - t).as_secs_f64())
+            .clamp(0.005, 0.2);
+        self.last_tick = Some(now);
+        self.driver.record_feet(pose);
         if let Some(frame) = hw.poll_frame() {
             let stats = self.perception.process(
                 &frame,
@@ -534,500 +540,741 @@ impl Agent {
             self.counters.frames += 1;
             self.last_frame = Some(stats);
             self.refresh_map();
+            let hard = self.constraints.hard_cells();
+            if hard.abs_diff(self.hard_reference) > (self.hard_reference / 100).max(20) {
+                self.hard_reference = hard;
+                self.map_changed_at = now;
+            }
         }
-        self.start_approved_probe(now_s, hw);
-        self.poll_arm(now_s, hw);
-        let command = self.control(now_s, &odom, hw);
+        self.poll_arm(now, hw);
+        let facts = self.facts(now, &odom);
+        self.apply(now, Event::Tick(facts), hw);
+        let mut command = VelocityCommand::STOP;
+        if self.mission.state().moves() {
+            let report = self.drive(now, pose, &odom);
+            self.apply(now, Event::Motion(report), hw);
+            if self.mission.state().moves() {
+                command = self.driver.command(pose, &self.constraints, dt_s);
+                if let Some(b) = self.driver.last_block() {
+                    // Replan at once: the map changed where the plan goes.
+                    warn!(%b, "the shield stopped the robot; replanning");
+                    self.next_replan = now;
+                    self.driver.clear();
+                }
+            }
+        } else if !matches!(self.mission.state(), State::Probing { .. }) {
+            self.driver.clear();
+        }
         hw.command_velocity(command);
-        self.publish(now_s, &odom);
+        self.publish(now, &odom);
     }
 
-    fn poll_arm(&mut self, now_s: f64, arm: &mut dyn RobotHardware) {
-        let Mode::Probing(pending) = &self.mode else {
-            return;
-        };
-        let pending = pending.clone();
-        match arm.poll() {
-            ProbeStatus::Done(reading) => {
-                let cfg = &self.perception.terrain().collapsibility;
-                let verdict = match evaluate_probe(
-                    &reading.force_samples_n,
-                    reading.sample_rate_hz,
-                    cfg,
-                ) {
-                    Ok(v) => v,
-                    Err(e) => {
-                        warn!(error = %e, "the probe gave no usable force; the region is avoided");
-                        self.deny(&pending, now_s);
-                        return;
-                    }
-                };
-                let c_max = self.perception.terrain().traversability.max_collapsibility;
-                let traversable = verdict.collapsibility <= c_max;
-                info!(
-                    probe = pending.probe_id,
-                    region = pending.region_id,
-                    f_ext_n = format!("{:.1}", verdict.f_ext_n),
-                    collapsibility = format!("{:.2}", verdict.collapsibility),
-                    traversable,
-                    "probe result"
-                );
-                self.probing.record(
-                    self.perception.map(),
-                    self.perception.terrain(),
-                    RegionVerdict {
-                        probe_id: pending.probe_id,
-                        region_id: pending.region_id,
-                        kind: RecordKind::Probed,
-                        spot: pending.spot,
-                        collapsibility: verdict.collapsibility,
-                    },
-                );
-                self.refresh_map();
-                self.counters.probes_completed += 1;
-                self.outbox.push(Outgoing::ProbeResult(ProbeResult {
-                    probe_id: ProbeId(pending.probe_id),
-                    region_id: RegionId(pending.region_id),
-                    target_x_m: pending.spot.x,
-                    target_y_m: pending.spot.y,
-                    stamp_s: now_s,
-                    sample_rate_hz: reading.sample_rate_hz,
-                    force_samples_n: reading.force_samples_n.clone(),
-                    f_ext_n: verdict.f_ext_n,
-                    f_hard_n: verdict.f_hard_n,
-                    collapsibility: verdict.collapsibility,
-                    verdict: if traversable {
-                        Verdict::Traversable
-                    } else {
-                        Verdict::Impassable
-                    },
-                }));
-                self.mode = Mode::Resuming {
-                    until_s: now_s + self.config.resume_pause_s,
-                };
-                self.reason = if traversable {
-                    "probe: ground holds, walking on".into()
-                } else {
-                    "probe: ground collapses, waiting for a path around".into()
-                };
-            }
-            ProbeStatus::Idle => {
-                warn!(
-                    probe = pending.probe_id,
-                    "the arm went idle without a reading; the region is avoided"
-                );
-                self.deny(&pending, now_s);
-            }
-            _ => {}
+    /// What the mission machine needs to know this tick.
+    fn facts(&self, now: Nanos, odom: &Odometry) -> Facts {
+        let hold = self.hold(now);
+        let goal_reached = self
+            .goal
+            .as_ref()
+            .is_some_and(|g| (g.x_m - odom.x_m).hypot(g.y_m - odom.y_m) <= g.tolerance_m);
+        let path_m = self.path.as_ref().and_then(|p| match &p.update.plan {
+            Plan::Planned { length_m, .. } => Some(*length_m),
+            _ => None,
+        });
+        Facts {
+            hold,
+            goal_reached,
+            path_m,
+            base_still: odom.is_still(),
         }
-    }
-
-    fn set_mode(&mut self, mode: Mode, reason: &str) {
-        if self.mode != mode || self.reason != reason {
-            if std::mem::discriminant(&self.mode) != std::mem::discriminant(&mode) {
-                info!(from = ?self.mode.wire(), to = ?mode.wire(), %reason, "mode");
-                // Tell the base station at once, not at the next status period: an operator
-                // deciding a probe must see that the robot waits for it.
-                self.next_status_s = f64::NEG_INFINITY;
-            }
-            self.mode = mode;
-            self.reason = reason.to_owned();
-        }
-    }
-
-    fn control(
-        &mut self,
-        now_s: f64,
-        odom: &Odometry,
-        arm: &mut dyn RobotHardware,
-    ) -> VelocityCommand {
-        // Standing still while the arm works or an operator decides.
-        if matches!(self.mode, Mode::Probing(_) | Mode::WaitingForApproval(_)) {
-            if let Some(reason) = self.halt_reason(now_s)
-                && matches!(self.mode, Mode::WaitingForApproval(_))
-            {
-                self.set_mode(Mode::Stopped, &reason);
-            }
-            return VelocityCommand::STOP;
-        }
-        if let Some(reason) = self.halt_reason(now_s) {
-            let mode = if self.path.is_none() && self.operator_stop.is_none() {
-                Mode::Idle
-            } else {
-                Mode::Stopped
-            };
-            self.set_mode(mode, &reason);
-            return VelocityCommand::STOP;
-        }
-        if let Mode::Resuming { until_s } = self.mode
-            && now_s < until_s
-        {
-            return VelocityCommand::STOP;
-        }
-        let Some(active) = &self.path else {
-            return VelocityCommand::STOP;
-        };
-        let Plan::Planned { waypoints, .. } = &active.update.plan else {
-            return VelocityCommand::STOP;
-        };
-        let waypoints = waypoints.clone();
-        let robot = Pose2 {
-            x_m: odom.x_m,
-            y_m: odom.y_m,
-            heading_rad: odom.heading_rad,
-        };
-        if let Some(goal) = &self.goal
-            && (goal.x_m - odom.x_m).hypot(goal.y_m - odom.y_m) <= goal.tolerance_m
-        {
-            if !self.goal_reached {
-                info!(goal_id = goal.goal_id.0, "goal reached");
-            }
-            self.goal_reached = true;
-            self.set_mode(Mode::Idle, "goal reached");
-            return VelocityCommand::STOP;
-        }
-        let map = self.perception.map();
-        let blocker = first_blocker(
-            &waypoints,
-            robot,
-            map,
-            &self.probing,
-            &self.limits,
-            &self.config.follower,
-        )
-        .filter(|b| self.config.probing || !matches!(b, Blocker::Region { .. }));
-        let free_m = blocker.map_or(f64::INFINITY, |b| b.free_m());
-        match blocker {
-            Some(Blocker::Region { region_id, free_m }) => {
-                if free_m <= self.config.probe_border_gap_m + self.config.follower.stop_margin_m {
-                    return self.request_probe(region_id, now_s, odom, arm);
-                }
-                self.set_mode(
-                    Mode::ApproachingProbe { region_id },
-                    "approaching questionable ground to probe it",
-                );
-            }
-            Some(Blocker::Impassable { free_m })
-                if free_m <= self.config.follower.stop_margin_m + 0.02 =>
-            {
-                let since = *self.blocked_since_s.get_or_insert(now_s);
-                if now_s - since >= STEP_AWAY_AFTER_S
-                    && self.steps_away < MAX_STEPS_AWAY
-                    && let Some(cmd) = self.step_away(robot)
-                {
-                    if now_s - since >= STEP_AWAY_AFTER_S + STEP_AWAY_S {
-                        self.blocked_since_s = Some(now_s);
-                        self.steps_away += 1;
-                    }
-                    self.set_mode(
-                        Mode::Walking,
-                        "blocked by impassable ground: stepping away from it, so that the base \
-                         station plans from clearer ground",
-                    );
-                    return cmd;
-                }
-                self.set_mode(
-                    Mode::Walking,
-                    "blocked by impassable ground, waiting for a new path",
-                );
-            }
-            _ => {
-                self.blocked_since_s = None;
-                self.steps_away = 0;
-                self.set_mode(Mode::Walking, "following the path");
-            }
-        }
-        let free = if matches!(blocker, Some(Blocker::Region { .. })) {
-            free_m - self.config.probe_border_gap_m
-        } else {
-            free_m
-        };
-        let cmd = pursue(
-            &waypoints,
-            robot,
-            free,
-            &self.limits,
-            self.config.max_speed_mps,
-            &self.config.follower,
-        );
-        self.guard_motion(cmd, robot)
-    }
-
-    /// A slow step straight ahead or back, whichever leads away from the impassable ground
-    /// next to the robot, if it is safe. A robot that walked up to a patch before a probe showed
-    /// it soft stands inside the planner's inflation around it: the base's path then leaves
-    /// diagonally, and the footprint along it grazes the patch, so the follower waits for a
-    /// path that never changes. A step away breaks that.
-    fn step_away(&self, robot: Pose2) -> Option<VelocityCommand> {
-        let map = self.perception.map();
-        let away = away_from_impassable(robot, map, STEP_AWAY_RADIUS_M, &self.config.follower)?;
-        let along = away[0] * robot.heading_rad.cos() + away[1] * robot.heading_rad.sin();
-        let forward_mps = if along > 0.2 {
-            BACK_OFF_MPS.min(self.limits.max_forward_mps)
-        } else if along < -0.2 {
-            -BACK_OFF_MPS.min(self.limits.max_backward_mps)
-        } else {
-            return None;
-        };
-        let cmd = VelocityCommand {
-            forward_mps,
-            yaw_rate_radps: 0.0,
-        };
-        let probing = self.config.probing.then_some(&self.probing);
-        (!motion_blocked(
-            cmd,
-            robot,
-            map,
-            probing,
-            &self.limits,
-            &self.config.follower,
-        ))
-        .then_some(cmd)
-    }
-
-    /// The command, or the nearest safe one when playing it forward would sweep the footprint
-    /// over impassable ground (a turn next to a soft patch): the same without the turn, else a
-    /// slow step straight ahead, else one back (neither into unprobed ground), else standing
-    /// still.
-    fn guard_motion(&mut self, cmd: VelocityCommand, robot: Pose2) -> VelocityCommand {
-        let map = self.perception.map();
-        // Vision only, questionable regions are walked like any ground (the baseline).
-        let probing = self.config.probing.then_some(&self.probing);
-        let (limits, follower) = (&self.limits, &self.config.follower);
-        // The follower's own command approaches an unprobed region's border (the probing state
-        // machine stops it 0.18 m short, slowing down), so within the short horizon it never
-        // reaches the region; a body turned off the path's direction would, and is caught.
-        if !motion_blocked(cmd, robot, map, probing, limits, follower) {
-            self.escape = None;
-            return cmd;
-        }
-        let safe = |c: VelocityCommand| !motion_blocked(c, robot, map, probing, limits, follower);
-        let straight = VelocityCommand {
-            yaw_rate_radps: 0.0,
-            ..cmd
-        };
-        let creep = VelocityCommand {
-            forward_mps: BACK_OFF_MPS.min(limits.max_forward_mps),
-            yaw_rate_radps: 0.0,
-        };
-        let back = VelocityCommand {
-            forward_mps: -BACK_OFF_MPS.min(limits.max_backward_mps),
-            yaw_rate_radps: 0.0,
-        };
-        if self.escape.is_none() && straight.forward_mps > 0.0 && safe(straight) {
-            return straight;
-        }
-        let mut ways = [(creep, "stepping ahead"), (back, "backing off")];
-        if self.escape == Some(back) {
-            ways.swap(0, 1);
-        }
-        for (alternative, what) in ways {
-            if alternative.forward_mps != 0.0 && safe(alternative) {
-                self.escape = Some(alternative);
-                self.set_mode(
-                    Mode::Walking,
-                    &format!("{what}: turning here would touch impassable ground"),
-                );
-                return alternative;
-            }
-        }
-        let reason = format!(
-            "boxed in at ({:.2}, {:.2}) m heading {:.0} deg: every motion would touch bad \
-             ground, waiting for a new path",
-            robot.x_m,
-            robot.y_m,
-            robot.heading_rad.to_degrees()
-        );
-        self.set_mode(Mode::Walking, &reason);
-        VelocityCommand::STOP
     }
 
     /// Why the robot must not walk now, if it must not.
-    fn halt_reason(&self, now_s: f64) -> Option<String> {
-        if let Some(reason) = &self.operator_stop {
-            return Some(format!("stopped by {reason}"));
+    fn hold(&self, now: Nanos) -> Option<Hold> {
+        if let Some(who) = &self.operator_stop {
+            return Some(Hold::OperatorStop(who.clone()));
         }
-        match self.last_heartbeat_s {
-            None => return Some("waiting for the base station".into()),
-            Some(t) if now_s - t > self.config.link_timeout_s => {
-                return Some(format!(
-                    "link to the base station lost ({:.1} s without a heartbeat)",
-                    now_s - t
-                ));
+        match self.last_heartbeat {
+            None => return Some(Hold::NoBase),
+            Some(t) if now - t > Nanos::from_secs_f64(self.config.link_timeout_s) => {
+                return Some(Hold::LinkLost {
+                    silent_s: (now - t).as_secs_f64(),
+                });
             }
             _ => {}
         }
+        if self.goal.is_none() {
+            return Some(Hold::NoGoal);
+        }
         let Some(active) = &self.path else {
-            return Some("waiting for a path".into());
+            return Some(Hold::WaitingForPath);
         };
         if let Plan::NoPath { reason } = &active.update.plan {
-            return Some(format!("no safe path: {reason}"));
+            return Some(Hold::NoPath(reason.clone()));
         }
-        let age = now_s - active.received_s;
-        if age > self.config.path_max_age_s {
-            return Some(format!("path is stale ({age:.1} s old)"));
+        let age = now - active.received;
+        if age > Nanos::from_secs_f64(self.config.path_max_age_s) {
+            return Some(Hold::StalePath {
+                age_s: age.as_secs_f64(),
+            });
         }
         None
     }
 
-    fn request_probe(
-        &mut self,
-        region_id: u64,
-        now_s: f64,
-        odom: &Odometry,
-        arm: &mut dyn RobotHardware,
-    ) -> VelocityCommand {
-        let Some(region) = self.probing.region(region_id).cloned() else {
-            return VelocityCommand::STOP;
-        };
-        let geometry = arm.geometry();
-        let world_from_body = odom.world_from_body();
-        let ground_z = self.ground_z(odom);
-        let Some((spot, joints)) = choose_probe_spot(
-            &region,
-            self.perception.map(),
-            &world_from_body,
-            &geometry,
-            ground_z,
-            self.config.probe_inset_m,
-        ) else {
-            // Nothing of the region within reach from here: turn towards its nearest cell.
-            let nearest = region
-                .cells
-                .iter()
-                .map(|&c| self.perception.map().geometry().position_of(c))
-                .min_by(|a, b| {
-                    let r = Position::new(odom.x_m, odom.y_m);
-                    a.distance_to(r).total_cmp(&b.distance_to(r))
-                });
-            if let Some(p) = nearest {
-                let bearing = (p.y - odom.y_m).atan2(p.x - odom.x_m);
-                let error = crate::follower::wrap_angle(bearing - odom.heading_rad);
-                if error.abs() > 0.2 {
-                    self.set_mode(
-                        Mode::ApproachingProbe { region_id },
-                        "turning to bring the region within the arm's reach",
-                    );
-                    return VelocityCommand {
-                        forward_mps: 0.0,
-                        yaw_rate_radps: (2.0 * error).clamp(
-                            -self.limits.max_yaw_rate_radps,
-                            self.limits.max_yaw_rate_radps,
-                        ),
-                    };
-                }
+    /// Feeds an event to the mission machine and carries out what it says.
+    fn apply(&mut self, now: Nanos, event: Event, hw: &mut dyn RobotHardware) {
+        let actions = self.mission.handle(now, event);
+        for action in actions {
+            self.act(now, action, hw);
+        }
+    }
+
+    fn act(&mut self, now: Nanos, action: Action, hw: &mut dyn RobotHardware) {
+        match action {
+            Action::StatusNow => self.status_due.due_now(now),
+            Action::RequestProbe(probe) => self.request_probe(now, probe),
+            Action::StartArm(probe) => {
+                let odom = hw.odometry();
+                let target = odom.world_from_body().inverse().transform_point([
+                    probe.target.spot.x,
+                    probe.target.spot.y,
+                    self.ground_z(&odom),
+                ]);
+                let started = hw
+                    .geometry()
+                    .joints_for_target(target)
+                    .map_err(ArmError::from)
+                    .and_then(|joints| hw.start_probe(joints));
+                let event = match started {
+                    Ok(()) => {
+                        info!(probe = probe.probe_id, "probing");
+                        Event::ArmStarted
+                    }
+                    Err(ArmError::BaseMoving) => Event::ArmRefused {
+                        reason: "the base is moving".into(),
+                        transient: true,
+                    },
+                    Err(e) => Event::ArmRefused {
+                        reason: e.to_string(),
+                        transient: false,
+                    },
+                };
+                self.apply(now, event, hw);
             }
-            warn!(
-                region = region_id,
-                "the region is out of the arm's reach; it is avoided"
-            );
-            let pending = PendingProbe {
-                approved: false,
-                probe_id: 0,
-                region_id,
-                class: region.class,
-                spot: region.centroid,
-                joints: ArmJoints {
-                    yaw_rad: 0.0,
-                    pitch_rad: 0.0,
-                },
-            };
-            self.deny(&pending, now_s);
-            return VelocityCommand::STOP;
+            Action::RecordVerdict(probe) => self.record_verdict(now, probe),
+            Action::Deny { probe, why } => {
+                info!(probe = probe.probe_id, region = probe.target.region_id, %why, "probe denied");
+                self.counters.probes_denied += 1;
+                self.record(probe.probe_id, &probe.target, RecordKind::Denied, 1.0);
+            }
+            Action::ReportUnreachable { target, why } => {
+                warn!(
+                    region = target.region_id,
+                    x = format!("{:.2}", target.spot.x),
+                    y = format!("{:.2}", target.spot.y),
+                    %why,
+                    "no safe pose reaches the probe spot; the region is avoided"
+                );
+                self.counters.probes_unreachable += 1;
+                let region_id = self
+                    .region_for(&target)
+                    .map_or(target.region_id, |(id, _)| id);
+                self.record(0, &target, RecordKind::Unreachable, 1.0);
+                self.outbox
+                    .push(Outgoing::ProbeUnreachable(protocol::ProbeUnreachable {
+                        region_id: RegionId(region_id),
+                        class: match target.class {
+                            SemanticClass::Plants => protocol::SemanticClass::Plants,
+                            SemanticClass::Water => protocol::SemanticClass::Water,
+                        },
+                        target_x_m: target.spot.x,
+                        target_y_m: target.spot.y,
+                        reason: why,
+                        stamp_s: now.as_secs_f64(),
+                    }));
+            }
+        }
+    }
+
+    /// The region a target speaks of now: by its id, else the one at its spot.
+    fn region_for(&self, target: &ProbeTarget) -> Option<(u64, Region)> {
+        if let Some(r) = self.probing.region(target.region_id) {
+            return Some((target.region_id, r.clone()));
+        }
+        let index = self.perception.map().geometry().index_of(target.spot)?;
+        let id = self.probing.region_at(index)?;
+        self.probing.region(id).map(|r| (id, r.clone()))
+    }
+
+    fn record(&mut self, probe_id: u64, target: &ProbeTarget, kind: RecordKind, c: f64) {
+        let odom = self.last_odometry;
+        let pose = Pose2::new(odom.x_m, odom.y_m, odom.heading_rad);
+        let verdict = RegionVerdict {
+            probe_id,
+            region_id: target.region_id,
+            kind,
+            spot: target.spot,
+            collapsibility: c,
+            from: Some(Position::new(pose.x_m, pose.y_m)),
         };
-        let probe_id = self.next_probe_id;
-        self.next_probe_id += 1;
+        let recorded = match self.region_for(target) {
+            Some((region_id, _)) => self.probing.record(
+                self.perception.map(),
+                self.perception.terrain(),
+                RegionVerdict {
+                    region_id,
+                    ..verdict
+                },
+            ),
+            None => false,
+        };
+        if !recorded {
+            warn!(
+                region = target.region_id,
+                "the probed ground is gone from the map; nothing to record"
+            );
+        }
+        self.refresh_map();
+        self.tried_spots.clear();
+    }
+
+    /// Whether a target still speaks of questionable ground (the region is still on the map).
+    fn target_alive(&self, target: &ProbeTarget) -> bool {
+        self.region_for(target).is_some()
+    }
+
+    fn request_probe(&mut self, now: Nanos, probe: Probe) {
+        let region = self.region_for(&probe.target);
+        let (region_id, area_m2, bbox, outline) = match &region {
+            Some((id, r)) => (
+                *id,
+                r.area_m2,
+                BoundingBox {
+                    min_x_m: r.bbox_min.x,
+                    min_y_m: r.bbox_min.y,
+                    max_x_m: r.bbox_max.x,
+                    max_y_m: r.bbox_max.y,
+                },
+                r.outline
+                    .iter()
+                    .take(protocol::validate::MAX_OUTLINE_VERTICES)
+                    .map(|p| [p.x, p.y])
+                    .collect(),
+            ),
+            None => {
+                let s = probe.target.spot;
+                (
+                    probe.target.region_id,
+                    0.0,
+                    BoundingBox {
+                        min_x_m: s.x,
+                        min_y_m: s.y,
+                        max_x_m: s.x,
+                        max_y_m: s.y,
+                    },
+                    Vec::new(),
+                )
+            }
+        };
         self.counters.probes_requested += 1;
-        let class = match region.class {
+        let class = match probe.target.class {
             SemanticClass::Plants => protocol::SemanticClass::Plants,
             SemanticClass::Water => protocol::SemanticClass::Water,
         };
         info!(
-            probe = probe_id,
+            probe = probe.probe_id,
             region = region_id,
-            class = region.class.name(),
-            area_m2 = format!("{:.2}", region.area_m2),
-            x = format!("{:.2}", spot.x),
-            y = format!("{:.2}", spot.y),
-            "stopped at the border of unprobed ground: requesting a probe"
+            class = probe.target.class.name(),
+            area_m2 = format!("{area_m2:.2}"),
+            x = format!("{:.2}", probe.target.spot.x),
+            y = format!("{:.2}", probe.target.spot.y),
+            "at a pose that reaches unprobed ground: requesting a probe"
         );
         self.outbox.push(Outgoing::ProbeRequest(ProbeRequest {
-            probe_id: ProbeId(probe_id),
+            probe_id: ProbeId(probe.probe_id),
             region_id: RegionId(region_id),
             class,
-            area_m2: region.area_m2,
-            target_x_m: spot.x,
-            target_y_m: spot.y,
-            bbox: BoundingBox {
-                min_x_m: region.bbox_min.x,
-                min_y_m: region.bbox_min.y,
-                max_x_m: region.bbox_max.x,
-                max_y_m: region.bbox_max.y,
-            },
-            outline_m: region
-                .outline
-                .iter()
-                .take(protocol::validate::MAX_OUTLINE_VERTICES)
-                .map(|p| [p.x, p.y])
-                .collect(),
-            stamp_s: now_s,
+            area_m2,
+            target_x_m: probe.target.spot.x,
+            target_y_m: probe.target.spot.y,
+            bbox,
+            outline_m: outline,
+            stamp_s: now.as_secs_f64(),
         }));
-        self.set_mode(
-            Mode::WaitingForApproval(PendingProbe {
-                approved: false,
-                probe_id,
-                region_id,
-                class: region.class,
-                spot,
-                joints,
-            }),
-            "waiting for approval to probe",
-        );
-        VelocityCommand::STOP
     }
 
-    fn publish(&mut self, now_s: f64, odom: &Odometry) {
-        if now_s >= self.next_pose_s {
-            self.next_pose_s = now_s + 1.0 / self.config.pose_rate_hz;
+    fn poll_arm(&mut self, now: Nanos, hw: &mut dyn RobotHardware) {
+        let State::Probing {
+            started: Some(_), ..
+        } = self.mission.state()
+        else {
+            return;
+        };
+        match hw.poll() {
+            ProbeStatus::Done(reading) => {
+                let cfg = &self.perception.terrain().collapsibility;
+                match evaluate_probe(&reading.force_samples_n, reading.sample_rate_hz, cfg) {
+                    Ok(verdict) => {
+                        let c_max = self.perception.terrain().traversability.max_collapsibility;
+                        let event = Event::ArmDone {
+                            collapsibility: verdict.collapsibility,
+                            traversable: verdict.collapsibility <= c_max,
+                        };
+                        self.reading = Some((reading, verdict));
+                        self.apply(now, event, hw);
+                    }
+                    Err(e) => {
+                        self.apply(now, Event::ArmFailed(format!("no usable force: {e}")), hw)
+                    }
+                }
+            }
+            ProbeStatus::Idle => self.apply(
+                now,
+                Event::ArmFailed("the arm went idle without a reading".into()),
+                hw,
+            ),
+            ProbeStatus::Probing { .. } => {}
+        }
+    }
+
+    fn record_verdict(&mut self, now: Nanos, probe: Probe) {
+        let Some((reading, verdict)) = self.reading.take() else {
+            warn!(probe = probe.probe_id, "no reading to record");
+            return;
+        };
+        let c_max = self.perception.terrain().traversability.max_collapsibility;
+        let traversable = verdict.collapsibility <= c_max;
+        info!(
+            probe = probe.probe_id,
+            region = probe.target.region_id,
+            f_ext_n = format!("{:.1}", verdict.f_ext_n),
+            collapsibility = format!("{:.2}", verdict.collapsibility),
+            traversable,
+            "probe result"
+        );
+        let region_id = self
+            .region_for(&probe.target)
+            .map_or(probe.target.region_id, |(id, _)| id);
+        self.record(
+            probe.probe_id,
+            &probe.target,
+            RecordKind::Probed,
+            verdict.collapsibility,
+        );
+        self.counters.probes_completed += 1;
+        self.outbox.push(Outgoing::ProbeResult(ProbeResult {
+            probe_id: ProbeId(probe.probe_id),
+            region_id: RegionId(region_id),
+            target_x_m: probe.target.spot.x,
+            target_y_m: probe.target.spot.y,
+            stamp_s: now.as_secs_f64(),
+            sample_rate_hz: reading.sample_rate_hz,
+            force_samples_n: reading.force_samples_n,
+            f_ext_n: verdict.f_ext_n,
+            f_hard_n: verdict.f_hard_n,
+            collapsibility: verdict.collapsibility,
+            verdict: if traversable {
+                Verdict::Traversable
+            } else {
+                Verdict::Impassable
+            },
+        }));
+    }
+
+    /// The motion layer in a moving state: plans when it must, reports what it found.
+    fn drive(&mut self, now: Nanos, pose: Pose2, odom: &Odometry) -> MotionReport {
+        match *self.mission.state() {
+            State::Following { .. } => self.drive_following(now, pose),
+            State::ToProbePose { target, .. } => self.drive_to_probe(now, pose, odom, target),
+            _ => MotionReport::Moving,
+        }
+    }
+
+    /// Whether the active plan must be replaced now.
+    fn must_replan(&mut self, now: Nanos, pose: Pose2, aim: &Aim, fresh_field: bool) -> bool {
+        let same_aim = self.driver.executing(aim);
+        if !same_aim || self.driver.off_plan(pose) {
+            return true;
+        }
+        if fresh_field && !self.driver.still_valid(&self.constraints) {
+            return true;
+        }
+        if now < self.next_replan {
+            return false;
+        }
+        // Done: plan again from here. A plan that reaches a level of the guidance (not the goal
+        // or a probe pose) is extended before it ends, so that the robot walks on without
+        // stopping at each plan's end. A plan that falls short of its aim is walked to its end
+        // first: replanning it halfway lets two such plans take turns, and the robot rock.
+        let extend = matches!(aim, Aim::Guidance { goal: None, .. })
+            && self.driver.complete()
+            && self.driver.remaining_s() < 1.0;
+        self.driver.finished() || extend
+    }
+
+    /// The field's cells are the centres the body can take at some heading: farther from every
+    /// hard cell's centre than its half-width with the planner's margin and half a cell, less
+    /// the half-diagonal by which a centre can lie off its cell's centre.
+    fn field_clearance_m(&self) -> f64 {
+        let res = self.constraints.geometry().resolution_m;
+        self.body.half_width_m() + self.config.local_planner.margin_m + res / 2.0
+            - res * std::f64::consts::FRAC_1_SQRT_2
+    }
+
+    fn replan(&mut self, now: Nanos, pose: Pose2, aim: Aim) -> Planned {
+        self.next_replan = now + Nanos::from_millis(250);
+        let planned = self
+            .driver
+            .replan(&self.constraints, &self.field, pose, aim);
+        tracing::debug!(
+            t = format!("{:.2}", now.as_secs_f64()),
+            x = format!("{:.2}", pose.x_m),
+            y = format!("{:.2}", pose.y_m),
+            heading = format!("{:.2}", pose.heading_rad),
+            ?aim,
+            ?planned,
+            h_start = self.field.at(pose.x_m, pose.y_m),
+            expansions = self.driver.plan().map_or(0, |p| p.expansions),
+            segments = ?self.driver.plan().map(|p| p.segments.iter().map(|s| (s.cmd.forward_mps, s.cmd.yaw_rate_radps, s.duration_s)).collect::<Vec<_>>()),
+            "local plan"
+        );
+        planned
+    }
+
+    fn drive_following(&mut self, now: Nanos, pose: Pose2) -> MotionReport {
+        let Some(active) = &self.path else {
+            return MotionReport::Blocked("no path".into());
+        };
+        let Plan::Planned { waypoints, .. } = &active.update.plan else {
+            return MotionReport::Blocked("no path".into());
+        };
+        let path_seq = active.update.seq;
+        // The guidance: the path sampled from the robot on, inside the local map.
+        if self
+            .guidance
+            .as_ref()
+            .is_none_or(|g| g.path_seq != path_seq)
+            || self.field_for.is_none()
+        {
+            let g = *self.constraints.geometry();
+            let mut samples = sample_path(waypoints, [pose.x_m, pose.y_m], 0.05);
+            if let Some(k) = samples
+                .iter()
+                .position(|s| !g.is_inside(Position::new(s.point[0], s.point[1])))
+            {
+                samples.truncate(k);
+            }
+            self.guidance = Some(Guidance { path_seq, samples });
+        }
+        let key = FieldKey::Guidance {
+            path_seq,
+            constraints: self.constraints_seq,
+        };
+        let fresh_field = self.field_for != Some(key);
+        if fresh_field {
+            let samples = &self.guidance.as_ref().expect("guidance set above").samples;
+            guidance_seeds(&self.constraints, samples, &mut self.seeds);
+            let r = self.field_clearance_m();
+            self.field.build(&self.constraints, &self.seeds, r);
+            self.field_for = Some(key);
+        }
+        let samples = self
+            .guidance
+            .as_ref()
+            .map(|g| g.samples.clone())
+            .unwrap_or_default();
+        let samples = &samples;
+        let horizon = self.config.local_planner.horizon_m;
+        let Some(first) = samples.first().copied() else {
+            return MotionReport::Blocked("the path leaves the local map".into());
+        };
+        // The aim: the goal when it is in reach, else the farthest reachable point of the path
+        // within the horizon.
+        let goal = self.goal.as_ref().map(|g| ([g.x_m, g.y_m], g.tolerance_m));
+        let last = samples.last().copied().unwrap_or(first);
+        let aim = match goal {
+            Some((point, tolerance))
+                if last.remaining_m <= 1e-6
+                    && last.s_m <= horizon
+                    && self.field.at(point[0], point[1]).is_finite() =>
+            {
+                Aim::Guidance {
+                    level: 0.0,
+                    goal: Some((point, tolerance * 0.6)),
+                }
+            }
+            _ => {
+                let level = samples
+                    .iter()
+                    .take_while(|s| s.s_m <= horizon)
+                    .filter(|s| self.field.at(s.point[0], s.point[1]).is_finite())
+                    .last()
+                    .map(|s| s.remaining_m as f32);
+                match level {
+                    Some(level) => Aim::Guidance { level, goal: None },
+                    None => {
+                        return MotionReport::Blocked(self.blocked_reason(samples, horizon));
+                    }
+                }
+            }
+        };
+        let h_here = self.field.at(pose.x_m, pose.y_m);
+        let aim = match (self.driver.aim(), aim) {
+            // The same aim, nudged by a replanned path, and still well ahead: keep the plan (no
+            // dithering).
+            (
+                Some(Aim::Guidance {
+                    level: old,
+                    goal: None,
+                }),
+                Aim::Guidance { level, goal: None },
+            ) if (old - level).abs() < 0.5 && old < h_here - 0.5 => Aim::Guidance {
+                level: old,
+                goal: None,
+            },
+            (_, aim) => aim,
+        };
+        let mut planned = None;
+        if self.must_replan(now, pose, &aim, fresh_field) {
+            planned = Some(self.replan(now, pose, aim));
+        }
+        if self.config.probing
+            && let Some(planned) = &planned
+        {
+            let radius = self.body.half_width_m() + self.config.local_planner.margin_m;
+            let need = first_unprobed_on_path(&self.constraints, samples, radius, horizon);
+            if let Some((at, contact)) = need {
+                let level = match aim {
+                    Aim::Guidance { level, .. } => f64::from(level),
+                    Aim::Probe { .. } => 0.0,
+                };
+                let along = (first.remaining_m - level).max(0.0);
+                let allowance =
+                    along * self.config.driver.detour_factor + self.config.driver.detour_extra_m;
+                let cheap =
+                    matches!(planned, Planned::Complete { cost } if f64::from(*cost) <= allowance);
+                if !cheap {
+                    self.driver.clear();
+                    if let Some(target) = self.probe_target(contact, at, samples) {
+                        return MotionReport::NeedProbe(target);
+                    }
+                }
+            }
+        }
+        if self.driver.plan().is_none() {
+            return MotionReport::Blocked(self.blocked_reason(samples, horizon));
+        }
+        MotionReport::Moving
+    }
+
+    /// The target for probing the region at `contact` (where the path's corridor first meets
+    /// it, at path sample `at`): the region's cell nearest the path a little way past the
+    /// contact, as deep as the arm reaches from a pose outside the region, so that the verdict
+    /// covers as much of the way as it can.
+    fn probe_target(
+        &mut self,
+        contact: Position,
+        at: PathSample,
+        samples: &[PathSample],
+    ) -> Option<ProbeTarget> {
+        let index = self.perception.map().geometry().index_of(contact)?;
+        let region_id = self.probing.region_at(index)?;
+        // Past the contact along the path's direction there, at the contact's side of the
+        // path: probes then follow the track of the feet that will cross the ground first.
+        let depth = self.config.probe_depth_m;
+        let ahead = samples
+            .iter()
+            .find(|s| s.s_m >= at.s_m + 0.1)
+            .or(samples.last())
+            .map_or(at.point, |s| s.point);
+        let (dx, dy) = (ahead[0] - at.point[0], ahead[1] - at.point[1]);
+        let len = dx.hypot(dy);
+        let near = if len > 1e-6 {
+            Position::new(contact.x + depth * dx / len, contact.y + depth * dy / len)
+        } else {
+            contact
+        };
+        let spot = self.choose_spot(index, near, &|_| true)?;
+        self.probe_near = Some(near);
+        let class = self.probing.region(region_id)?.class;
+        Some(ProbeTarget {
+            region_id,
+            class,
+            spot,
+        })
+    }
+
+    /// A probe spot in the patch around `index`, nearest `near` (see `choose_probe_spot`).
+    fn choose_spot(
+        &self,
+        index: terrain::grid_map::Index,
+        near: Position,
+        reachable: &dyn Fn(Position) -> bool,
+    ) -> Option<Position> {
+        let (class, cells) = self.probing.component_at(index)?;
+        choose_probe_spot(
+            class,
+            &cells,
+            self.perception.map(),
+            near,
+            self.config.probe_inset_m,
+            &self.tried_spots,
+            reachable,
+        )
+    }
+
+    fn blocked_reason(&self, samples: &[PathSample], horizon: f64) -> String {
+        let hit = samples
+            .iter()
+            .take_while(|s| s.s_m <= horizon)
+            .find_map(|s| {
+                let f = self.constraints.flags_at(s.point[0], s.point[1]);
+                (f != 0).then_some((s.point, f))
+            });
+        match hit {
+            Some((p, f)) => format!(
+                "blocked: {} on the path at ({:.2}, {:.2}); waiting for a path around it",
+                reason::describe(f),
+                p[0],
+                p[1]
+            ),
+            None => "blocked: no safe motion toward the path; waiting for a new path".into(),
+        }
+    }
+
+    fn drive_to_probe(
+        &mut self,
+        now: Nanos,
+        pose: Pose2,
+        odom: &Odometry,
+        target: ProbeTarget,
+    ) -> MotionReport {
+        if !self.target_alive(&target) {
+            // The region changed under the spot (more of it came into view, or its evidence
+            // fell): the path decides anew what to probe.
+            self.driver.clear();
+            return MotionReport::Gone;
+        }
+        let spot = [target.spot.x, target.spot.y];
+        let aim = Aim::Probe { spot };
+        let g = self.constraints.geometry();
+        let key = FieldKey::Probe {
+            spot: g.lattice_cell(target.spot),
+            constraints: self.constraints_seq,
+        };
+        let fresh_field = self.field_for != Some(key);
+        if fresh_field {
+            probe_seeds(
+                &self.constraints,
+                &self.body,
+                spot,
+                self.config.local_planner.arm_margin_m + 0.05,
+                &mut self.seeds,
+            );
+            let r = self.field_clearance_m();
+            self.field.build(&self.constraints, &self.seeds, r);
+            self.field_for = Some(key);
+        }
+        // Arrived: the plan is done and the arm reaches the spot from where the robot stands.
+        if self.driver.executing(&aim) && self.driver.complete() && self.driver.finished() {
+            let ground_z = self.ground_z(odom);
+            let body_from_world = odom.world_from_body().inverse();
+            let arm = self.body.arm;
+            let reaches = |p: Position| {
+                arm.joints_for_target(body_from_world.transform_point([p.x, p.y, ground_z]))
+                    .is_ok()
+            };
+            if reaches(target.spot) {
+                self.driver.clear();
+                // From here the camera has seen the region close up: take the spot anew if the
+                // region now has ground deeper inside it that the arm reaches (a spot chosen
+                // from afar may lie on the region's rim, which is the least sure of it).
+                let near = self.probe_near.unwrap_or(target.spot);
+                let spot = self
+                    .perception
+                    .map()
+                    .geometry()
+                    .index_of(target.spot)
+                    .and_then(|index| {
+                        self.choose_spot(index, near, &|p| {
+                            reaches(p) && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
+                        })
+                    })
+                    .unwrap_or(target.spot);
+                return MotionReport::Arrived(ProbeTarget { spot, ..target });
+            }
+        }
+        if self.must_replan(now, pose, &aim, fresh_field) {
+            if self.replan(now, pose, aim) == Planned::Nothing {
+                // No pose reaches this spot: try another of the region's, then give up.
+                self.tried_spots.push(target.spot);
+                if self.tried_spots.len() >= self.config.probe_spot_attempts {
+                    return MotionReport::Unreachable(format!(
+                        "no safe pose from which the arm reaches it ({} spots tried)",
+                        self.tried_spots.len()
+                    ));
+                }
+                let here = Position::new(pose.x_m, pose.y_m);
+                if let Some(other) = self
+                    .perception
+                    .map()
+                    .geometry()
+                    .index_of(target.spot)
+                    .and_then(|index| self.choose_spot(index, here, &|_| true))
+                {
+                    return MotionReport::Retarget(ProbeTarget {
+                        spot: other,
+                        ..target
+                    });
+                }
+                return MotionReport::Unreachable(
+                    "no safe pose from which the arm reaches it".into(),
+                );
+            }
+        }
+        MotionReport::Moving
+    }
+
+    fn publish(&mut self, now: Nanos, odom: &Odometry) {
+        let stamp_s = now.as_secs_f64();
+        if self.pose_due.due(now) {
             self.pose_seq += 1;
             self.outbox.push(Outgoing::Pose(RobotPose {
                 seq: self.pose_seq,
-                stamp_s: now_s,
+                stamp_s,
                 x_m: odom.x_m,
                 y_m: odom.y_m,
                 z_m: odom.z_m,
-                heading_rad: crate::follower::wrap_angle(odom.heading_rad),
+                heading_rad: hardware::wrap_angle(odom.heading_rad),
                 roll_rad: odom.roll_rad,
                 pitch_rad: odom.pitch_rad,
                 forward_speed_mps: odom.forward_speed_mps,
                 yaw_rate_radps: odom.yaw_rate_radps,
             }));
         }
-        if now_s >= self.next_map_s && self.counters.frames > 0 {
-            self.next_map_s = now_s + 1.0 / self.config.map_rate_hz;
+        if self.counters.frames > 0 && self.map_due.due(now) {
             self.map_seq += 1;
             self.counters.maps_published += 1;
             self.outbox.push(Outgoing::Map(self.map_stream.next(
                 self.perception.map(),
                 self.map_seq,
-                now_s,
+                stamp_s,
                 odom,
             )));
         }
-        if now_s >= self.next_status_s {
-            self.next_status_s = now_s + 1.0 / self.config.status_rate_hz;
-            self.outbox.push(Outgoing::Status(self.status(now_s)));
+        if self.status_due.due(now) {
+            self.outbox.push(Outgoing::Status(self.status(now)));
         }
     }
 
-    pub fn status(&self, now_s: f64) -> RobotStatus {
+    pub fn status(&self, now: Nanos) -> RobotStatus {
+        let state = self.mission.state();
         RobotStatus {
-            stamp_s: now_s,
-            mode: self.mode.wire(),
-            reason: self.reason.clone(),
+            stamp_s: now.as_secs_f64(),
+            mode: state.wire(),
+            reason: state.reason(),
             goal_id: self.goal.as_ref().map(|g| g.goal_id),
-            goal_reached: self.goal_reached,
-            path_age_s: self.path.as_ref().map(|p| (now_s - p.received_s).max(0.0)),
+            goal_reached: self.goal_reached(),
+            path_age_s: self.path.as_ref().map(|p| (now - p.received).as_secs_f64()),
             last_path_seq: self.path.as_ref().map(|p| p.update.seq),
             probes_completed: self.counters.probes_completed,
             maps_published: self.counters.maps_published,

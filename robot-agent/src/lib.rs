@@ -1,15 +1,17 @@
 //! The robot agent: everything that runs on the robot. It sees the world only through the
 //! hardware traits (`hardware::DepthCamera`, `ProbeArm`, `LeggedBase`), builds the local maps of
-//! method.md 1-3 with the terrain core, runs the probing planner of method.md 5 and the path
-//! follower, and talks to the base station over Zenoh.
+//! method.md 1-3 with the terrain core, runs the probing planner of method.md 5, plans its own
+//! motion over its local map toward the base station's path, and talks to the base station
+//! over Zenoh.
 //!
 //! Modules:
 //! - [`segmenter`]: the `Segmenter` interface and the colour-index segmenter.
 //! - [`perception`]: frame -> local map layers.
 //! - [`probing`]: questionable regions, verdicts on the world lattice, where to probe.
-//! - [`follower`]: pure pursuit and the look along the path ahead.
+//! - [`motion`]: the hard constraints, the local planner, the driver and the safety shield.
+//! - [`mission`]: the mission machine (one state, one transition function).
 //! - [`map_stream`]: what of each local map goes on the wire (keyframes and changed windows).
-//! - [`agent`]: the mode machine that ties them together, free of networking.
+//! - [`agent`]: ties them together, free of networking.
 //! - [`net`]: the Zenoh link (the only module that touches Zenoh).
 //! - [`runner`]: the simulated robot's loop, in real time or in lockstep with the base station.
 //!
@@ -18,8 +20,8 @@
 
 pub mod agent;
 pub mod analyze;
-pub mod follower;
 pub mod map_stream;
+pub mod mission;
 pub mod motion;
 pub mod net;
 pub mod perception;

@@ -16,7 +16,7 @@ use hardware::{LeggedBase, ProbeArm, ProbeStatus};
 use protocol::RobotId;
 use robot_agent::agent::AgentConfig;
 use robot_agent::net::ZenohSettings;
-use robot_agent::runner::{SimRunOptions, run_sim};
+use robot_agent::runner::{NoPathPolicy, SimRunOptions, run_sim};
 use serde::{Deserialize, Serialize};
 use sim::files::write_atomically;
 use terrain::collapsibility::evaluate_probe;
@@ -97,6 +97,14 @@ struct RunArgs {
     /// scenario's start, e.g. to restart an agent where its robot stands.
     #[arg(long, value_name = "X,Y,HEADING", allow_hyphen_values = true)]
     start: Option<String>,
+    /// Simulation only: the run ends as no_path once the base station has found no path for
+    /// this long (simulated seconds) while the robot stands and its map has settled.
+    #[arg(long, value_name = "SECONDS", default_value_t = NoPathPolicy::default().patience_s)]
+    no_path_patience: f64,
+    /// Simulation only: "no path" never ends the run (the robot holds until an operator sets
+    /// another goal, or the time limit); what `base-station demo` uses.
+    #[arg(long)]
+    hold_on_no_path: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -342,7 +350,19 @@ fn run_agent(args: RunArgs) -> Result<()> {
         lockstep: args.lockstep,
         realtime_factor: args.realtime_factor,
         ack_timeout: Duration::from_secs(10),
-        no_path_grace_s: 2.0,
+        no_path: {
+            if !(args.no_path_patience.is_finite() && args.no_path_patience >= 0.0) {
+                bail!(
+                    "--no-path-patience must be a non-negative number of seconds, got {}",
+                    args.no_path_patience
+                );
+            }
+            NoPathPolicy {
+                ends_run: !args.hold_on_no_path,
+                patience_s: args.no_path_patience,
+                ..NoPathPolicy::default()
+            }
+        },
         outcome_file: args.outcome.clone(),
         soak: args.soak,
         time_limit_s: args.time_limit,

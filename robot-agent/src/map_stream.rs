@@ -241,7 +241,7 @@ impl MapStream {
                 x_m: odom.x_m,
                 y_m: odom.y_m,
                 z_m: odom.z_m,
-                heading_rad: crate::follower::wrap_angle(odom.heading_rad),
+                heading_rad: hardware::wrap_angle(odom.heading_rad),
             }),
             resolution_m: g.resolution_m,
             origin_x_m: origin.x + x0 as f64 * g.resolution_m,

@@ -106,6 +106,7 @@ struct Publishers {
     map: Publisher<'static>,
     probe_request: Publisher<'static>,
     probe_result: Publisher<'static>,
+    probe_unreachable: Publisher<'static>,
     status: Publisher<'static>,
 }
 
@@ -170,11 +171,12 @@ impl Link {
                     .map_err(|e| anyhow!("declaring the subscriber {key}: {e}"))
             }
         };
-        let (pose, map, probe_request, probe_result, status) = (
+        let (pose, map, probe_request, probe_result, probe_unreachable, status) = (
             publisher(Topic::Pose, false).await?,
             publisher(Topic::LocalMap, true).await?,
             publisher(Topic::ProbeRequest, true).await?,
             publisher(Topic::ProbeResult, true).await?,
+            publisher(Topic::ProbeUnreachable, true).await?,
             publisher(Topic::Status, true).await?,
         );
         let commands = subscriber(RobotKey::commands(robot_id)).await?;
@@ -191,6 +193,7 @@ impl Link {
             map,
             probe_request,
             probe_result,
+            probe_unreachable,
             status,
         };
         let stats = Arc::new(SendStats::default());
@@ -307,6 +310,7 @@ fn decode_command(key: &str, payload: &[u8]) -> Result<Option<Incoming>, String>
         Topic::Stop => Incoming::Stop(decode::<StopCommand>(payload).map_err(e)?),
         Topic::ProbeDecision => Incoming::Decision(decode::<ProbeDecision>(payload).map_err(e)?),
         Topic::Override => Incoming::Override(decode::<OperatorOverride>(payload).map_err(e)?),
+        Topic::Fence => Incoming::Fence(decode::<protocol::Fence>(payload).map_err(e)?),
         other => return Err(format!("{} is not a command topic", other.suffix())),
     }))
 }
@@ -332,6 +336,7 @@ async fn send_task(
             Outgoing::Map(m) => (&publishers.map, tokio::task::block_in_place(|| encode(m))),
             Outgoing::ProbeRequest(m) => (&publishers.probe_request, encode(m)),
             Outgoing::ProbeResult(m) => (&publishers.probe_result, encode(m)),
+            Outgoing::ProbeUnreachable(m) => (&publishers.probe_unreachable, encode(m)),
             Outgoing::Status(m) => (&publishers.status, encode(m)),
         };
         let n = bytes.len() as u64;

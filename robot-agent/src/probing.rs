@@ -1,21 +1,84 @@
 //! The probing planner's map side (method.md 5): questionable regions in the local map, the
 //! verdicts of past probes written back into it, and the choice of where to probe next.
 //!
-//! A probe's verdict belongs to the region it was taken in, and to nothing else: the record keeps
-//! the region's cells on the world lattice, so the verdict survives the robot-centric map moving
-//! away and back. As more of a patch comes into view, cells of the same class that touch a probed
-//! region and lie in its splitting tile (`terrain::regions::tile_of`) join it; a patch larger than
-//! a tile needs a probe per tile, so that one probe never speaks for ground it never touched.
+//! A probe speaks only for ground it touched: its verdict covers the cells of its class, connected
+//! to its region, within `verdict_radius_m` of the spot it touched, nothing else. The record
+//! keeps those cells on the world lattice, so the verdict survives the robot-centric map moving
+//! away and back. As more of a patch comes into view, cells of the same class that touch a
+//! record and lie within its radius join it. The rest of a patch needs probes of its own: depth
+//! and soil vary inside ground that looks the same (a deep pool inside a shallow ford). Regions
+//! are still split into tiles (`terrain::regions::tile_of`), so that the operator is asked
+//! about pieces of ground of a bounded size.
+//!
+//! A sliver (a piece of questionable ground smaller than `sliver_area_m2`, typically the rim a
+//! tile's or a radius's edge cuts off a patch) is not asked about on its own: it is judged with
+//! the record of its class it touches, if that record's spot lies within `sliver_reach_m` of all
+//! of it.
 
 use std::collections::{HashSet, VecDeque};
 
-use hardware::{ArmGeometry, ArmJoints, RigidTransform};
 use serde::{Deserialize, Serialize};
 use terrain::config::TerrainConfig;
 use terrain::grid_map::{GridMap, Index, Position};
 use terrain::regions::{NEIGHBOURS_8, Region, RegionLabels, cluster, questionable_cells, tile_of};
 use terrain::semantics::SemanticClass;
 use terrain::traversability::COLLAPSIBILITY;
+
+/// How far a verdict speaks, and what counts as a sliver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProbingConfig {
+    /// A verdict that the ground holds covers its region's cells within this of the spot the
+    /// probe touched: a bet that the ground does not change within it, so it is small.
+    pub verdict_radius_m: f64,
+    /// ... and no farther than this past the spot, as seen from where the robot stood to
+    /// probe: ground beyond the stick is ground the stick did not touch.
+    pub verdict_ahead_m: f64,
+    /// A verdict that the ground does not hold covers this far (the cautious side: a wider
+    /// verdict only makes the robot avoid more).
+    pub soft_verdict_radius_m: f64,
+
+    /// Questionable pieces smaller than this are slivers (judged with a neighbouring verdict).
+    pub sliver_area_m2: f64,
+    /// A sliver is judged with a record that holds whose spot lies within this of every cell of
+    /// it (with one that does not hold, within `soft_verdict_radius_m` plus this).
+    pub sliver_reach_m: f64,
+}
+
+impl Default for ProbingConfig {
+    fn default() -> Self {
+        Self {
+            verdict_radius_m: 0.35,
+            verdict_ahead_m: 0.1,
+            soft_verdict_radius_m: 1.0,
+
+            sliver_area_m2: 0.1,
+            sliver_reach_m: 0.45,
+        }
+    }
+}
+
+impl ProbingConfig {
+    /// How far a verdict of collapsibility `c` speaks, with `c_max` the robot's capability.
+    pub fn radius(&self, c: f64, c_max: f64) -> f64 {
+        if c <= c_max {
+            self.verdict_radius_m
+        } else {
+            self.soft_verdict_radius_m
+        }
+    }
+
+    /// How far a record speaks: a probe by its verdict; a denial for its whole region (what the
+    /// operator was asked about); ground no safe pose reaches around its spot, as far as a
+    /// verdict that held would speak (the path moves on to ground the arm can reach).
+    pub fn record_radius(&self, kind: RecordKind, c: f64, c_max: f64) -> f64 {
+        match kind {
+            RecordKind::Probed => self.radius(c, c_max),
+            RecordKind::Unreachable => self.verdict_radius_m,
+            RecordKind::Denied => f64::INFINITY,
+        }
+    }
+}
 
 /// What became of a probe request.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -25,6 +88,8 @@ pub enum RecordKind {
     Probed,
     /// The operator (or the policy's timeout) denied it: the region is avoided as if nothing held.
     Denied,
+    /// No safe pose reaches the ground with the arm: avoided as if nothing held, and reported.
+    Unreachable,
 }
 
 /// A verdict on a region, as the probing state machine reports it.
@@ -35,6 +100,8 @@ pub struct RegionVerdict {
     pub kind: RecordKind,
     pub spot: Position,
     pub collapsibility: f64,
+    /// Where the robot's body centre stood when it probed (the verdict looks from there).
+    pub from: Option<Position>,
 }
 
 /// A verdict and the ground it speaks for.
@@ -48,27 +115,79 @@ pub struct ProbeRecord {
     /// What the map is told: Eq. 5, or 1 for a denied region; an operator override replaces it.
     pub collapsibility: f64,
     pub tile: (i64, i64),
+    /// Where the robot stood when it probed.
+    pub from: Option<Position>,
     /// World lattice cells of the region.
     pub cells: HashSet<[i64; 2]>,
+}
+
+impl ProbeRecord {
+    /// Whether the verdict speaks for ground at `p` (its radius, and for a verdict that holds,
+    /// not past the spot as seen from where the robot stood: a hiker steps where the stick
+    /// went, not beyond it).
+    fn reaches(&self, p: Position, radius_m: f64, ahead_m: f64, holds: bool) -> bool {
+        let d = p.distance_to(self.spot);
+        if d > radius_m {
+            return false;
+        }
+        match self.from {
+            Some(from) if holds => {
+                let (dx, dy) = (self.spot.x - from.x, self.spot.y - from.y);
+                let len = dx.hypot(dy);
+                len < 1e-9 || ((p.x - self.spot.x) * dx + (p.y - self.spot.y) * dy) / len <= ahead_m
+            }
+            _ => true,
+        }
+    }
 }
 
 /// The region ids a [`ProbingMap`] hands out stay unique for the agent's lifetime, so that the
 /// base station and the operator can name a region after the map has moved.
 #[derive(Debug, Default)]
 pub struct ProbingMap {
+    config: ProbingConfig,
     records: Vec<ProbeRecord>,
     next_region_id: u64,
     /// The current frame's unprobed regions, with their agent-wide ids.
     regions: Vec<(u64, Region)>,
     labels: Option<RegionLabels>,
+    /// The class of every questionable cell left after this frame's verdicts (logical
+    /// row-major over `classes_geometry`), for [`ProbingMap::component_at`].
+    classes: Vec<Option<SemanticClass>>,
+    classes_geometry: Option<terrain::grid_map::Geometry>,
+    /// Per cell, what probing says of it (logical row-major over `classes_geometry`).
+    ground: Vec<Ground>,
+}
+
+/// What probing says of a cell, for the motion layer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Ground {
+    /// Not questionable: probing has nothing to say.
+    #[default]
+    Plain,
+    /// Questionable, and no verdict speaks for it.
+    Unprobed,
+    /// A verdict that the ground holds covers it.
+    Covered,
+    /// A verdict (or a denial) says it does not hold.
+    Collapsing,
 }
 
 impl ProbingMap {
     pub fn new() -> Self {
+        Self::with_config(ProbingConfig::default())
+    }
+
+    pub fn with_config(config: ProbingConfig) -> Self {
         Self {
+            config,
             next_region_id: 1,
             ..Self::default()
         }
+    }
+
+    pub fn config(&self) -> &ProbingConfig {
+        &self.config
     }
 
     pub fn records(&self) -> &[ProbeRecord] {
@@ -83,6 +202,28 @@ impl ProbingMap {
         self.regions.iter().find(|(i, _)| *i == id).map(|(_, r)| r)
     }
 
+    /// What probing says of cell `index` of the local map.
+    pub fn ground_at(&self, index: Index) -> Ground {
+        match self.classes_geometry {
+            Some(g) if g.contains_index(index) => self
+                .ground
+                .get(g.linear(index))
+                .copied()
+                .unwrap_or_default(),
+            _ => Ground::Plain,
+        }
+    }
+
+    /// The record whose verdict covers cell `index`, if any.
+    pub fn record_at(&self, index: Index) -> Option<&ProbeRecord> {
+        let g = self.classes_geometry?;
+        let cell = [
+            g.origin_cell[0] + index.x as i64,
+            g.origin_cell[1] + index.y as i64,
+        ];
+        self.records.iter().rev().find(|r| r.cells.contains(&cell))
+    }
+
     /// The unprobed region covering cell `index` of the local map, if any.
     pub fn region_at(&self, index: Index) -> Option<u64> {
         let labels = self.labels.as_ref()?;
@@ -93,8 +234,9 @@ impl ProbingMap {
     }
 
     /// Writes every verdict into the map's collapsibility layer (growing each record over the
-    /// touching cells of its class and tile), then clusters what is left into regions: cells
-    /// whose plants or water evidence reaches `questionable_probability`.
+    /// touching cells of its class, tile and radius), judges slivers with the records they
+    /// touch, then clusters what is left into regions: cells whose plants or water evidence
+    /// reaches `questionable_probability`.
     pub fn update(
         &mut self,
         map: &mut GridMap,
@@ -102,20 +244,51 @@ impl ProbingMap {
         questionable_probability: f32,
     ) {
         let known = questionable_probability;
-        let tile_cells = config.regions.tile_cells(map.resolution_m());
         let c_id = map.ensure_layer(COLLAPSIBILITY);
         let g = *map.geometry();
+        let c_max = config.traversability.max_collapsibility;
+        let probing = self.config.clone();
+        let ahead = self.config.verdict_ahead_m;
+        let radius_of =
+            move |r: &ProbeRecord| probing.record_radius(r.kind, r.collapsibility, c_max);
         // The unprobed classes, before this frame's verdicts; the growth below reads them.
         let mut classes = questionable_cells(map, known);
+        // Which record each cell belongs to (for the slivers).
+        let mut owner = vec![usize::MAX; g.width * g.height];
         // Cells that lost their collapsibility by leaving and re-entering the window come back
         // through the records, so the layer is rebuilt from them every frame.
         map.storage_mut(c_id).fill(f32::NAN);
-        for record in &mut self.records {
+        // Where probes found collapsing ground (and denials): a verdict that the ground holds
+        // does not speak for a cell nearer to one of those of its class than to its own spot,
+        // since the border between the two lies somewhere between them.
+        let soft: Vec<(SemanticClass, Position)> = self
+            .records
+            .iter()
+            .filter(|r| r.collapsibility > c_max)
+            .map(|r| (r.class, r.spot))
+            .collect();
+        let shadowed = |class: SemanticClass, spot: Position, p: Position| {
+            let d = p.distance_to(spot);
+            soft.iter()
+                .any(|(c, s)| *c == class && p.distance_to(*s) < d)
+        };
+        // Verdicts that hold first, those that do not after them: where both speak, the
+        // cautious one is written last.
+        let mut order: Vec<usize> = (0..self.records.len()).collect();
+        order.sort_by_key(|&k| self.records[k].collapsibility > c_max);
+        for k in order {
+            let record = &mut self.records[k];
+            let radius = radius_of(record);
+            let holds = record.collapsibility <= c_max;
             let mut queue = VecDeque::new();
             for &cell in &record.cells {
                 if let Some(index) = g.index_of_lattice(cell) {
+                    if holds && shadowed(record.class, record.spot, g.position_of(index)) {
+                        continue;
+                    }
                     map.set(c_id, index, record.collapsibility as f32);
                     classes[g.linear(index)] = None;
+                    owner[g.linear(index)] = k;
                     queue.push_back(index);
                 }
             }
@@ -127,9 +300,15 @@ impl ProbingMap {
                     }
                     let n = Index::new(nx as usize, ny as usize);
                     let i = g.linear(n);
-                    if classes[i] == Some(record.class) && tile_of(&g, n, tile_cells) == record.tile
+                    // The radius bounds a verdict, not the tiles: a probe near a tile's edge
+                    // speaks for the ground beside it across the edge as well.
+                    let p = g.position_of(n);
+                    if classes[i] == Some(record.class)
+                        && record.reaches(p, radius, ahead, holds)
+                        && !(holds && shadowed(record.class, record.spot, p))
                     {
                         classes[i] = None;
+                        owner[i] = k;
                         record
                             .cells
                             .insert([g.origin_cell[0] + nx, g.origin_cell[1] + ny]);
@@ -139,7 +318,48 @@ impl ProbingMap {
                 }
             }
         }
-        let (regions, labels) = cluster(&classes, &g, &config.regions);
+        let (mut regions, mut labels) = cluster(&classes, &g, &config.regions);
+        // Slivers touching a record of their class within its reach are judged with it.
+        let reach = self.config.sliver_reach_m;
+        let mut judged = false;
+        for region in &regions {
+            if region.area_m2 >= self.config.sliver_area_m2 {
+                continue;
+            }
+            let touching = region.cells.iter().find_map(|c| {
+                NEIGHBOURS_8.iter().find_map(|(dx, dy)| {
+                    let (nx, ny) = (c.x as i64 + dx, c.y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= g.width as i64 || ny >= g.height as i64 {
+                        return None;
+                    }
+                    let k = owner[g.linear(Index::new(nx as usize, ny as usize))];
+                    (k != usize::MAX && self.records[k].class == region.class).then_some(k)
+                })
+            });
+            let Some(k) = touching else {
+                continue;
+            };
+            let reach = reach + radius_of(&self.records[k]) - self.config.verdict_radius_m;
+            let record = &mut self.records[k];
+            if region
+                .cells
+                .iter()
+                .any(|&c| g.position_of(c).distance_to(record.spot) > reach)
+            {
+                continue;
+            }
+            for &c in &region.cells {
+                record
+                    .cells
+                    .insert([g.origin_cell[0] + c.x as i64, g.origin_cell[1] + c.y as i64]);
+                map.set(c_id, c, record.collapsibility as f32);
+                classes[g.linear(c)] = None;
+            }
+            judged = true;
+        }
+        if judged {
+            (regions, labels) = cluster(&classes, &g, &config.regions);
+        }
         // Keep the ids of regions that persist: a region keeps the id of the previous frame's
         // region whose centroid lies nearest to its own, if within a cell or two.
         let previous = std::mem::take(&mut self.regions);
@@ -162,11 +382,58 @@ impl ProbingMap {
                 (id, r)
             })
             .collect();
+        // What probing says of each cell: collapsing or covered where a verdict speaks,
+        // confirmed where a probe touched the ground a foot will take, unprobed in a region.
+        let n = g.width * g.height;
+        self.ground.clear();
+        self.ground.resize(n, Ground::Plain);
+        for (i, &k) in owner.iter().enumerate() {
+            if k != usize::MAX {
+                self.ground[i] = if self.records[k].collapsibility > c_max {
+                    Ground::Collapsing
+                } else {
+                    Ground::Covered
+                };
+            }
+        }
+        for i in 0..n {
+            if self.ground[i] == Ground::Plain && labels.labels[i] != 0 {
+                self.ground[i] = Ground::Unprobed;
+            }
+        }
         self.labels = Some(labels);
+        self.classes = classes;
+        self.classes_geometry = Some(g);
     }
 
-    /// Records a verdict for the current region `verdict.region_id` (its cells, as they are
-    /// now).
+    /// The connected questionable ground of one class around `index`, across tile borders: the
+    /// whole patch as the camera sees it, whose interior a probe spot is taken from (a tile's
+    /// piece may be only the smeared rim of the patch).
+    pub fn component_at(&self, index: Index) -> Option<(SemanticClass, Vec<Index>)> {
+        let g = self.classes_geometry?;
+        let class = (*self.classes.get(g.linear(index))?)?;
+        let mut seen = HashSet::new();
+        let mut queue = VecDeque::from([index]);
+        seen.insert(index);
+        let mut cells = Vec::new();
+        while let Some(at) = queue.pop_front() {
+            cells.push(at);
+            for (dx, dy) in NEIGHBOURS_8 {
+                let (nx, ny) = (at.x as i64 + dx, at.y as i64 + dy);
+                if nx < 0 || ny < 0 || nx >= g.width as i64 || ny >= g.height as i64 {
+                    continue;
+                }
+                let n = Index::new(nx as usize, ny as usize);
+                if self.classes[g.linear(n)] == Some(class) && seen.insert(n) {
+                    queue.push_back(n);
+                }
+            }
+        }
+        Some((class, cells))
+    }
+
+    /// Records a verdict for the current region `verdict.region_id`: its cells, as they are now,
+    /// within the record's radius of the spot (see [`ProbingConfig::record_radius`]).
     pub fn record(
         &mut self,
         map: &GridMap,
@@ -179,6 +446,7 @@ impl ProbingMap {
             kind,
             spot,
             collapsibility,
+            from,
         } = verdict;
         let Some(region) = self.region(region_id).cloned() else {
             return false;
@@ -189,7 +457,14 @@ impl ProbingMap {
             .index_of(spot)
             .or_else(|| region.cells.first().copied())
             .map_or((0, 0), |i| tile_of(g, i, tile_cells));
-        self.records.push(ProbeRecord {
+        let radius = self.config.record_radius(
+            kind,
+            collapsibility,
+            config.traversability.max_collapsibility,
+        );
+        let holds = kind == RecordKind::Probed
+            && collapsibility <= config.traversability.max_collapsibility;
+        let mut record = ProbeRecord {
             probe_id,
             region_id,
             class: region.class,
@@ -197,12 +472,28 @@ impl ProbingMap {
             spot,
             collapsibility,
             tile,
-            cells: region
-                .cells
-                .iter()
-                .map(|c| [g.origin_cell[0] + c.x as i64, g.origin_cell[1] + c.y as i64])
-                .collect(),
-        });
+            from,
+            cells: HashSet::new(),
+        };
+        let ahead = self.config.verdict_ahead_m;
+        let mut cells: HashSet<[i64; 2]> = region
+            .cells
+            .iter()
+            .filter(|&&c| record.reaches(g.position_of(c), radius, ahead, holds))
+            .map(|c| [g.origin_cell[0] + c.x as i64, g.origin_cell[1] + c.y as i64])
+            .collect();
+        if cells.is_empty() {
+            // A spot off its region's cells (the region moved a cell since): the cell nearest it.
+            if let Some(c) = region.cells.iter().min_by(|a, b| {
+                g.position_of(**a)
+                    .distance_to(spot)
+                    .total_cmp(&g.position_of(**b).distance_to(spot))
+            }) {
+                cells.insert([g.origin_cell[0] + c.x as i64, g.origin_cell[1] + c.y as i64]);
+            }
+        }
+        record.cells = cells;
+        self.records.push(record);
         true
     }
 
@@ -218,24 +509,28 @@ impl ProbingMap {
     }
 }
 
-/// Where to probe a region from where the robot stands: the region's cell within the arm's reach
-/// nearest to the robot (method.md 5: "pick the candidate nearest to the robot"), with the joint
-/// angles that reach it.
+/// Where to probe a region whose ground the robot's way crosses at `near`: the region's cell
+/// nearest to `near` (method.md 5 picks the candidate nearest to the robot; we pick the one
+/// nearest to where the path needs the verdict, so that the verdict covers the ground the feet
+/// will take).
 ///
 /// Candidates lie at least `inset_m` inside the region (an eroded region) where the region is
 /// thick enough: its border cells are the least certain (depth noise at range smears the
 /// semantic evidence a cell or more past the true edge), and a probe of the soil next to a soft
-/// patch would open the whole patch.
+/// patch would open ground that is not soil. A region too thin for that is probed where its
+/// evidence is strongest, the nearest among equals. `exclude` lists spots already tried;
+/// `reachable` says which spots the arm can take (from where the robot stands, or any).
 pub fn choose_probe_spot(
-    region: &Region,
+    class: SemanticClass,
+    cells: &[Index],
     map: &GridMap,
-    world_from_body: &RigidTransform,
-    arm: &ArmGeometry,
-    ground_z_m: f64,
+    near: Position,
     inset_m: f64,
-) -> Option<(Position, ArmJoints)> {
+    exclude: &[Position],
+    reachable: &dyn Fn(Position) -> bool,
+) -> Option<Position> {
     let g = map.geometry();
-    let members: HashSet<Index> = region.cells.iter().copied().collect();
+    let members: HashSet<Index> = cells.iter().copied().collect();
     let r = (inset_m / g.resolution_m).round().max(0.0) as i64;
     let inside = |c: &Index| {
         (-r..=r).all(|dy| {
@@ -245,15 +540,10 @@ pub fn choose_probe_spot(
             })
         })
     };
-    let interior: Vec<Index> = region.cells.iter().copied().filter(inside).collect();
+    let interior: Vec<Index> = cells.iter().copied().filter(inside).collect();
     let thin = interior.is_empty();
-    let candidates = if thin { &region.cells } else { &interior };
-    // A region too thin to have an interior is often the smeared rim of a patch (or the patch's
-    // edge where a tile cuts it): its cell nearest to the robot is the least likely to be what
-    // the region stands for, and a probe there reads the firm ground beside the patch while the
-    // verdict opens the whole region. There the most certain cells are probed first (evidence
-    // in steps of 0.05, the nearest among equals).
-    let evidence = map.layer_id(match region.class {
+    let candidates = if thin { cells } else { &interior[..] };
+    let evidence = map.layer_id(match class {
         SemanticClass::Plants => terrain::semantics::PLANTS,
         SemanticClass::Water => terrain::semantics::WATER,
     });
@@ -266,28 +556,16 @@ pub fn choose_probe_spot(
             .filter(|v| v.is_finite())
             .map_or(0, |v| (v / 0.05).round() as i32)
     };
-    let body_from_world = world_from_body.inverse();
-    let robot = Position::new(
-        world_from_body.translation_m[0],
-        world_from_body.translation_m[1],
-    );
-    let mut best: Option<((i32, f64), Position, ArmJoints)> = None;
-    for &cell in candidates {
-        let p = g.position_of(cell);
-        // Most certain first (thin regions only), then nearest.
-        let key = (-certainty(cell), p.distance_to(robot));
-        if best
-            .as_ref()
-            .is_some_and(|(bk, _, _)| bk.0 < key.0 || (bk.0 == key.0 && bk.1 <= key.1))
-        {
-            continue;
-        }
-        let target = body_from_world.transform_point([p.x, p.y, ground_z_m]);
-        if let Ok(joints) = arm.joints_for_target(target) {
-            best = Some((key, p, joints));
-        }
-    }
-    best.map(|(_, p, j)| (p, j))
+    candidates
+        .iter()
+        .map(|&c| (c, g.position_of(c)))
+        .filter(|(_, p)| exclude.iter().all(|e| e.distance_to(*p) > 0.2) && reachable(*p))
+        .min_by(|(a, pa), (b, pb)| {
+            (-certainty(*a), pa.distance_to(near))
+                .partial_cmp(&(-certainty(*b), pb.distance_to(near)))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
+        .map(|(_, p)| p)
 }
 
 #[cfg(test)]
@@ -326,6 +604,7 @@ mod tests {
             kind: RecordKind::Probed,
             spot: region.centroid,
             collapsibility: 0.84,
+            from: None,
         };
         assert!(probing.record(&map, &config, verdict));
         probing.update(&mut map, &config, 0.7);
@@ -389,6 +668,8 @@ mod tests {
                 kind: RecordKind::Probed,
                 spot: r.centroid,
                 collapsibility: 0.1,
+                from: None,
+                from_foot: None,
             },
         );
         probing.update(&mut map, &config, 0.7);

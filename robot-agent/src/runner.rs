@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use hardware::{DepthCamera, LeggedBase};
+use hardware::{DepthCamera, LeggedBase, Nanos, ProbeArm};
 use protocol::{Plan, RobotId};
 use serde::Serialize;
 use sim::Simulator;
@@ -28,7 +28,7 @@ use crate::agent::{Agent, AgentConfig, Incoming, Outgoing};
 use crate::net::{Link, ZenohSettings};
 
 /// The agent's control period.
-pub const CONTROL_DT_S: f64 = 0.05;
+pub const CONTROL_DT: Nanos = Nanos::from_millis(50);
 
 #[derive(Clone, Debug)]
 pub struct SimRunOptions {
@@ -40,9 +40,8 @@ pub struct SimRunOptions {
     /// How long (wall time) lockstep waits for the base station before it counts the link as
     /// lost and lets the robot stand while time goes on.
     pub ack_timeout: Duration,
-    /// How long the base station must keep reporting "no path" (simulated time) before the run
-    /// ends as `no_path`.
-    pub no_path_grace_s: f64,
+    /// When a "no path" from the base station ends the run.
+    pub no_path: NoPathPolicy,
     /// Where to write the run's outcome (JSON), if anywhere.
     pub outcome_file: Option<PathBuf>,
     /// A soak: reaching the scenario's goal does not end the run (the operator sends the robot
@@ -53,6 +52,29 @@ pub struct SimRunOptions {
     /// Start the simulated robot here instead of at the scenario's start: `[x_m, y_m,
     /// heading_rad]` (a restarted agent carries on from where its robot stands).
     pub start: Option<[f64; 3]>,
+}
+
+/// When "no path" ends a simulated run. It ends nothing by itself: the robot holds, and the base
+/// station keeps replanning as maps arrive. A run ends `no_path` only when the base station has
+/// reported no path for `patience_s` while the robot stands and its own map has not changed for
+/// `settle_s` (new ground seen may open a way).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NoPathPolicy {
+    /// Whether a settled "no path" ends the run at all (not in a demo: the operator may set
+    /// another goal).
+    pub ends_run: bool,
+    pub patience_s: f64,
+    pub settle_s: f64,
+}
+
+impl Default for NoPathPolicy {
+    fn default() -> Self {
+        NoPathPolicy {
+            ends_run: true,
+            patience_s: 30.0,
+            settle_s: 10.0,
+        }
+    }
 }
 
 /// One probe as the outcome file reports it.
@@ -88,10 +110,9 @@ pub struct SimOutcome {
     pub lockstep_wait_s: f64,
 }
 
-/// In lockstep, how long (simulated) after local map N its answer is handed to the agent: less
-/// than one map period (0.2 s at the default 5 Hz), a latency a radio link and a planner have
-/// anyway.
-pub const ACK_LATENCY_S: f64 = 0.2;
+/// In lockstep, how long (simulated) after local map N its answer is handed to the agent: one
+/// map period at the default 5 Hz, a latency a radio link and a planner have anyway.
+pub const ACK_LATENCY: Nanos = Nanos::from_millis(200);
 
 /// A message a lockstep run waits for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -124,7 +145,7 @@ impl Marker {
 struct Inbox {
     pending: VecDeque<Incoming>,
     last_heartbeat: Option<Instant>,
-    no_path_since: Option<f64>,
+    no_path_since: Option<Nanos>,
     /// The newest local map whose answer has been handed over.
     acked_map: u64,
     /// Wall time spent waiting for the base station at sync points.
@@ -135,7 +156,7 @@ impl Inbox {
     fn deliver(
         &mut self,
         m: Incoming,
-        now: f64,
+        now: Nanos,
         agent: &mut Agent,
         sim: &mut Simulator,
         lockstep: bool,
@@ -174,7 +195,7 @@ impl Inbox {
     async fn wait_for(
         &mut self,
         marker: Marker,
-        now: f64,
+        now: Nanos,
         link: &mut Link,
         agent: &mut Agent,
         sim: &mut Simulator,
@@ -189,7 +210,7 @@ impl Inbox {
     async fn wait_inner(
         &mut self,
         marker: Marker,
-        now: f64,
+        now: Nanos,
         link: &mut Link,
         agent: &mut Agent,
         sim: &mut Simulator,
@@ -286,8 +307,14 @@ pub async fn run_sim(
         );
     }
     let hw = sim.hardware();
-    let mut agent =
-        Agent::new(config, hw.limits(), hw.mount(), hw.odometry()).context("creating the agent")?;
+    let mut agent = Agent::new(
+        config,
+        hw.limits(),
+        hw.geometry(),
+        hw.mount(),
+        hw.odometry(),
+    )
+    .context("creating the agent")?;
     let mut link = Link::open(robot_id, zenoh).await?;
     info!(
         robot = %robot_id,
@@ -300,7 +327,7 @@ pub async fn run_sim(
     let wall_start = Instant::now();
     let mut probes = Vec::new();
     let mut inbox = Inbox::default();
-    let mut pace_origin = (Instant::now(), sim.time_s());
+    let mut pace_origin = (Instant::now(), sim.time());
 
     // Before the clock starts, the base station must be there (in lockstep, also its goal, so
     // that every run starts from the same inputs).
@@ -321,7 +348,7 @@ pub async fn run_sim(
             seen_base |= matches!(m, Incoming::Heartbeat | Incoming::Path(_));
             planned |= seen_goal && matches!(m, Incoming::Path(_));
             seen_goal |= matches!(m, Incoming::Goal(_));
-            let now = sim.time_s();
+            let now = sim.time();
             inbox.deliver(m, now, &mut agent, &mut sim, options.lockstep);
         }
         if Instant::now() > wait_until {
@@ -331,7 +358,7 @@ pub async fn run_sim(
             );
         }
         // Say hello (pose, status) so the base station sees the robot.
-        let now = sim.time_s();
+        let now = sim.time();
         agent.tick(now, sim.hardware());
         let out: Vec<Outgoing> = agent
             .drain_outbox()
@@ -343,16 +370,18 @@ pub async fn run_sim(
     }
     info!("base station found; starting the clock");
 
-    // Lockstep: the answer to local map N is handed to the agent `ACK_LATENCY_S` of simulated
+    // Lockstep: the answer to local map N is handed to the agent `ACK_LATENCY` of simulated
     // time after the map was sent, so that the base station plans while the robot's side
     // renders and perceives (both cores work), and the path still arrives at the same
     // simulated instant in every run.
-    let mut ack_due: Option<(u64, f64)> = None;
+    let mut ack_due: Option<(u64, Nanos)> = None;
+    let patience = Nanos::from_secs_f64(options.no_path.patience_s);
+    let settle = Nanos::from_secs_f64(options.no_path.settle_s);
     let outcome = loop {
-        let now = sim.time_s();
+        let now = sim.time();
         if options.lockstep {
             if let Some((seq, due)) = ack_due
-                && now >= due - 1e-9
+                && now >= due
             {
                 inbox
                     .wait_for(
@@ -371,16 +400,24 @@ pub async fn run_sim(
                 inbox.deliver(m, now, &mut agent, &mut sim, false);
             }
         }
-        if let Some(since) = inbox.no_path_since
-            && now - since >= options.no_path_grace_s
+        if options.no_path.ends_run
+            && let Some(since) = inbox.no_path_since
+            && now - since >= patience
+            && now - agent.map_changed_at() >= settle
             && sim.hardware().odometry().is_still()
         {
+            info!(
+                no_path_for_s = (now - since).as_secs_f64(),
+                map_settled_for_s = (now - agent.map_changed_at()).as_secs_f64(),
+                "no path for the patience while the robot stands and its map has settled: the \
+                 run ends as no_path"
+            );
             sim.report_no_path();
         }
-        if let Some(outcome) = sim.step(CONTROL_DT_S) {
+        if let Some(outcome) = sim.step_for(CONTROL_DT) {
             break outcome.clone();
         }
-        let now = sim.time_s();
+        let now = sim.time();
         agent.tick(now, sim.hardware());
         let out = agent.drain_outbox();
         let map_sent = out.iter().any(|m| matches!(m, Outgoing::Map(_)));
@@ -413,7 +450,7 @@ pub async fn run_sim(
                         )
                         .await;
                 }
-                ack_due = Some((agent.map_seq(), now + ACK_LATENCY_S));
+                ack_due = Some((agent.map_seq(), now + ACK_LATENCY));
             }
             if let Some(probe_id) = requested {
                 // The robot stands until the decision comes (at once under automatic approval;
@@ -431,8 +468,8 @@ pub async fn run_sim(
             }
         } else {
             let factor = options.realtime_factor.max(1e-3);
-            let due =
-                pace_origin.0 + Duration::from_secs_f64(((now - pace_origin.1) / factor).max(0.0));
+            let due = pace_origin.0
+                + Duration::from_secs_f64(((now - pace_origin.1).as_secs_f64() / factor).max(0.0));
             let wait = due.saturating_duration_since(Instant::now());
             if wait.is_zero() && Instant::now() > due + Duration::from_millis(500) {
                 // Far behind (a debugger, a slow machine): re-anchor rather than sprint.
@@ -477,7 +514,7 @@ pub async fn run_sim(
         "run over"
     );
     // A last status, so the base station and the console see how it ended.
-    let mut status = agent.status(sim.time_s());
+    let mut status = agent.status(sim.time());
     status.mode = protocol::RobotMode::Stopped;
     status.reason = format!("run over: {} ({})", result.outcome, result.reason);
     status.goal_reached = outcome.kind == OutcomeKind::ReachedGoal;

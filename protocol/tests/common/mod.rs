@@ -56,6 +56,17 @@ pub fn probe_result() -> ProbeResult {
     }
 }
 
+pub fn probe_unreachable() -> ProbeUnreachable {
+    ProbeUnreachable {
+        region_id: RegionId(5),
+        class: SemanticClass::Plants,
+        target_x_m: 6.5,
+        target_y_m: -2.25,
+        reason: "no safe pose from which the arm reaches it (3 spots tried)".into(),
+        stamp_s: 17.5,
+    }
+}
+
 pub fn robot_status() -> RobotStatus {
     RobotStatus {
         stamp_s: 14.0,
@@ -126,6 +137,16 @@ pub fn operator_override() -> OperatorOverride {
         verdict: Verdict::Traversable,
         stamp_s: 16.0,
         operator: "ada".into(),
+    }
+}
+
+pub fn fence() -> Fence {
+    Fence {
+        keep_in: Some([[-5.0, -10.0], [40.0, 25.5]]),
+        keep_out: vec![
+            vec![[2.0, 3.0], [4.5, 3.0], [3.25, 5.0]],
+            vec![[10.0, -2.0], [12.0, -2.0], [12.0, 1.5], [10.0, 1.5]],
+        ],
     }
 }
 
@@ -213,6 +234,7 @@ pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
         ("robot_pose.json", encode(&robot_pose())),
         ("probe_request.json", encode(&probe_request())),
         ("probe_result.json", encode(&probe_result())),
+        ("probe_unreachable.json", encode(&probe_unreachable())),
         ("robot_status.json", encode(&robot_status())),
         ("path_update.json", encode(&path_update())),
         ("path_update_no_path.json", encode(&path_update_no_path())),
@@ -220,6 +242,7 @@ pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
         ("stop_command.json", encode(&stop_command())),
         ("probe_decision.json", encode(&probe_decision())),
         ("operator_override.json", encode(&operator_override())),
+        ("fence.json", encode(&fence())),
         ("base_heartbeat.json", encode(&base_heartbeat())),
         ("local_map.bin", encode(&local_map())),
     ]

@@ -5,7 +5,8 @@
 //! A cell is *hard* when any of these holds (method.md 6, design-autonomy.md):
 //! - its traversability is at or below the impassable threshold (geometry, a probe that read
 //!   soft or nothing, a denial, an operator's "impassable");
-//! - (probing) it belongs to a questionable region that no probe has spoken for;
+//! - (probing) it belongs to a questionable region that no probe has spoken for, or lies within
+//!   the hazard margin of one or of ground a probe showed collapsing;
 //! - it lies in an operator's keep-out zone, or outside the world's boundary (the fence);
 //! - (by default) nothing is known of it: the camera has never seen it.
 //!
@@ -15,9 +16,9 @@ use hardware::{Body, OrientedBox, Pose2};
 use serde::{Deserialize, Serialize};
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
 use terrain::planner::{NO_OBSTACLE, squared_distance_transform};
-use terrain::traversability::TRAVERSABILITY;
+use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
 
-use crate::probing::ProbingMap;
+use crate::probing::{Ground, ProbingMap};
 
 /// Why a cell is hard; a cell can have several reasons (bit flags).
 pub mod reason {
@@ -26,6 +27,11 @@ pub mod reason {
     pub const KEEP_OUT: u8 = 4;
     pub const OUTSIDE_WORLD: u8 = 8;
     pub const UNKNOWN: u8 = 16;
+    /// Within the hazard margin of questionable or collapsing ground (its semantic border is
+    /// known to a cell or two only).
+    pub const NEAR_HAZARD: u8 = 32;
+    /// The reasons that keep the whole body off a cell (all of them).
+    pub const BOX: u8 = !0;
 
     /// The reasons, for people.
     pub fn describe(flags: u8) -> String {
@@ -35,6 +41,10 @@ pub mod reason {
             (KEEP_OUT, "a keep-out zone"),
             (OUTSIDE_WORLD, "outside the world"),
             (UNKNOWN, "unknown ground"),
+            (
+                NEAR_HAZARD,
+                "the margin of questionable or collapsing ground",
+            ),
         ];
         let parts: Vec<&str> = names
             .iter()
@@ -60,6 +70,13 @@ pub struct ConstraintConfig {
     pub unknown_score: f64,
     /// The cost of entering a cell is `1 + cost_k * (1 - T)` per metre (the planner's `k`).
     pub cost_k: f64,
+    /// Cells within this of unprobed questionable ground, or of ground a probe (or a denial)
+    /// showed collapsing, are hard too: vision places a patch's border within a cell or two.
+    pub hazard_margin_m: f64,
+    /// `C_max`: collapsibility above this is collapsing ground (the agent sets it from the
+    /// terrain configuration).
+    #[serde(skip)]
+    pub max_collapsibility: f64,
 }
 
 impl Default for ConstraintConfig {
@@ -69,6 +86,8 @@ impl Default for ConstraintConfig {
             unknown_is_hard: true,
             unknown_score: 0.5,
             cost_k: 3.0,
+            hazard_margin_m: 0.1,
+            max_collapsibility: 0.5,
         }
     }
 }
@@ -145,8 +164,12 @@ impl ConstraintMap {
         self.factor.clear();
         self.factor.resize(n, 1.0);
         let t_layer = map.layer_id(TRAVERSABILITY);
+        let c_layer = map.layer_id(COLLAPSIBILITY);
         let threshold = config.impassable_threshold as f32;
+        let c_max = config.max_collapsibility as f32;
         let k = config.cost_k as f32;
+        self.scratch.clear();
+        self.scratch.resize(n, false);
         for y in 0..g.height {
             for x in 0..g.width {
                 let index = Index::new(x, y);
@@ -166,8 +189,18 @@ impl ConstraintMap {
                     }
                     t.clamp(0.0, 1.0)
                 };
-                if probing.is_some_and(|p| p.region_at(index).is_some()) {
-                    flags |= reason::UNPROBED;
+                match probing.map(|p| p.ground_at(index)) {
+                    Some(Ground::Unprobed) => {
+                        flags |= reason::UNPROBED;
+                        self.scratch[i] = true;
+                    }
+                    _ => {}
+                }
+                if c_layer
+                    .and_then(|id| map.get(id, index))
+                    .is_some_and(|c| c > c_max)
+                {
+                    self.scratch[i] = true;
                 }
                 let p = g.position_of(index);
                 if let Some([lo, hi]) = fence.keep_in {
@@ -188,15 +221,53 @@ impl ConstraintMap {
                     flags |= reason::KEEP_OUT;
                 }
                 self.flags[i] = flags;
-                self.factor[i] = if flags != 0 {
+                self.factor[i] = if flags & reason::BOX != 0 {
                     f32::INFINITY
                 } else {
                     1.0 + k * (1.0 - score)
                 };
             }
         }
+        // The hazard margin: every cell within it of a hazard cell (marked above) is hard,
+        // unless a verdict covers it.
+        let covered: Vec<bool> = match c_layer {
+            Some(id) => (0..n)
+                .map(|i| {
+                    map.get(id, Index::new(i % g.width, i / g.width))
+                        .is_some_and(|c| c.is_finite())
+                })
+                .collect(),
+            None => vec![false; n],
+        };
+        let r = (config.hazard_margin_m / g.resolution_m).floor() as i64;
+        if r > 0 {
+            let r2 = r * r;
+            let (w, h) = (g.width as i64, g.height as i64);
+            for i in 0..n {
+                if !self.scratch[i] {
+                    continue;
+                }
+                let (x, y) = ((i % g.width) as i64, (i / g.width) as i64);
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if dx * dx + dy * dy > r2 || nx < 0 || ny < 0 || nx >= w || ny >= h {
+                            continue;
+                        }
+                        let j = (ny * w + nx) as usize;
+                        // Ground a verdict covers is not grown into: its edge is where the
+                        // verdict's radius ends, known exactly, not a border vision placed.
+                        if self.flags[j] & reason::BOX == 0 && !covered[j] {
+                            self.flags[j] |= reason::NEAR_HAZARD;
+                            self.factor[j] = f32::INFINITY;
+                        }
+                    }
+                }
+            }
+        }
         self.scratch.clear();
-        self.scratch.extend(self.flags.iter().map(|&f| f != 0));
+        self.scratch
+            .extend(self.flags.iter().map(|&f| f & reason::BOX != 0));
         self.hard_cells = self.scratch.iter().filter(|&&h| h).count();
         self.clearance_sq = squared_distance_transform(g.width, g.height, &self.scratch);
     }
@@ -214,7 +285,7 @@ impl ConstraintMap {
         Some(self.geometry.linear(index))
     }
 
-    /// The reasons cell `index` is hard (0: free).
+    /// The reasons cell `index` is hard (0: free); see [`reason::BOX`] for the body's.
     pub fn flags(&self, index: Index) -> u8 {
         if !self.geometry.contains_index(index) {
             return reason::UNKNOWN;
@@ -291,7 +362,7 @@ impl ConstraintMap {
         }
         let mut hit = false;
         self.for_each_cell_under(b, |_, flags| {
-            hit |= flags != 0;
+            hit |= flags & reason::BOX != 0;
             !hit
         });
         hit
@@ -302,7 +373,7 @@ impl ConstraintMap {
     pub fn box_touches(&self, b: &OrientedBox, out: &mut Vec<Touch>) {
         let g = self.geometry;
         self.for_each_cell_under(b, |index, flags| {
-            if flags != 0 {
+            if flags & reason::BOX != 0 {
                 out.push(Touch {
                     cell: [
                         g.origin_cell[0] + index.x as i64,
@@ -338,7 +409,7 @@ impl ConstraintMap {
                 let index = Index::new(x, y);
                 let i = y * g.width + x;
                 let flags = self.flags[i];
-                if flags == 0 {
+                if flags & reason::BOX == 0 {
                     continue;
                 }
                 let p = g.position_of(index);
@@ -409,7 +480,7 @@ pub(crate) mod tests {
     use super::*;
 
     /// A constraint map from an ASCII picture, top row first: `#` impassable, `?` unprobed,
-    /// `.` free, ` ` unknown. Cells of `resolution_m`, the lower-left corner at `origin`.
+    /// `.` free, `~` free and dear, ` ` unknown. Cells of `resolution_m`, the lower-left corner at `origin`.
     pub fn from_ascii(picture: &str, resolution_m: f64, origin: Position) -> ConstraintMap {
         let rows: Vec<&str> = picture.lines().filter(|l| !l.is_empty()).collect();
         let (h, w) = (rows.len(), rows.iter().map(|r| r.len()).max().unwrap_or(0));
@@ -431,7 +502,7 @@ pub(crate) mod tests {
                 m.factor[i] = factor;
             }
         }
-        m.scratch = m.flags.iter().map(|&f| f != 0).collect();
+        m.scratch = m.flags.iter().map(|&f| f & reason::BOX != 0).collect();
         m.hard_cells = m.scratch.iter().filter(|&&h| h).count();
         m.clearance_sq = squared_distance_transform(w, h, &m.scratch);
         m
@@ -468,7 +539,7 @@ pub(crate) mod tests {
             let bx = b.box_at(Pose2::new(x, 1.5, heading), 0.01);
             let mut exact = false;
             m.for_each_cell_under(&bx, |_, f| {
-                exact |= f != 0;
+                exact |= f & reason::BOX != 0;
                 true
             });
             assert_eq!(m.box_touches_hard(&bx), exact, "x {x} heading {heading}");

@@ -304,6 +304,18 @@ impl LocalPlanner {
             self.best[b] = (generation, 0.0);
         }
         open.push(Open { f: 0.0, node: 0 });
+        if self.is_target(body, start, h_start, target) {
+            // There already: nothing to do.
+            self.open = open.into_vec();
+            return Some(LocalPlan {
+                start,
+                segments: Vec::new(),
+                end: start,
+                cost: 0.0,
+                complete: true,
+                expansions: 0,
+            });
+        }
         let weight = self.config.heuristic_weight.max(1.0) as f32;
         let duration = self.config.primitive_s;
         let circumscribed = body.circumscribed_radius_m();
@@ -351,7 +363,7 @@ impl LocalPlanner {
                 for p in &self.poses {
                     let f = map.factor_at(p.x_m, p.y_m);
                     let allowed = if clear {
-                        f.is_finite()
+                        f.is_finite() && motion.feet_allowed(map, body, *p).is_ok()
                     } else {
                         motion.allowed(map, body, *p).is_ok()
                     };

@@ -223,6 +223,18 @@ impl Driver {
         self.active.as_ref().map(|a| &a.plan)
     }
 
+    /// The aim of the plan being executed.
+    pub fn aim(&self) -> Option<Aim> {
+        self.active.as_ref().map(|a| a.aim)
+    }
+
+    /// Seconds of the active plan left (0 without one).
+    pub fn remaining_s(&self) -> f64 {
+        self.active
+            .as_ref()
+            .map_or(0.0, |a| (a.plan.duration_s() - a.done_s).max(0.0))
+    }
+
     /// Whether a plan is being executed, and it has this aim.
     pub fn executing(&self, aim: &Aim) -> bool {
         self.active.as_ref().is_some_and(|a| &a.aim == aim)

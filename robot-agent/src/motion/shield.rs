@@ -206,20 +206,55 @@ impl<'a> Motion<'a> {
     /// on a hard cell where no foot has stood.
     pub fn allowed(&mut self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
         let b = self.sweep.box_at(body, pose);
-        if !map.box_touches_hard(&b) {
-            return Ok(());
+        if map.box_touches_hard(&b) {
+            self.allowed_near_hard(map, body, pose, &b)?;
         }
+        self.feet_allowed(map, body, pose)
+    }
+
+    /// The feet: none may stand on a hard cell, or on ground no probe confirmed, unless a foot
+    /// has stood there before (now or on its trail).
+    pub fn feet_allowed(&self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
+        let g = map.geometry();
+        for foot in body.feet_at(pose) {
+            let cell = g.lattice_cell(terrain::grid_map::Position::new(foot[0], foot[1]));
+            let flags = g
+                .index_of_lattice(cell)
+                .map_or(reason::UNKNOWN, |i| map.flags(i));
+            if flags == 0 {
+                continue;
+            }
+            let trodden =
+                self.start_feet.contains(&cell) || self.trail.is_some_and(|t| t.contains(cell));
+            if !trodden {
+                return Err(Touch {
+                    cell,
+                    reasons: flags,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The box of a robot that starts near or on hard cells: no new contact, no new margin.
+    fn allowed_near_hard(
+        &mut self,
+        map: &ConstraintMap,
+        body: &Body,
+        pose: Pose2,
+        b: &hardware::OrientedBox,
+    ) -> Result<(), Touch> {
         let off_map = Touch {
             cell: map
                 .geometry()
                 .lattice_cell(terrain::grid_map::Position::new(pose.x_m, pose.y_m)),
             reasons: reason::UNKNOWN,
         };
-        if !map.on_map(&b) {
+        if !map.on_map(b) {
             return Err(off_map);
         }
         self.scratch.clear();
-        map.box_touches(&b, &mut self.scratch);
+        map.box_touches(b, &mut self.scratch);
         if let Some(t) = self
             .scratch
             .iter()
@@ -236,21 +271,6 @@ impl<'a> Motion<'a> {
             .find(|t| self.start_contact.binary_search(t).is_err())
         {
             return Err(*t);
-        }
-        let g = map.geometry();
-        for foot in body.feet_at(pose) {
-            let cell = g.lattice_cell(terrain::grid_map::Position::new(foot[0], foot[1]));
-            let flags = g
-                .index_of_lattice(cell)
-                .map_or(reason::UNKNOWN, |i| map.flags(i));
-            let trodden =
-                self.start_feet.contains(&cell) || self.trail.is_some_and(|t| t.contains(cell));
-            if flags != 0 && !trodden {
-                return Err(Touch {
-                    cell,
-                    reasons: flags,
-                });
-            }
         }
         Ok(())
     }
