@@ -764,9 +764,10 @@ async fn policy(
     let mode = match string(&body, "mode")? {
         Some("auto") => PolicyMode::Auto,
         Some("ask") => PolicyMode::Ask,
+        Some("deny") => PolicyMode::Deny,
         Some(other) => {
             return Err(ApiError::invalid(format!(
-                "mode must be \"auto\" or \"ask\", got {other:?}"
+                "mode must be \"auto\", \"ask\" or \"deny\", got {other:?}"
             )));
         }
         None => return Err(ApiError::bad("mode is missing")),

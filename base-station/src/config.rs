@@ -173,6 +173,9 @@ pub enum PolicyMode {
     Auto,
     /// The operator decides; no answer within the timeout is a denial.
     Ask,
+    /// The base denies every request at once (no probing today: the robot avoids questionable
+    /// ground as if nothing held there).
+    Deny,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -14,6 +14,8 @@
 //! - [`persist`]: the global map on disk (`.npz` and a ROS map), written atomically.
 //! - [`mission`]: simulated missions end to end (`demo`, `run`, `suite`): the base station here,
 //!   a simulated robot agent as a separate process.
+//! - [`sweep`]: robustness sweeps (`suite`): every scenario over many seeds, judged against its
+//!   expected outcome.
 
 pub mod api;
 pub mod config;
@@ -26,6 +28,7 @@ pub mod persist;
 pub mod planning;
 pub mod record;
 pub mod state;
+pub mod sweep;
 
 /// Resolves on Ctrl-C (SIGINT) or SIGTERM (what `kill`, systemd and a closing terminal send), so
 /// that every way of stopping the base station saves the map and stops its simulated robot.

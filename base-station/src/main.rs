@@ -4,7 +4,7 @@
 //! base-station demo [SCENARIO]                 # console + a simulated robot, real time
 //! base-station serve [--config FILE]           # console and global map alone, for a real robot
 //! base-station run SCENARIO --result OUT.json  # one headless run in lockstep
-//! base-station suite DIR                       # every scenario of DIR, with and without probing
+//! base-station suite DIR --seeds 1..20         # every scenario of DIR over many seeds, judged
 //! base-station plan MAP.npz --start X,Y --goal X,Y   # plan on a saved map
 //! base-station router                          # a bare Zenoh router
 //! ```
@@ -43,8 +43,9 @@ enum Command {
     /// One headless run of a scenario, both processes over local Zenoh, in lockstep (as fast as
     /// the computation allows, deterministic); writes the result file.
     Run(RunArgs),
-    /// Run every scenario (*.toml) of a folder, with and without probing; print a table and
-    /// write a JSON summary.
+    /// Run every scenario (*.toml) of a folder, with and without probing, over the given seeds
+    /// (optionally perturbed), judge each run against what the scenario should end as, print a
+    /// table and write a JSON summary; fails when a run with probing falls or collides.
     Suite(SuiteArgs),
     /// A Zenoh router alone: robots and base stations on different machines connect to it as
     /// clients (`--zenoh-mode client`) when they cannot reach each other directly.
@@ -170,14 +171,37 @@ struct RunArgs {
 
 #[derive(clap::Args)]
 struct SuiteArgs {
-    /// The folder of scenario files.
+    /// The folder of scenario files; its `expected.toml`, if any, says what each should end as
+    /// (without it, or for a file it does not name: `reached_goal` where the simulator's
+    /// verifiable oracle has a path, `no_path` where it has none).
     dir: PathBuf,
     /// Where the results, the logs and summary.json go.
     #[arg(long, default_value = "suite-results")]
     out: PathBuf,
-    /// Only with probing (default: each scenario with and without).
+    /// Only with probing (default: each scenario with and without; the runs without probing are
+    /// the vision-only baseline and never fail the suite).
     #[arg(long)]
     probing_only: bool,
+    /// The seeds to run each scenario with: `7`, `1..20` (inclusive), `1,3,5` (default: each
+    /// file's own seed).
+    #[arg(long, value_name = "SEEDS", value_parser = base_station::sweep::parse_seeds)]
+    seeds: Option<Vec<u64>>,
+    /// How many runs go at once (each is a base station and an agent process pair).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Fail when any run with probing ends otherwise than expected (not only when one falls or
+    /// collides).
+    #[arg(long)]
+    strict: bool,
+    /// Perturbation: scale the agent's pose, map and status rates by this.
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    rate_scale: f64,
+    /// Perturbation: scale the simulated camera's noise by this.
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    noise_scale: f64,
+    /// Perturbation: odometry heading drift in rad per sqrt(m) walked.
+    #[arg(long, value_name = "RAD_PER_SQRT_M", default_value_t = 0.0)]
+    odometry_drift: f64,
     #[command(flatten)]
     mission: MissionArgs,
 }
@@ -293,6 +317,8 @@ fn mission_options(
         work_dir,
         linger: false,
         save_map: true,
+        approval: None,
+        agent_args: Vec::new(),
     })
 }
 
@@ -375,99 +401,52 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
 }
 
 async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
-    let mut scenarios: Vec<PathBuf> = std::fs::read_dir(&args.dir)
-        .with_context(|| format!("reading {}", args.dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    scenarios.sort();
-    if scenarios.is_empty() {
-        anyhow::bail!("no scenario files (*.toml) in {}", args.dir.display());
+    for (flag, v, min) in [
+        ("--rate-scale", args.rate_scale, f64::MIN_POSITIVE),
+        ("--noise-scale", args.noise_scale, 0.0),
+        ("--odometry-drift", args.odometry_drift, 0.0),
+    ] {
+        if !(v.is_finite() && v >= min) {
+            anyhow::bail!("{flag} must be a non-negative number (rates: positive), got {v}");
+        }
     }
-    // Every file is checked before the first run.
-    for path in &scenarios {
-        mission::load_scenario(path)?;
+    if args.jobs == 0 {
+        anyhow::bail!("--jobs must be at least 1");
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let modes: &[bool] = if args.probing_only {
-        &[true]
-    } else {
-        &[true, false]
+    let mut agent_args = Vec::new();
+    for (flag, v, default) in [
+        ("--rate-scale", args.rate_scale, 1.0),
+        ("--noise-scale", args.noise_scale, 1.0),
+        ("--odometry-drift", args.odometry_drift, 0.0),
+    ] {
+        if v != default {
+            agent_args.extend([flag.to_owned(), v.to_string()]);
+        }
+    }
+    let seeds: Vec<Option<u64>> = match &args.seeds {
+        Some(seeds) => seeds.iter().copied().map(Some).collect(),
+        None => vec![None],
     };
-    let total = scenarios.len() * modes.len();
-    let mut rows = Vec::new();
-    let started = std::time::Instant::now();
-    for (k, (path, probing)) in scenarios
-        .iter()
-        .flat_map(|p| modes.iter().map(move |m| (p, *m)))
-        .enumerate()
-    {
-        let stem = path
-            .file_stem()
-            .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-        let label = format!("{stem}{}", if probing { "" } else { " (no probing)" });
-        let done = k * 30 / total;
-        eprint!(
-            "\r[{}{}] {}/{} {label:<40}",
-            "#".repeat(done),
-            ".".repeat(30 - done),
-            k + 1,
-            total
-        );
-        let mut mission_args = args.mission.clone();
-        mission_args.no_probing = !probing;
-        let name = format!("{stem}{}", if probing { "" } else { "-no-probing" });
-        let mut options = mission_options(&mission_args, path.clone(), args.out.join(&name))?;
-        options.config.persist.dir = args.out.join(&name).join("map");
-        let result = match mission::run_mission(&options).await {
-            Ok(r) => r,
-            Err(e) => {
-                eprintln!("\n{label}: {e:#}");
-                rows.push(serde_json::json!({"scenario": stem, "probing": probing, "error": format!("{e:#}")}));
-                continue;
-            }
-        };
-        let text = serde_json::to_string_pretty(&result)?;
-        sim::files::write_atomically(&args.out.join(format!("{name}.json")), text.as_bytes())?;
-        rows.push(serde_json::to_value(&result)?);
-    }
-    eprintln!(
-        "\r[{}] {total}/{total} done in {:.0} s{:40}",
-        "#".repeat(30),
-        started.elapsed().as_secs_f64(),
-        ""
-    );
-    println!(
-        "{:<24} {:<8} {:<13} {:>6} {:>9} {:>9} {:>9} {:>8}",
-        "scenario", "probing", "outcome", "probes", "path_m", "oracle_m", "sim_s", "speedup"
-    );
-    for r in &rows {
-        let f = |k: &str| r.get(k).and_then(serde_json::Value::as_f64);
-        let opt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1}"));
-        println!(
-            "{:<24} {:<8} {:<13} {:>6} {:>9} {:>9} {:>9} {:>8}",
-            r["scenario"].as_str().unwrap_or("?"),
-            if r["probing"].as_bool().unwrap_or(false) {
-                "yes"
-            } else {
-                "no"
-            },
-            r.get("outcome").and_then(|v| v.as_str()).unwrap_or("error"),
-            r.get("probes")
-                .and_then(|v| v.as_array())
-                .map_or(0, Vec::len),
-            opt(f("path_length_m")),
-            opt(f("oracle_path_length_m")),
-            opt(f("sim_time_s")),
-            f("speedup").map_or_else(|| "-".to_owned(), |v| format!("{v:.1}x")),
-        );
-    }
-    let summary = serde_json::json!({ "runs": rows });
-    let path = args.out.join("summary.json");
-    sim::files::write_atomically(&path, serde_json::to_string_pretty(&summary)?.as_bytes())?;
-    println!("summary: {}", path.display());
-    Ok(())
+    let mission_args = args.mission.clone();
+    let options = base_station::sweep::SweepOptions {
+        dir: args.dir.clone(),
+        out: args.out.clone(),
+        seeds,
+        baseline: !args.probing_only,
+        jobs: args.jobs,
+        strict: args.strict,
+        mission: std::sync::Arc::new(move |job, work| {
+            let mut m = mission_args.clone();
+            m.no_probing = !job.probing;
+            m.auto_approve = true;
+            m.seed = job.seed.or(m.seed);
+            let mut options = mission_options(&m, job.file.clone(), work)?;
+            options.approval = Some(job.approval);
+            options.agent_args = agent_args.clone();
+            Ok(options)
+        }),
+    };
+    base_station::sweep::sweep(options).await
 }
 
 fn load_config(args: &ServeArgs) -> anyhow::Result<BaseConfig> {

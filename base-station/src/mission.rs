@@ -61,6 +61,10 @@ pub struct MissionOptions {
     pub linger: bool,
     /// Save the global map into the configuration's `persist.dir` at the end.
     pub save_map: bool,
+    /// Replaces the approval policy (a sweep's scenario that must be run with probes denied).
+    pub approval: Option<PolicyMode>,
+    /// More arguments for the simulated agent (a sweep's perturbations: `--rate-scale 0.8`).
+    pub agent_args: Vec<String>,
 }
 
 /// The result file of `../shared/scenario-format.md`, with extra fields.
@@ -89,6 +93,19 @@ pub struct RunResult {
     pub no_path_reason: Option<String>,
     /// The shortest safe path on the simulator's oracle grid (None: none exists).
     pub oracle_path_length_m: Option<f64>,
+    /// The shortest path over ground that is safe and that a probe could show safe (None: a
+    /// robot that probes before it steps has no way to the goal).
+    #[serde(default)]
+    pub oracle_verifiable_path_length_m: Option<f64>,
+    /// The robot's last state and reason (for example "stuck: no progress ...").
+    #[serde(default)]
+    pub robot_state: Option<String>,
+    /// Commands the robot's safety shield replaced by a stop, and probe spots no safe pose
+    /// reached.
+    #[serde(default)]
+    pub shield_stops: u64,
+    #[serde(default)]
+    pub probes_unreachable: u32,
     /// The global map saved at the end (`.npz`), if it was.
     #[serde(default)]
     pub map_file: Option<PathBuf>,
@@ -119,6 +136,12 @@ struct AgentOutcome {
     maps_published: u64,
     map_bytes_sent: u64,
     bytes_sent: u64,
+    #[serde(default)]
+    final_state: Option<String>,
+    #[serde(default)]
+    shield_stops: u64,
+    #[serde(default)]
+    probes_unreachable: u32,
 }
 
 /// Loads and checks a scenario file (the contract's errors, before anything runs).
@@ -175,8 +198,27 @@ pub fn free_port() -> anyhow::Result<u16> {
         .port())
 }
 
+/// Which oracle grid of the simulator to plan on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Oracle {
+    /// Where a foot is safe.
+    Safe,
+    /// Where a foot is safe and a probe could show it (see
+    /// `sim::GroundTruth::foot_is_verifiably_safe`).
+    Verifiable,
+}
+
 /// The length of the shortest safe path on the simulator's oracle grid, if there is one.
 pub fn oracle_path_length(scenario: &Scenario, seed: Option<u64>) -> Option<f64> {
+    oracle_path_length_on(scenario, seed, Oracle::Safe)
+}
+
+/// [`oracle_path_length`] on either oracle grid.
+pub fn oracle_path_length_on(
+    scenario: &Scenario,
+    seed: Option<u64>,
+    oracle: Oracle,
+) -> Option<f64> {
     use terrain::grid_map::Index;
     use terrain::planner::{Planner, PlannerConfig, PreparedGrid, TraversabilityGrid};
     const RES_M: f64 = 0.1;
@@ -188,7 +230,11 @@ pub fn oracle_path_length(scenario: &Scenario, seed: Option<u64>) -> Option<f64>
             ..Default::default()
         },
     );
-    let (width, height, values) = sim.ground_truth().oracle_traversability(RES_M);
+    let truth = sim.ground_truth();
+    let (width, height, values) = match oracle {
+        Oracle::Safe => truth.oracle_traversability(RES_M),
+        Oracle::Verifiable => truth.verifiable_oracle_traversability(RES_M),
+    };
     let grid = TraversabilityGrid {
         width,
         height,
@@ -216,7 +262,10 @@ pub fn oracle_path_length(scenario: &Scenario, seed: Option<u64>) -> Option<f64>
 /// Runs one simulated mission to its end and returns its result.
 pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> {
     let scenario = load_scenario(&options.scenario)?;
-    let config = config_for(options.config.clone(), &scenario, options.auto_approve);
+    let mut config = config_for(options.config.clone(), &scenario, options.auto_approve);
+    if let Some(approval) = options.approval {
+        config.mission.approval = approval;
+    }
     if let Some(addr) = options.console {
         api::check_access(addr, config.http.token.as_deref())?;
     }
@@ -269,7 +318,7 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
         }
         None => None,
     };
-    if policy == PolicyMode::Ask && options.console.is_none() {
+    if policy == PolicyMode::Ask && options.console.is_none() && options.approval.is_none() {
         tracing::warn!(
             timeout_s,
             "probe approvals are set to ask, and no console is served: each probe request will \
@@ -313,6 +362,7 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
     if let Some(seed) = options.seed {
         command.arg("--seed").arg(seed.to_string());
     }
+    command.args(&options.agent_args);
     let wall_start = Instant::now();
     let mut child = command
         .spawn()
@@ -381,6 +431,14 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
         bytes_per_s: agent.bytes_sent as f64 / agent.sim_time_s.max(1e-9),
         no_path_reason,
         oracle_path_length_m: oracle_path_length(&scenario, options.seed),
+        oracle_verifiable_path_length_m: oracle_path_length_on(
+            &scenario,
+            options.seed,
+            Oracle::Verifiable,
+        ),
+        robot_state: agent.final_state,
+        shield_stops: agent.shield_stops,
+        probes_unreachable: agent.probes_unreachable,
         map_file: None,
     };
     let mut result = result;

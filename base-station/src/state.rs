@@ -591,7 +591,7 @@ impl Station {
         }
         let time_s = self.robot_entry(id).time_s;
         let deadline_s = match self.policy.mode {
-            PolicyMode::Auto => None,
+            PolicyMode::Auto | PolicyMode::Deny => None,
             PolicyMode::Ask => Some(request.stamp_s + self.policy.timeout_s),
         };
         let text = format!(
@@ -617,6 +617,8 @@ impl Station {
         self.event(&mut out, time_s, "info", text);
         if self.policy.mode == PolicyMode::Auto {
             self.decide(&key, true, DecidedBy::Policy, &mut out);
+        } else if self.policy.mode == PolicyMode::Deny {
+            self.decide(&key, false, DecidedBy::Policy, &mut out);
         } else if let Some(entry) = self.probes.get(&key) {
             out.console
                 .push(ConsoleEvent::Json(probe_request_json(entry)));
@@ -923,8 +925,9 @@ impl Station {
             "info",
             format!("approval policy: {mode:?}, timeout {timeout_s} s"),
         );
-        // Switching to automatic approves what is waiting; new deadlines apply to new requests.
-        if mode == PolicyMode::Auto {
+        // Switching to automatic approves what is waiting (to denying, denies it); new
+        // deadlines apply to new requests.
+        if mode != PolicyMode::Ask {
             let pending: Vec<_> = self
                 .probes
                 .iter()
@@ -932,7 +935,7 @@ impl Station {
                 .map(|(k, _)| k.clone())
                 .collect();
             for key in pending {
-                self.decide(&key, true, DecidedBy::Policy, &mut out);
+                self.decide(&key, mode == PolicyMode::Auto, DecidedBy::Policy, &mut out);
             }
         }
         Ok(out)

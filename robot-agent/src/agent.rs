@@ -501,6 +501,11 @@ impl Agent {
         if let Err(e) = self.perception.update_traversability() {
             warn!(error = %e, "traversability update failed");
         }
+        if self.config.probing {
+            let c_max = self.perception.terrain().traversability.max_collapsibility;
+            self.probing
+                .apply_soft_prior(self.perception.map_mut(), c_max);
+        }
         self.refresh_constraints();
     }
 
@@ -678,7 +683,9 @@ impl Agent {
                 let region_id = self
                     .region_for(&target)
                     .map_or(target.region_id, |(id, _)| id);
-                self.record(0, &target, RecordKind::Unreachable, 1.0);
+                self.probing.note_unreachable(target.class, target.spot);
+                self.tried_spots.clear();
+                self.refresh_map();
                 self.outbox
                     .push(Outgoing::ProbeUnreachable(protocol::ProbeUnreachable {
                         region_id: RegionId(region_id),
@@ -989,35 +996,31 @@ impl Agent {
         };
         // The aim: the goal when it is in reach, else the farthest reachable point of the path
         // within the horizon.
+        // The aim: the goal when the guidance says it is near, else `horizon` metres of
+        // cost-to-go ahead of where the robot stands. The field routes around what the local
+        // map knows, to any part of the path inside the map: a stretch of the path that the
+        // local map shows blocked (ground the base station has not seen yet, say) is bypassed
+        // to the path beyond it, if there is a way.
+        let h_here = self.cost_to_go_here(pose);
+        if !h_here.is_finite() {
+            return MotionReport::Blocked(self.blocked_reason(samples, horizon));
+        }
         let goal = self.goal.as_ref().map(|g| ([g.x_m, g.y_m], g.tolerance_m));
-        let last = samples.last().copied().unwrap_or(first);
         let aim = match goal {
             Some((point, tolerance))
-                if last.remaining_m <= 1e-6
-                    && last.s_m <= horizon
-                    && self.field.at(point[0], point[1]).is_finite() =>
+                if self.field.at(point[0], point[1]).is_finite()
+                    && f64::from(h_here) <= horizon * 1.5 =>
             {
                 Aim::Guidance {
                     level: 0.0,
                     goal: Some((point, tolerance * 0.6)),
                 }
             }
-            _ => {
-                let level = samples
-                    .iter()
-                    .take_while(|s| s.s_m <= horizon)
-                    .filter(|s| self.field.at(s.point[0], s.point[1]).is_finite())
-                    .last()
-                    .map(|s| s.remaining_m as f32);
-                match level {
-                    Some(level) => Aim::Guidance { level, goal: None },
-                    None => {
-                        return MotionReport::Blocked(self.blocked_reason(samples, horizon));
-                    }
-                }
-            }
+            _ => Aim::Guidance {
+                level: (h_here - horizon as f32).max(0.0),
+                goal: None,
+            },
         };
-        let h_here = self.field.at(pose.x_m, pose.y_m);
         let aim = match (self.driver.aim(), aim) {
             // The same aim, nudged by a replanned path, and still well ahead: keep the plan (no
             // dithering).
@@ -1066,6 +1069,23 @@ impl Agent {
         MotionReport::Moving
     }
 
+    /// The guidance's cost-to-go where the robot stands: at its cell, or (a robot standing
+    /// nearer hard ground than the field's cells allow, beside a patch it just probed) the least
+    /// of the cells within its inscribed radius.
+    fn cost_to_go_here(&self, pose: Pose2) -> f32 {
+        let here = self.field.at(pose.x_m, pose.y_m);
+        if here.is_finite() {
+            return here;
+        }
+        let g = self.constraints.geometry();
+        g.circle_indices(
+            Position::new(pose.x_m, pose.y_m),
+            self.body.inscribed_radius_m() + g.resolution_m,
+        )
+        .map(|i| self.field.at_cell(g.linear(i)))
+        .fold(f32::INFINITY, f32::min)
+    }
+
     /// The target for probing the region at `contact` (where the path's corridor first meets
     /// it, at path sample `at`): the region's cell nearest the path a little way past the
     /// contact, as deep as the arm reaches from a pose outside the region, so that the verdict
@@ -1111,13 +1131,15 @@ impl Agent {
         reachable: &dyn Fn(Position) -> bool,
     ) -> Option<Position> {
         let (class, cells) = self.probing.component_at(index)?;
+        let mut exclude = self.tried_spots.clone();
+        exclude.extend(self.probing.unreachable());
         choose_probe_spot(
             class,
             &cells,
             self.perception.map(),
             near,
             self.config.probe_inset_m,
-            &self.tried_spots,
+            &exclude,
             reachable,
         )
     }

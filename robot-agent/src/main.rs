@@ -16,7 +16,7 @@ use hardware::{LeggedBase, ProbeArm, ProbeStatus};
 use protocol::RobotId;
 use robot_agent::agent::AgentConfig;
 use robot_agent::net::ZenohSettings;
-use robot_agent::runner::{NoPathPolicy, SimRunOptions, run_sim};
+use robot_agent::runner::{NoPathPolicy, Perturbation, SimRunOptions, run_sim};
 use serde::{Deserialize, Serialize};
 use sim::files::write_atomically;
 use terrain::collapsibility::evaluate_probe;
@@ -105,6 +105,16 @@ struct RunArgs {
     /// another goal, or the time limit); what `base-station demo` uses.
     #[arg(long)]
     hold_on_no_path: bool,
+    /// Simulation only, robustness runs: scale the pose, map and status rates by this.
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    rate_scale: f64,
+    /// Simulation only, robustness runs: scale the camera's depth and colour noise by this.
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    noise_scale: f64,
+    /// Simulation only, robustness runs: odometry heading drift in rad per sqrt(m) walked (and a
+    /// distance scale error of ten times this).
+    #[arg(long, value_name = "RAD_PER_SQRT_M", default_value_t = 0.0)]
+    odometry_drift: f64,
 }
 
 #[derive(Subcommand, Debug)]
@@ -370,7 +380,13 @@ fn run_agent(args: RunArgs) -> Result<()> {
             Some(text) => Some(parse_start(text)?),
             None => None,
         },
+        perturbation: Perturbation {
+            rate_scale: args.rate_scale,
+            noise_scale: args.noise_scale,
+            odometry_drift: args.odometry_drift,
+        },
     };
+    options.perturbation.validate()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

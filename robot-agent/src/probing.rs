@@ -38,6 +38,12 @@ pub struct ProbingConfig {
     /// verdict only makes the robot avoid more).
     pub soft_verdict_radius_m: f64,
 
+    /// Unprobed ground of a class within this of a collapsing verdict of that class is
+    /// suspect: it scores `soft_prior_score` (at most) for the planners, so that the way bends
+    /// away from where ground was found collapsing and the probes go where ground is likelier to
+    /// hold (it still needs a probe before a foot goes there).
+    pub soft_prior_radius_m: f64,
+    pub soft_prior_score: f32,
     /// Questionable pieces smaller than this are slivers (judged with a neighbouring verdict).
     pub sliver_area_m2: f64,
     /// A sliver is judged with a record that holds whose spot lies within this of every cell of
@@ -50,7 +56,9 @@ impl Default for ProbingConfig {
         Self {
             verdict_radius_m: 0.35,
             verdict_ahead_m: 0.1,
-            soft_verdict_radius_m: 1.0,
+            soft_verdict_radius_m: 0.6,
+            soft_prior_radius_m: 1.5,
+            soft_prior_score: 0.15,
 
             sliver_area_m2: 0.1,
             sliver_reach_m: 0.45,
@@ -69,12 +77,10 @@ impl ProbingConfig {
     }
 
     /// How far a record speaks: a probe by its verdict; a denial for its whole region (what the
-    /// operator was asked about); ground no safe pose reaches around its spot, as far as a
-    /// verdict that held would speak (the path moves on to ground the arm can reach).
+    /// operator was asked about).
     pub fn record_radius(&self, kind: RecordKind, c: f64, c_max: f64) -> f64 {
         match kind {
             RecordKind::Probed => self.radius(c, c_max),
-            RecordKind::Unreachable => self.verdict_radius_m,
             RecordKind::Denied => f64::INFINITY,
         }
     }
@@ -88,8 +94,6 @@ pub enum RecordKind {
     Probed,
     /// The operator (or the policy's timeout) denied it: the region is avoided as if nothing held.
     Denied,
-    /// No safe pose reaches the ground with the arm: avoided as if nothing held, and reported.
-    Unreachable,
 }
 
 /// A verdict on a region, as the probing state machine reports it.
@@ -157,6 +161,9 @@ pub struct ProbingMap {
     classes_geometry: Option<terrain::grid_map::Geometry>,
     /// Per cell, what probing says of it (logical row-major over `classes_geometry`).
     ground: Vec<Ground>,
+    /// Spots no safe pose let the arm reach, with their class: suspect ground (see
+    /// [`ProbingMap::apply_soft_prior`]), and spots the probing planner does not choose again.
+    unreachable: Vec<(SemanticClass, Position)>,
 }
 
 /// What probing says of a cell, for the motion layer.
@@ -340,11 +347,12 @@ impl ProbingMap {
                 continue;
             };
             let reach = reach + radius_of(&self.records[k]) - self.config.verdict_radius_m;
+            let holds = self.records[k].collapsibility <= c_max;
             let record = &mut self.records[k];
             if region
                 .cells
                 .iter()
-                .any(|&c| g.position_of(c).distance_to(record.spot) > reach)
+                .any(|&c| !record.reaches(g.position_of(c), reach, ahead, holds))
             {
                 continue;
             }
@@ -404,6 +412,52 @@ impl ProbingMap {
         self.labels = Some(labels);
         self.classes = classes;
         self.classes_geometry = Some(g);
+    }
+
+    /// Notes a spot no safe pose let the arm reach. Nothing is written into the map's
+    /// collapsibility (the ground may be firm, and seen from elsewhere reachable); the spot
+    /// becomes suspect ground that the planners avoid where they can, and is not chosen again.
+    pub fn note_unreachable(&mut self, class: SemanticClass, spot: Position) {
+        self.unreachable.push((class, spot));
+    }
+
+    /// The spots noted unreachable.
+    pub fn unreachable(&self) -> impl Iterator<Item = Position> + '_ {
+        self.unreachable.iter().map(|(_, p)| *p)
+    }
+
+    /// Caps the traversability of suspect ground (see [`ProbingConfig::soft_prior_radius_m`];
+    /// around a spot noted unreachable, within the verdict radius): run after Algorithm 1 has
+    /// written the layer.
+    pub fn apply_soft_prior(&self, map: &mut GridMap, c_max: f64) {
+        let Some(t_id) = map.layer_id(terrain::traversability::TRAVERSABILITY) else {
+            return;
+        };
+        let Some(g) = self.classes_geometry.filter(|g| g == map.geometry()) else {
+            return;
+        };
+        let score = self.config.soft_prior_score;
+        let suspects = self
+            .records
+            .iter()
+            .filter(|r| r.collapsibility > c_max)
+            .map(|r| (r.class, r.spot, self.config.soft_prior_radius_m))
+            .chain(
+                self.unreachable
+                    .iter()
+                    .map(|&(c, p)| (c, p, self.config.verdict_radius_m)),
+            );
+        for (class, spot, r) in suspects {
+            for index in g.circle_indices(spot, r) {
+                let i = g.linear(index);
+                if self.ground[i] == Ground::Unprobed && self.classes[i] == Some(class) {
+                    let t = map.get(t_id, index).unwrap_or(f32::NAN);
+                    if t.is_nan() || t > score {
+                        map.set(t_id, index, score);
+                    }
+                }
+            }
+        }
     }
 
     /// The connected questionable ground of one class around `index`, across tile borders: the
@@ -593,7 +647,13 @@ mod tests {
     fn a_probed_region_keeps_its_verdict_as_the_map_moves() {
         let config = TerrainConfig::default();
         let mut map = plants_map(1.0, 2.0);
-        let mut probing = ProbingMap::new();
+        // A verdict wide enough to speak for the whole 1 x 2 m region.
+        let mut probing = ProbingMap::with_config(ProbingConfig {
+            verdict_radius_m: 2.0,
+            verdict_ahead_m: 2.0,
+            soft_verdict_radius_m: 2.0,
+            ..ProbingConfig::default()
+        });
         probing.update(&mut map, &config, 0.7);
         assert_eq!(probing.regions().len(), 1);
         let (id, region) = probing.regions()[0].clone();
@@ -643,36 +703,137 @@ mod tests {
         );
     }
 
+    /// The collapsibility the map holds at `(x, y)`, or NaN.
+    fn c_at(map: &GridMap, x: f64, y: f64) -> f32 {
+        map.at_position(COLLAPSIBILITY, Position::new(x, y))
+            .unwrap_or(f32::NAN)
+    }
+
+    fn probe(probing: &mut ProbingMap, map: &GridMap, at: [f64; 2], c: f64, from: [f64; 2]) {
+        let g = map.geometry();
+        let index = g.index_of(Position::new(at[0], at[1])).unwrap();
+        let region_id = probing.region_at(index).expect("a region at the spot");
+        assert!(probing.record(
+            map,
+            &TerrainConfig::default(),
+            RegionVerdict {
+                probe_id: 1,
+                region_id,
+                kind: RecordKind::Probed,
+                spot: Position::new(at[0], at[1]),
+                collapsibility: c,
+                from: Some(Position::new(from[0], from[1])),
+            },
+        ));
+    }
+
     #[test]
-    fn ground_beyond_the_probed_tile_needs_its_own_probe() {
-        // A 3 m long strip with 1 m^2 tiles: probing the first tile leaves the rest questionable.
+    fn a_verdict_speaks_for_a_small_disc_and_not_past_the_spot() {
+        // A plant strip from x = 1 to 3.5 m; the robot probed (1.5, 1.0) from (0.8, 1.0).
+        let config = TerrainConfig::default();
+        let mut map = plants_map(1.0, 3.5);
+        let mut probing = ProbingMap::new();
+        probing.update(&mut map, &config, 0.7);
+        probe(&mut probing, &map, [1.5, 1.0], 0.0, [0.8, 1.0]);
+        probing.update(&mut map, &config, 0.7);
+        let r = probing.config().verdict_radius_m;
+        let ahead = probing.config().verdict_ahead_m;
+        // Behind and beside the spot, within the radius: the verdict speaks.
+        assert_eq!(c_at(&map, 1.5 - r + 0.05, 1.0), 0.0);
+        assert_eq!(c_at(&map, 1.5, 1.0 + r - 0.05), 0.0);
+        // Past the spot as the robot saw it, or past the radius: it does not.
+        assert!(c_at(&map, 1.5 + ahead + 0.05, 1.0).is_nan());
+        assert!(c_at(&map, 1.5, 1.0 + r + 0.05).is_nan());
+        // That ground is still questionable: a region, with a probe of its own to come.
+        let g = *map.geometry();
+        let beyond = g.index_of(Position::new(2.5, 1.0)).unwrap();
+        assert!(probing.region_at(beyond).is_some());
+        assert_eq!(probing.ground_at(beyond), Ground::Unprobed);
+    }
+
+    #[test]
+    fn a_verdict_that_holds_yields_to_a_collapsing_one_nearer_the_ground() {
+        // Two probes 0.4 m apart on one strip: the first held, the second did not. Ground
+        // nearer the second spot is not the first's to speak for.
+        let config = TerrainConfig::default();
+        let mut map = plants_map(1.0, 3.5);
+        let mut probing = ProbingMap::new();
+        probing.update(&mut map, &config, 0.7);
+        probe(&mut probing, &map, [1.6, 1.0], 0.0, [0.9, 1.0]);
+        probing.update(&mut map, &config, 0.7);
+        probe(&mut probing, &map, [2.0, 1.0], 0.95, [1.3, 1.0]);
+        probing.update(&mut map, &config, 0.7);
+        let c_max = config.traversability.max_collapsibility as f32;
+        assert_eq!(c_at(&map, 1.45, 1.0), 0.0);
+        // 1.75 m is within the first verdict's radius but nearer the second spot... barely not:
+        // 1.85 m is.
+        assert!(c_at(&map, 1.85, 1.0) > c_max);
+        // Unprobed ground near the collapsing spot is suspect: it scores low for the planners.
+        let t_id = map.ensure_layer(terrain::traversability::TRAVERSABILITY);
+        map.storage_mut(t_id).fill(0.8);
+        probing.apply_soft_prior(&mut map, config.traversability.max_collapsibility);
+        let t = map
+            .at_position(
+                terrain::traversability::TRAVERSABILITY,
+                Position::new(3.2, 1.0),
+            )
+            .unwrap_or(f32::NAN);
+        assert!(t <= probing.config().soft_prior_score, "{t}");
+    }
+
+    #[test]
+    fn a_sliver_is_judged_with_the_verdict_beside_it() {
+        // A strip from x = 1.0 to 1.55 m cut by the splitting tiles (0.5 m) at x = 1.5: the
+        // pieces east of that line are slivers of 0.05 x 0.5 m. A verdict whose disc (0.2 m)
+        // ends just short of the sliver beside it leaves that sliver, which is then judged with
+        // it rather than asked about on its own; the slivers farther away stay questionable.
         let config = TerrainConfig {
             regions: terrain::regions::RegionConfig {
-                max_region_area_m2: 1.0,
+                max_region_area_m2: 0.25,
+                min_cells: 1,
                 ..Default::default()
             },
             ..TerrainConfig::default()
         };
-        let mut map = plants_map(0.0, 4.0);
-        let mut probing = ProbingMap::new();
+        let mut map = plants_map(1.0, 1.55);
+        let mut probing = ProbingMap::with_config(ProbingConfig {
+            verdict_radius_m: 0.2,
+            verdict_ahead_m: 1.0,
+            sliver_reach_m: 0.5,
+            ..ProbingConfig::default()
+        });
         probing.update(&mut map, &config, 0.7);
-        let first = probing.regions().len();
-        assert!(first >= 4, "{first}");
-        let (id, r) = probing.regions()[0].clone();
-        probing.record(
+        let sliver_area = probing.config().sliver_area_m2;
+        let slivers = |p: &ProbingMap| {
+            p.regions()
+                .iter()
+                .filter(|(_, r)| r.area_m2 < sliver_area)
+                .map(|(_, r)| r.centroid)
+                .collect::<Vec<_>>()
+        };
+        let before = slivers(&probing);
+        assert_eq!(before.len(), 4, "{before:?}");
+        // Probed from the south at (1.3, 0.75): the sliver of the tile row 0.5 .. 1.0 m lies
+        // beside the spot, within 0.5 m of it.
+        let g = *map.geometry();
+        let index = g.index_of(Position::new(1.3, 0.75)).unwrap();
+        let region_id = probing.region_at(index).unwrap();
+        assert!(probing.record(
             &map,
             &config,
             RegionVerdict {
                 probe_id: 1,
-                region_id: id,
+                region_id,
                 kind: RecordKind::Probed,
-                spot: r.centroid,
-                collapsibility: 0.1,
-                from: None,
-                from_foot: None,
+                spot: Position::new(1.3, 0.75),
+                collapsibility: 0.0,
+                from: Some(Position::new(1.3, 0.05)),
             },
-        );
+        ));
         probing.update(&mut map, &config, 0.7);
-        assert_eq!(probing.regions().len(), first - 1);
+        let after = slivers(&probing);
+        assert_eq!(after.len(), 3, "{after:?}");
+        assert!(after.iter().all(|c| (c.y - 0.75).abs() > 0.3), "{after:?}");
+        assert_eq!(c_at(&map, 1.525, 0.75), 0.0);
     }
 }

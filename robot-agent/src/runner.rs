@@ -52,6 +52,72 @@ pub struct SimRunOptions {
     /// Start the simulated robot here instead of at the scenario's start: `[x_m, y_m,
     /// heading_rad]` (a restarted agent carries on from where its robot stands).
     pub start: Option<[f64; 3]>,
+    /// Robustness runs: the simulated hardware and the agent's rates made worse than the
+    /// scenario says (see [`Perturbation`]).
+    pub perturbation: Perturbation,
+}
+
+/// How a robustness run departs from its scenario: publication rates scaled, the camera's
+/// noise scaled, odometry that drifts. The default departs in nothing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Perturbation {
+    /// The agent's pose, map and status rates times this.
+    pub rate_scale: f64,
+    /// The camera's depth and colour noise times this.
+    pub noise_scale: f64,
+    /// Odometry drift: the heading random walk in radians per square root of metre walked,
+    /// and a distance scale error of ten times this (std-dev, drawn once per run).
+    pub odometry_drift: f64,
+}
+
+impl Default for Perturbation {
+    fn default() -> Self {
+        Perturbation {
+            rate_scale: 1.0,
+            noise_scale: 1.0,
+            odometry_drift: 0.0,
+        }
+    }
+}
+
+impl Perturbation {
+    /// Checks the factors (positive rates and noise, non-negative drift).
+    pub fn validate(&self) -> Result<()> {
+        if !(self.rate_scale.is_finite() && self.rate_scale > 0.0) {
+            anyhow::bail!(
+                "--rate-scale must be a positive number, got {}",
+                self.rate_scale
+            );
+        }
+        if !(self.noise_scale.is_finite() && self.noise_scale >= 0.0) {
+            anyhow::bail!(
+                "--noise-scale must be a non-negative number, got {}",
+                self.noise_scale
+            );
+        }
+        if !(self.odometry_drift.is_finite() && self.odometry_drift >= 0.0) {
+            anyhow::bail!(
+                "--odometry-drift must be a non-negative number, got {}",
+                self.odometry_drift
+            );
+        }
+        Ok(())
+    }
+
+    /// Applies the perturbation to the scenario's simulated sensors and the agent's rates.
+    pub fn apply(&self, scenario: &mut Scenario, config: &mut AgentConfig) {
+        let camera = &mut scenario.sensors.camera;
+        camera.depth_noise_per_m *= self.noise_scale;
+        camera.color_noise *= self.noise_scale;
+        if self.odometry_drift > 0.0 {
+            let odometry = &mut scenario.sensors.odometry;
+            odometry.heading_drift_rad_per_sqrt_m += self.odometry_drift;
+            odometry.scale_error_std += 10.0 * self.odometry_drift;
+        }
+        config.pose_rate_hz *= self.rate_scale;
+        config.map_rate_hz *= self.rate_scale;
+        config.status_rate_hz *= self.rate_scale;
+    }
 }
 
 /// When "no path" ends a simulated run. It ends nothing by itself: the robot holds, and the base
@@ -108,6 +174,14 @@ pub struct SimOutcome {
     pub dropped_messages: u64,
     /// Lockstep: wall seconds the robot's side waited for the base station.
     pub lockstep_wait_s: f64,
+    /// The mission machine's last state and its reason.
+    pub final_state: String,
+    /// Commands the safety shield replaced by a stop.
+    pub shield_stops: u64,
+    /// Probe spots no safe pose reached.
+    pub probes_unreachable: u32,
+    /// Local plans made.
+    pub local_plans: u64,
 }
 
 /// In lockstep, how long (simulated) after local map N its answer is handed to the agent: one
@@ -283,6 +357,12 @@ pub async fn run_sim(
             anyhow::bail!("--time-limit must be a positive number of seconds, got {limit}");
         }
         scenario.time_limit_s = limit;
+    }
+    options.perturbation.validate()?;
+    let mut config = config;
+    if options.perturbation != Perturbation::default() {
+        info!(?options.perturbation, "a perturbed run");
+        options.perturbation.apply(&mut scenario, &mut config);
     }
     let name = scenario.name.clone();
     let probing = config.probing;
@@ -502,6 +582,10 @@ pub async fn run_sim(
         bytes_sent,
         dropped_messages: link.drops().total,
         lockstep_wait_s: inbox.waited.as_secs_f64(),
+        final_state: format!("{:?}: {}", agent.state().wire(), agent.reason()),
+        shield_stops: counters.shield_stops,
+        probes_unreachable: counters.probes_unreachable,
+        local_plans: counters.local_plans,
     };
     info!(
         outcome = %result.outcome,

@@ -1,22 +1,23 @@
-//! The agent on simulated frames: perception, the probing state machine and the follower, driven
+//! The agent on simulated frames: perception, the mission machine and the motion layer, driven
 //! by the simulator through the hardware traits. The base station is stood in for by the test: it
 //! sends a straight path to the goal, heartbeats, and answers probe requests.
 #![allow(clippy::unwrap_used)] // Benchmarks and tests: a failed unwrap is a failed run.
 
 use std::path::PathBuf;
 
-use hardware::LeggedBase;
+use hardware::{LeggedBase, Nanos, ProbeArm};
 use protocol::{
     BaseHeartbeat, DecidedBy, Goal, GoalId, PathUpdate, Plan, ProbeDecision, ProbeRequest,
     ProbeResult,
 };
-use robot_agent::agent::{Agent, AgentConfig, Incoming, Mode, Outgoing};
+use robot_agent::agent::{Agent, AgentConfig, Incoming, Outgoing};
+use robot_agent::mission::{Hold, State};
 use sim::Simulator;
 use sim::scenario::Scenario;
 use terrain::semantics::PLANTS;
 use terrain::traversability::{TRAVERSABILITY, TRAVERSABILITY_SOURCE};
 
-const DT_S: f64 = 0.05;
+const DT: Nanos = Nanos::from_millis(50);
 
 fn scenario(name: &str) -> Scenario {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -49,6 +50,7 @@ impl Run {
         let agent = Agent::new(
             config,
             hw.limits(),
+            hw.geometry(),
             hardware::DepthCamera::mount(hw),
             hw.odometry(),
         )
@@ -74,7 +76,11 @@ impl Run {
         run
     }
 
-    fn now(&mut self) -> f64 {
+    fn now(&mut self) -> Nanos {
+        self.sim.time()
+    }
+
+    fn now_s(&mut self) -> f64 {
         self.sim.time_s()
     }
 
@@ -86,15 +92,16 @@ impl Run {
     fn straight_path(&mut self) {
         let odom = self.sim.hardware().odometry();
         self.path_seq += 1;
+        let length_m = (self.goal[0] - odom.x_m).hypot(self.goal[1] - odom.y_m);
         let update = PathUpdate {
             seq: self.path_seq,
-            stamp_s: self.now(),
+            stamp_s: self.now_s(),
             map_seq: self.agent.map_seq(),
             goal_id: Some(GoalId(1)),
             plan: Plan::Planned {
                 waypoints: vec![[odom.x_m, odom.y_m], self.goal],
-                cost: 1.0,
-                length_m: 1.0,
+                cost: length_m,
+                length_m,
             },
         };
         self.send(Incoming::Path(update));
@@ -102,17 +109,18 @@ impl Run {
 
     /// Steps until `until` holds or `limit_s` of simulated time pass; returns whether it held.
     fn run_until(&mut self, limit_s: f64, mut until: impl FnMut(&Run) -> bool) -> bool {
-        let end = self.now() + limit_s;
+        let end = self.now() + Nanos::from_secs_f64(limit_s);
         while self.now() < end {
             if self.send_heartbeats {
-                let stamp_s = self.now();
+                let stamp_s = self.now_s();
                 self.send(Incoming::Heartbeat);
                 let _ = BaseHeartbeat { seq: 0, stamp_s };
             }
-            if self.send_paths && (self.path_seq == 0 || (self.now() * 4.0).fract() < DT_S * 4.0) {
+            // A path every 0.25 s, as a base station answering each map would.
+            if self.send_paths && (self.path_seq == 0 || self.now().0 % 250_000_000 == 0) {
                 self.straight_path();
             }
-            if self.sim.step(DT_S).is_some() {
+            if self.sim.step_for(DT).is_some() {
                 return until(self);
             }
             let now = self.now();
@@ -240,17 +248,20 @@ fn a_stale_path_or_a_lost_link_stops_the_robot() {
     assert!(run.run_until(3.0, |r| r.odom.forward_speed_mps > 0.2));
     // Paths stop coming: within the configured age (1.5 s) plus a tick, the robot stands.
     run.send_paths = false;
-    let t0 = run.now();
-    assert!(run.run_until(3.0, |r| matches!(r.agent.mode(), Mode::Stopped)));
+    let t0 = run.now_s();
+    let stale = |r: &Run| {
+        matches!(
+            r.agent.state(),
+            State::Holding {
+                hold: Hold::StalePath { .. }
+            }
+        )
+    };
+    assert!(run.run_until(3.0, stale), "{:?}", run.agent.state());
     assert!(
-        run.now() - t0 <= 1.5 + 0.2,
+        run.now_s() - t0 <= 1.5 + 0.2,
         "stopped after {:.2} s",
-        run.now() - t0
-    );
-    assert!(
-        run.agent.reason().contains("stale"),
-        "{}",
-        run.agent.reason()
+        run.now_s() - t0
     );
     run.run_until(0.5, |_| false);
     assert_eq!(run.sim.hardware().odometry().forward_speed_mps, 0.0);
@@ -258,18 +269,23 @@ fn a_stale_path_or_a_lost_link_stops_the_robot() {
     run.send_paths = true;
     assert!(run.run_until(3.0, |r| r.odom.forward_speed_mps > 0.2));
     run.send_heartbeats = false;
-    let t0 = run.now();
-    assert!(run.run_until(3.0, |r| matches!(r.agent.mode(), Mode::Stopped)));
+    let t0 = run.now_s();
+    let lost = |r: &Run| {
+        matches!(
+            r.agent.state(),
+            State::Holding {
+                hold: Hold::LinkLost { .. }
+            }
+        )
+    };
+    assert!(run.run_until(3.0, lost), "{:?}", run.agent.state());
     assert!(
-        run.now() - t0 <= 1.0 + 0.2,
+        run.now_s() - t0 <= 1.0 + 0.2,
         "stopped after {:.2} s",
-        run.now() - t0
+        run.now_s() - t0
     );
-    assert!(
-        run.agent.reason().contains("link"),
-        "{}",
-        run.agent.reason()
-    );
+    run.run_until(0.2, |_| false);
+    assert_eq!(run.sim.hardware().odometry().forward_speed_mps, 0.0);
 }
 
 #[test]

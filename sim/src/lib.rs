@@ -663,6 +663,32 @@ impl<'a> GroundTruth<'a> {
             && c.stiffness_n_per_m >= robot.min_support_stiffness_n_per_m
     }
 
+    /// Whether a foot is safe at a point and a probe could show it: safe, and where the ground
+    /// is questionable (plants, water), its support lies within the probe's reach below the
+    /// visible surface (`max_below_surface_m`). Plants on firm soil under a canopy deeper than
+    /// that read like a hole: a robot that probes before it steps cannot take them.
+    pub fn foot_is_verifiably_safe(&self, x: f64, y: f64) -> bool {
+        if !self.foot_is_safe(x, y) {
+            return false;
+        }
+        let c = self.sim.world.column_at(x, y);
+        match c.surface {
+            Surface::Plants | Surface::Water => {
+                c.visible_m - c.support_m
+                    <= self.sim.scenario.sensors.probe.max_below_surface_m + 1e-6
+            }
+            _ => true,
+        }
+    }
+
+    /// [`GroundTruth::oracle_traversability`] with [`GroundTruth::foot_is_verifiably_safe`]
+    /// for the feet: where a robot that probes questionable ground before stepping on it can
+    /// go. A scenario's fair expectation for such a robot is `reached_goal` when this grid has a
+    /// path, `no_path` otherwise.
+    pub fn verifiable_oracle_traversability(&self, resolution_m: f64) -> (usize, usize, Vec<f32>) {
+        self.oracle_grid(resolution_m, &|x, y| self.foot_is_verifiably_safe(x, y))
+    }
+
     /// A grid over the world, `(width, height, values)` row-major with row 0 at `y = 0`, cell
     /// `(col, row)` centred at `((col + 0.5) * res, (row + 0.5) * res)`: 1 where the robot can
     /// safely stand, 0 where it would fall or collide. A cell is safe when every cell within half
@@ -671,6 +697,14 @@ impl<'a> GroundTruth<'a> {
     /// purpose: it is the narrowest passage the robot can take walking straight through, which is
     /// what a shortest-path comparison needs.
     pub fn oracle_traversability(&self, resolution_m: f64) -> (usize, usize, Vec<f32>) {
+        self.oracle_grid(resolution_m, &|x, y| self.foot_is_safe(x, y))
+    }
+
+    fn oracle_grid(
+        &self,
+        resolution_m: f64,
+        foot_is_safe: &dyn Fn(f64, f64) -> bool,
+    ) -> (usize, usize, Vec<f32>) {
         let res = if resolution_m.is_finite() && resolution_m > 0.0 {
             resolution_m
         } else {
@@ -689,7 +723,7 @@ impl<'a> GroundTruth<'a> {
                     outcome::ground_slope_rad(world, robot, x, y, std::f64::consts::FRAC_PI_2),
                 );
                 let slope_ok = slope <= robot.max_slope_rad;
-                foot_ok[row * w + col] = slope_ok && self.foot_is_safe(x, y);
+                foot_ok[row * w + col] = slope_ok && foot_is_safe(x, y);
             }
         }
         let radius_m = robot.body_width_m / 2.0;
@@ -705,7 +739,7 @@ impl<'a> GroundTruth<'a> {
                 ok = ok
                     && (0..8).all(|k| {
                         let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
-                        self.foot_is_safe(x + radius_m * a.cos(), y + radius_m * a.sin())
+                        foot_is_safe(x + radius_m * a.cos(), y + radius_m * a.sin())
                     });
                 'disk: for dr in -r_cells..=r_cells {
                     if !ok {

@@ -8,7 +8,7 @@
 //! - (probing) it belongs to a questionable region that no probe has spoken for, or lies within
 //!   the hazard margin of one or of ground a probe showed collapsing;
 //! - it lies in an operator's keep-out zone, or outside the world's boundary (the fence);
-//! - (by default) nothing is known of it: the camera has never seen it.
+//! - (if so configured) nothing is known of it: the camera has never seen it.
 //!
 //! Cells outside the local map count as hard too: the robot knows nothing there.
 
@@ -64,7 +64,12 @@ pub mod reason {
 pub struct ConstraintConfig {
     /// Cells at or below this traversability are impassable (the planner's threshold).
     pub impassable_threshold: f64,
-    /// Cells the camera has never seen are hard. Off, they are walked at `unknown_score`.
+    /// Cells the camera has never seen are hard. Off (the default), they are walked at
+    /// `unknown_score`, dear enough that plans keep to seen ground where they can: the camera
+    /// looks ahead, so that turning or backing up sweeps ground beside and behind the robot that
+    /// it may not have seen, and the shadow behind every patch and boulder stays unknown until
+    /// the robot rounds it. Every hazard the simulator knows is visible (water and plants by
+    /// colour, obstacles by shape), and questionable ground is hard until probed anyway.
     pub unknown_is_hard: bool,
     /// The traversability score of an unknown cell when unknown cells are not hard.
     pub unknown_score: f64,
@@ -83,8 +88,8 @@ impl Default for ConstraintConfig {
     fn default() -> Self {
         Self {
             impassable_threshold: 0.05,
-            unknown_is_hard: true,
-            unknown_score: 0.5,
+            unknown_is_hard: false,
+            unknown_score: 0.3,
             cost_k: 3.0,
             hazard_margin_m: 0.1,
             max_collapsibility: 0.5,
