@@ -898,6 +898,11 @@ impl Agent {
 
     /// Whether the active plan must be replaced now.
     fn must_replan(&mut self, now: Nanos, pose: Pose2, aim: &Aim, fresh_field: bool) -> bool {
+        if self.driver.plan().is_none() {
+            // The last search found nothing: search again after the replanning period (a search
+            // that fails costs its whole budget).
+            return now >= self.next_replan;
+        }
         let same_aim = self.driver.executing(aim);
         if !same_aim || self.driver.off_plan(pose) {
             return true;
