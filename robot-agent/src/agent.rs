@@ -119,6 +119,11 @@ impl Default for AgentConfig {
     }
 }
 
+/// A probe may take any spot of its patch within this of the one chosen for it.
+const PROBE_SPOT_SPREAD_M: f64 = 0.6;
+/// On the probing planner's relaxed map, unprobed ground costs this much more per metre.
+const RELAXED_UNPROBED_COST: f32 = 2.0;
+
 /// What the base station says to the robot, decoded and validated.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Incoming {
@@ -183,6 +188,11 @@ pub struct Agent {
     mission: Mission,
     driver: Driver,
     constraints: ConstraintMap,
+    /// The constraints with unprobed ground walkable, and their guidance field: the probing
+    /// planner's "where would the robot go if it held" (see `Agent::relaxed_need`).
+    relaxed: ConstraintMap,
+    relaxed_field: CostField,
+    relaxed_seq: u64,
     fence: Fence,
     field: CostField,
     /// What the field was built for: rebuilt when the constraints or the aim change.
@@ -196,6 +206,8 @@ pub struct Agent {
     tried_spots: Vec<Position>,
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
+    /// The spots the current probe target may take.
+    probe_spots: Vec<Position>,
     path: Option<ActivePath>,
     goal: Option<Goal>,
     operator_stop: Option<String>,
@@ -275,6 +287,9 @@ impl Agent {
             mount,
             mission: Mission::new(config.mission.clone()),
             driver,
+            relaxed: constraints.clone(),
+            relaxed_field: CostField::default(),
+            relaxed_seq: u64::MAX,
             constraints,
             fence: Fence::default(),
             field: CostField::default(),
@@ -285,6 +300,7 @@ impl Agent {
             next_replan: Nanos::ZERO,
             tried_spots: Vec::new(),
             probe_near: None,
+            probe_spots: Vec::new(),
             path: None,
             goal: None,
             operator_stop: None,
@@ -996,11 +1012,9 @@ impl Agent {
             .unwrap_or_default();
         let samples = &samples;
         let horizon = self.config.local_planner.horizon_m;
-        let Some(first) = samples.first().copied() else {
+        if samples.is_empty() {
             return MotionReport::Blocked("the path leaves the local map".into());
-        };
-        // The aim: the goal when it is in reach, else the farthest reachable point of the path
-        // within the horizon.
+        }
         // The aim: the goal when the guidance says it is near, else `horizon` metres of
         // cost-to-go ahead of where the robot stands. The field routes around what the local
         // map knows, to any part of the path inside the map: a stretch of the path that the
@@ -1048,23 +1062,36 @@ impl Agent {
         if self.config.probing
             && let Some(planned) = &planned
         {
-            let radius = self.body.half_width_m() + self.config.local_planner.margin_m;
-            let need = first_unprobed_on_path(&self.constraints, samples, radius, horizon);
-            if let Some((at, contact)) = need {
-                let level = match aim {
-                    Aim::Guidance { level, .. } => f64::from(level),
-                    Aim::Probe { .. } => 0.0,
-                };
-                let along = (first.remaining_m - level).max(0.0);
-                let allowance =
-                    along * self.config.driver.detour_factor + self.config.driver.detour_extra_m;
-                let cheap =
-                    matches!(planned, Planned::Complete { cost } if f64::from(*cost) <= allowance);
-                if !cheap {
+            let progress = match aim {
+                Aim::Guidance { level, .. } => f64::from((h_here - level).max(0.0)),
+                Aim::Probe { .. } => 0.0,
+            };
+            let allowance =
+                progress * self.config.driver.detour_factor + self.config.driver.detour_extra_m;
+            let cheap =
+                matches!(planned, Planned::Complete { cost } if f64::from(*cost) <= allowance);
+            if !cheap {
+                // Where would the robot go if unprobed ground held? It probes where that way
+                // first touches such ground (else where the base station's path does).
+                let need = self.relaxed_need(pose, samples, horizon).or_else(|| {
+                    let radius = self.body.half_width_m() + self.config.local_planner.margin_m;
+                    first_unprobed_on_path(&self.constraints, samples, radius, horizon).map(
+                        |(at, contact)| {
+                            let ahead = samples
+                                .iter()
+                                .find(|s| s.s_m >= at.s_m + 0.1)
+                                .or(samples.last())
+                                .map_or(at.point, |s| s.point);
+                            let heading = (ahead[1] - at.point[1]).atan2(ahead[0] - at.point[0]);
+                            (contact, heading)
+                        },
+                    )
+                });
+                if let Some((contact, heading)) = need
+                    && let Some(target) = self.probe_target(contact, heading)
+                {
                     self.driver.clear();
-                    if let Some(target) = self.probe_target(contact, at, samples) {
-                        return MotionReport::NeedProbe(target);
-                    }
+                    return MotionReport::NeedProbe(target);
                 }
             }
         }
@@ -1091,34 +1118,93 @@ impl Agent {
         .fold(f32::INFINITY, f32::min)
     }
 
-    /// The target for probing the region at `contact` (where the path's corridor first meets
-    /// it, at path sample `at`): the region's cell nearest the path a little way past the
-    /// contact, as deep as the arm reaches from a pose outside the region, so that the verdict
-    /// covers as much of the way as it can.
-    fn probe_target(
+    /// Where the robot would go if unprobed questionable ground held: a plan on the relaxed
+    /// constraints (that ground walkable, at a price), and the first unprobed cell the body
+    /// would touch along it, with the heading of the motion there.
+    fn relaxed_need(
         &mut self,
-        contact: Position,
-        at: PathSample,
+        pose: Pose2,
         samples: &[PathSample],
-    ) -> Option<ProbeTarget> {
+        horizon: f64,
+    ) -> Option<(Position, f64)> {
+        if self.relaxed_seq != self.constraints_seq {
+            self.relaxed.rebuild_relaxed(
+                self.perception.map(),
+                &self.probing,
+                &self.fence,
+                &self.config.constraints,
+                RELAXED_UNPROBED_COST,
+            );
+            guidance_seeds(&self.relaxed, samples, &mut self.seeds);
+            let r = self.field_clearance_m();
+            self.relaxed_field.build(&self.relaxed, &self.seeds, r);
+            self.relaxed_seq = self.constraints_seq;
+        }
+        let h = self.relaxed_field.at(pose.x_m, pose.y_m);
+        if !h.is_finite() {
+            return None;
+        }
+        let aim = match self.goal.as_ref() {
+            Some(g)
+                if self.relaxed_field.at(g.x_m, g.y_m).is_finite()
+                    && f64::from(h) <= horizon * 1.5 =>
+            {
+                Aim::Guidance {
+                    level: 0.0,
+                    goal: Some(([g.x_m, g.y_m], g.tolerance_m * 0.6)),
+                }
+            }
+            _ => Aim::Guidance {
+                level: (h - horizon as f32).max(0.0),
+                goal: None,
+            },
+        };
+        let plan = self
+            .driver
+            .plan_on(&self.relaxed, &self.relaxed_field, pose, aim)?;
+        let (at, touches) =
+            self.driver
+                .first_touch(&self.constraints, &plan, self.config.shield.sweep())?;
+        let g = self.constraints.geometry();
+        let res = g.resolution_m;
+        let centre = |t: &crate::motion::constraints::Touch| {
+            Position::new(
+                (t.cell[0] as f64 + 0.5) * res,
+                (t.cell[1] as f64 + 0.5) * res,
+            )
+        };
+        let here = Position::new(at.x_m, at.y_m);
+        // The unprobed cell touched nearest the body; a touch of the hazard margin alone means
+        // the unprobed ground next to it.
+        let touched = touches
+            .iter()
+            .filter(|t| t.reasons & reason::UNPROBED != 0)
+            .map(centre)
+            .min_by(|a, b| a.distance_to(here).total_cmp(&b.distance_to(here)))
+            .or_else(|| {
+                touches
+                    .iter()
+                    .filter(|t| t.reasons & reason::NEAR_HAZARD != 0)
+                    .flat_map(|t| g.circle_indices(centre(t), self.config.constraints.hazard_margin_m + res))
+                    .filter(|&i| self.constraints.flags(i) & reason::UNPROBED != 0)
+                    .map(|i| g.position_of(i))
+                    .min_by(|a, b| a.distance_to(here).total_cmp(&b.distance_to(here)))
+            })?;
+        Some((touched, at.heading_rad))
+    }
+
+    /// The target for probing the region at `contact` (where the robot's way first meets it,
+    /// heading `heading` there): the region's cell nearest the way a little past the contact,
+    /// so that the verdict covers as much of the way as it can.
+    fn probe_target(&mut self, contact: Position, heading: f64) -> Option<ProbeTarget> {
         let index = self.perception.map().geometry().index_of(contact)?;
         let region_id = self.probing.region_at(index)?;
-        // Past the contact along the path's direction there, at the contact's side of the
-        // path: probes then follow the track of the feet that will cross the ground first.
         let depth = self.config.probe_depth_m;
-        let ahead = samples
-            .iter()
-            .find(|s| s.s_m >= at.s_m + 0.1)
-            .or(samples.last())
-            .map_or(at.point, |s| s.point);
-        let (dx, dy) = (ahead[0] - at.point[0], ahead[1] - at.point[1]);
-        let len = dx.hypot(dy);
-        let near = if len > 1e-6 {
-            Position::new(contact.x + depth * dx / len, contact.y + depth * dy / len)
-        } else {
-            contact
-        };
-        let spot = self.choose_spot(index, near, &|_| true)?;
+        let near = Position::new(
+            contact.x + depth * heading.cos(),
+            contact.y + depth * heading.sin(),
+        );
+        let spot = self.choose_spot(index, near, &|p| p.distance_to(near) <= PROBE_SPOT_SPREAD_M)?;
         self.probe_near = Some(near);
         let class = self.probing.region(region_id)?.class;
         Some(ProbeTarget {
@@ -1183,25 +1269,33 @@ impl Agent {
         }
         let spot = [target.spot.x, target.spot.y];
         let aim = Aim::Probe { spot };
-        let g = self.constraints.geometry();
+        let g = *self.constraints.geometry();
         let key = FieldKey::Probe {
             spot: g.lattice_cell(target.spot),
             constraints: self.constraints_seq,
         };
         let fresh_field = self.field_for != Some(key);
+        let near = self.probe_near.unwrap_or(target.spot);
         if fresh_field {
-            probe_seeds(
-                &self.constraints,
-                &self.body,
-                spot,
-                self.config.local_planner.arm_margin_m + 0.05,
-                &mut self.seeds,
-            );
+            // Where to stand is chosen with what to probe: any spot of the patch near the
+            // chosen one will do, and the search takes the cheapest pose that reaches one.
+            self.probe_spots = self.spot_candidates(&target, near);
+            let spots: Vec<[f64; 2]> = self.probe_spots.iter().map(|p| [p.x, p.y]).collect();
+            self.driver.set_probe_spots(&spots);
+            let margin = self.config.local_planner.arm_margin_m + 0.05;
+            self.seeds.clear();
+            let mut seeds = Vec::new();
+            for s in spots.iter().chain(std::iter::once(&spot)) {
+                probe_seeds(&self.constraints, &self.body, *s, margin, &mut seeds);
+                self.seeds.extend_from_slice(&seeds);
+            }
             let r = self.field_clearance_m();
             self.field.build(&self.constraints, &self.seeds, r);
             self.field_for = Some(key);
         }
-        // Arrived: the plan is done and the arm reaches the spot from where the robot stands.
+        // Arrived: the plan is done and the arm reaches a spot from where the robot stands; the
+        // spot nearest to where the way needs the verdict, among those it reaches (the camera has
+        // now seen the patch close up: a spot chosen from afar may lie on its rim).
         if self.driver.executing(&aim) && self.driver.complete() && self.driver.finished() {
             let ground_z = self.ground_z(odom);
             let body_from_world = odom.world_from_body().inverse();
@@ -1209,56 +1303,63 @@ impl Agent {
             let reaches = |p: Position| {
                 arm.joints_for_target(body_from_world.transform_point([p.x, p.y, ground_z]))
                     .is_ok()
+                    && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
             };
-            if reaches(target.spot) {
+            let best = self
+                .spot_candidates(&target, near)
+                .into_iter()
+                .chain(std::iter::once(target.spot))
+                .find(|p| reaches(*p));
+            if let Some(spot) = best {
                 self.driver.clear();
-                // From here the camera has seen the region close up: take the spot anew if the
-                // region now has ground deeper inside it that the arm reaches (a spot chosen
-                // from afar may lie on the region's rim, which is the least sure of it).
-                let near = self.probe_near.unwrap_or(target.spot);
-                let spot = self
-                    .perception
-                    .map()
-                    .geometry()
-                    .index_of(target.spot)
-                    .and_then(|index| {
-                        self.choose_spot(index, near, &|p| {
-                            reaches(p) && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
-                        })
-                    })
-                    .unwrap_or(target.spot);
                 return MotionReport::Arrived(ProbeTarget { spot, ..target });
             }
         }
         if self.must_replan(now, pose, &aim, fresh_field) {
-            if self.replan(now, pose, aim) == Planned::Nothing {
-                // No pose reaches this spot: try another of the region's, then give up.
-                self.tried_spots.push(target.spot);
-                if self.tried_spots.len() >= self.config.probe_spot_attempts {
-                    return MotionReport::Unreachable(format!(
-                        "no safe pose from which the arm reaches it ({} spots tried)",
-                        self.tried_spots.len()
-                    ));
-                }
-                let here = Position::new(pose.x_m, pose.y_m);
-                if let Some(other) = self
-                    .perception
-                    .map()
-                    .geometry()
-                    .index_of(target.spot)
-                    .and_then(|index| self.choose_spot(index, here, &|_| true))
-                {
-                    return MotionReport::Retarget(ProbeTarget {
-                        spot: other,
-                        ..target
-                    });
-                }
-                return MotionReport::Unreachable(
-                    "no safe pose from which the arm reaches it".into(),
-                );
+            let planned = self.replan(now, pose, aim);
+            if !matches!(planned, Planned::Complete { .. }) {
+                // No pose reaches the patch here (a plan that falls short of every spot is no
+                // way to one): the robot reports it and avoids that ground.
+                self.driver.clear();
+                return MotionReport::Unreachable(format!(
+                    "no safe pose from which the arm reaches the ground within {:.1} m of \
+                     ({:.2}, {:.2})",
+                    PROBE_SPOT_SPREAD_M, spot[0], spot[1]
+                ));
             }
         }
         MotionReport::Moving
+    }
+
+    /// The spots of the target's patch within [`PROBE_SPOT_SPREAD_M`] of `near`, best first
+    /// (every other cell each way: a spot a cell off makes no difference to the arm).
+    fn spot_candidates(&self, target: &ProbeTarget, near: Position) -> Vec<Position> {
+        let g = self.perception.map().geometry();
+        let Some((class, cells)) = g
+            .index_of(target.spot)
+            .and_then(|i| self.probing.component_at(i))
+        else {
+            return Vec::new();
+        };
+        let mut exclude = self.tried_spots.clone();
+        exclude.extend(self.probing.unreachable());
+        let res = g.resolution_m;
+        crate::probing::probe_candidates(
+            class,
+            &cells,
+            self.perception.map(),
+            near,
+            self.config.probe_inset_m,
+            &exclude,
+            PROBE_SPOT_SPREAD_M,
+        )
+        .into_iter()
+        .filter(|p| {
+            let (x, y) = ((p.x / res).floor() as i64, (p.y / res).floor() as i64);
+            x.rem_euclid(2) == 0 && y.rem_euclid(2) == 0
+        })
+        .take(120)
+        .collect()
     }
 
     fn publish(&mut self, now: Nanos, odom: &Odometry) {

@@ -583,6 +583,21 @@ pub fn choose_probe_spot(
     exclude: &[Position],
     reachable: &dyn Fn(Position) -> bool,
 ) -> Option<Position> {
+    probe_candidates(class, cells, map, near, inset_m, exclude, f64::INFINITY)
+        .into_iter()
+        .find(|p| reachable(*p))
+}
+
+/// The spots [`choose_probe_spot`] would take, best first, within `spread_m` of `near`.
+pub fn probe_candidates(
+    class: SemanticClass,
+    cells: &[Index],
+    map: &GridMap,
+    near: Position,
+    inset_m: f64,
+    exclude: &[Position],
+    spread_m: f64,
+) -> Vec<Position> {
     let g = map.geometry();
     let members: HashSet<Index> = cells.iter().copied().collect();
     let r = (inset_m / g.resolution_m).round().max(0.0) as i64;
@@ -597,6 +612,9 @@ pub fn choose_probe_spot(
     let interior: Vec<Index> = cells.iter().copied().filter(inside).collect();
     let thin = interior.is_empty();
     let candidates = if thin { cells } else { &interior[..] };
+    // A region too thin to have an interior is often the smeared rim of a patch: its cell nearest
+    // to the robot is the least likely to be what the region stands for. There the most certain
+    // cells come first (evidence in steps of 0.05, the nearest among equals).
     let evidence = map.layer_id(match class {
         SemanticClass::Plants => terrain::semantics::PLANTS,
         SemanticClass::Water => terrain::semantics::WATER,
@@ -610,16 +628,16 @@ pub fn choose_probe_spot(
             .filter(|v| v.is_finite())
             .map_or(0, |v| (v / 0.05).round() as i32)
     };
-    candidates
+    let mut out: Vec<(i32, f64, Position)> = candidates
         .iter()
         .map(|&c| (c, g.position_of(c)))
-        .filter(|(_, p)| exclude.iter().all(|e| e.distance_to(*p) > 0.2) && reachable(*p))
-        .min_by(|(a, pa), (b, pb)| {
-            (-certainty(*a), pa.distance_to(near))
-                .partial_cmp(&(-certainty(*b), pb.distance_to(near)))
-                .unwrap_or(std::cmp::Ordering::Equal)
+        .filter(|(_, p)| {
+            p.distance_to(near) <= spread_m && exclude.iter().all(|e| e.distance_to(*p) > 0.2)
         })
-        .map(|(_, p)| p)
+        .map(|(c, p)| (-certainty(c), p.distance_to(near), p))
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    out.into_iter().map(|(_, _, p)| p).collect()
 }
 
 #[cfg(test)]

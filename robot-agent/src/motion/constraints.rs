@@ -161,6 +161,31 @@ impl ConstraintMap {
         fence: &Fence,
         config: &ConstraintConfig,
     ) {
+        self.rebuild_with(map, probing, fence, config, None);
+    }
+
+    /// [`ConstraintMap::rebuild`], but with unprobed questionable ground walkable at `dear`
+    /// extra cost per metre (and no hazard margin around it): the map of "where would the robot
+    /// go if that ground held", from which the probing planner learns what to probe.
+    pub fn rebuild_relaxed(
+        &mut self,
+        map: &GridMap,
+        probing: &ProbingMap,
+        fence: &Fence,
+        config: &ConstraintConfig,
+        dear: f32,
+    ) {
+        self.rebuild_with(map, Some(probing), fence, config, Some(dear));
+    }
+
+    fn rebuild_with(
+        &mut self,
+        map: &GridMap,
+        probing: Option<&ProbingMap>,
+        fence: &Fence,
+        config: &ConstraintConfig,
+        relaxed: Option<f32>,
+    ) {
         let g = *map.geometry();
         let n = g.width * g.height;
         self.geometry = g;
@@ -194,11 +219,13 @@ impl ConstraintMap {
                     }
                     t.clamp(0.0, 1.0)
                 };
-                match probing.map(|p| p.ground_at(index)) {
-                    Some(Ground::Unprobed) => {
+                let mut dear = 0.0;
+                match (probing.map(|p| p.ground_at(index)), relaxed) {
+                    (Some(Ground::Unprobed), None) => {
                         flags |= reason::UNPROBED;
                         self.scratch[i] = true;
                     }
+                    (Some(Ground::Unprobed), Some(extra)) => dear = extra,
                     _ => {}
                 }
                 if c_layer
@@ -229,7 +256,7 @@ impl ConstraintMap {
                 self.factor[i] = if flags & reason::BOX != 0 {
                     f32::INFINITY
                 } else {
-                    1.0 + k * (1.0 - score)
+                    1.0 + k * (1.0 - score) + dear
                 };
             }
         }

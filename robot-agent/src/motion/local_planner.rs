@@ -89,13 +89,14 @@ pub struct Segment {
 
 /// What the plan must reach.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Target {
+pub enum Target<'a> {
     /// A pose whose cost-to-go is at most this.
     Level(f32),
     /// The body centre within `radius_m` of `point`.
     Near { point: [f64; 2], radius_m: f64 },
-    /// A pose from which the arm reaches `spot` (with the configured margins).
-    ArmReach { spot: [f64; 2] },
+    /// A pose from which the arm reaches one of `spots` (with the configured margins): the
+    /// ground to probe, any of whose spots will do.
+    ArmReach { spots: &'a [[f64; 2]] },
 }
 
 /// A plan from `start`: its segments in order.
@@ -254,12 +255,14 @@ impl LocalPlanner {
             Target::Near { point, radius_m } => {
                 (pose.x_m - point[0]).hypot(pose.y_m - point[1]) <= radius_m
             }
-            Target::ArmReach { spot } => body.arm_reaches(
-                pose,
-                spot,
-                self.config.arm_margin_m,
-                self.config.arm_margin_deg.to_radians(),
-            ),
+            Target::ArmReach { spots } => spots.iter().any(|&spot| {
+                body.arm_reaches(
+                    pose,
+                    spot,
+                    self.config.arm_margin_m,
+                    self.config.arm_margin_deg.to_radians(),
+                )
+            }),
         }
     }
 

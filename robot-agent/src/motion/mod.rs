@@ -135,7 +135,8 @@ pub enum Aim {
         level: f32,
         goal: Option<([f64; 2], f64)>,
     },
-    /// A pose from which the arm reaches `spot`.
+    /// A pose from which the arm reaches `spot`, or one of the other spots given with
+    /// [`Driver::set_probe_spots`] (ground that would do as well).
     Probe { spot: [f64; 2] },
 }
 
@@ -172,6 +173,8 @@ pub struct Driver {
     plans: u64,
     /// Where the feet have stood lately.
     trail: FootTrail,
+    /// The spots a probe aim may reach (its own spot first).
+    probe_spots: Vec<[f64; 2]>,
 }
 
 impl Driver {
@@ -191,7 +194,14 @@ impl Driver {
             plans: 0,
             // About 40 m of walking: four feet, a cell every 5 cm.
             trail: FootTrail::new(0.05, 4 * 800),
+            probe_spots: Vec::new(),
         }
+    }
+
+    /// The spots, besides its own, that a probe aim may reach.
+    pub fn set_probe_spots(&mut self, spots: &[[f64; 2]]) {
+        self.probe_spots.clear();
+        self.probe_spots.extend_from_slice(spots);
     }
 
     /// Records where the feet stand now (each control tick).
@@ -264,19 +274,26 @@ impl Driver {
         pose: Pose2,
         aim: Aim,
     ) -> Planned {
+        let mut spots = std::mem::take(&mut self.probe_spots);
         let target = match aim {
             Aim::Guidance {
                 goal: Some((point, radius_m)),
                 ..
             } => Target::Near { point, radius_m },
             Aim::Guidance { level, .. } => Target::Level(level),
-            Aim::Probe { spot } => Target::ArmReach { spot },
+            Aim::Probe { spot } => {
+                if !spots.contains(&spot) {
+                    spots.insert(0, spot);
+                }
+                Target::ArmReach { spots: &spots }
+            }
         };
         self.plans += 1;
-        match self
+        let planned = self
             .planner
-            .plan(map, &self.body, pose, field, &target, Some(&self.trail))
-        {
+            .plan(map, &self.body, pose, field, &target, Some(&self.trail));
+        self.probe_spots = spots;
+        match planned {
             Some(plan) => {
                 let result = if plan.complete {
                     Planned::Complete { cost: plan.cost }
@@ -295,6 +312,55 @@ impl Driver {
                 Planned::Nothing
             }
         }
+    }
+
+    /// A plan on another map (the relaxed one of the probing planner), not made active.
+    pub fn plan_on(
+        &mut self,
+        map: &ConstraintMap,
+        field: &CostField,
+        pose: Pose2,
+        aim: Aim,
+    ) -> Option<LocalPlan> {
+        let target = match aim {
+            Aim::Guidance {
+                goal: Some((point, radius_m)),
+                ..
+            } => Target::Near { point, radius_m },
+            Aim::Guidance { level, .. } => Target::Level(level),
+            Aim::Probe { spot } => Target::Near {
+                point: spot,
+                radius_m: self.body.arm.max_reach_m,
+            },
+        };
+        self.planner
+            .plan(map, &self.body, pose, field, &target, Some(&self.trail))
+    }
+
+    /// The first hard cell of `map` that the body, swept along `plan` with the shield's margin,
+    /// would touch, with that pose (None: the plan touches none).
+    pub fn first_touch(
+        &self,
+        map: &ConstraintMap,
+        plan: &LocalPlan,
+        sweep: constraints::Sweep,
+    ) -> Option<(Pose2, Vec<constraints::Touch>)> {
+        let mut poses = Vec::new();
+        let mut pose = plan.start;
+        for seg in &plan.segments {
+            poses.clear();
+            sweep.poses(&self.body, pose, seg.cmd, seg.duration_s, &mut poses);
+            for p in &poses {
+                let b = sweep.box_at(&self.body, *p);
+                if map.box_touches_hard(&b) {
+                    let mut touches = Vec::new();
+                    map.box_touches(&b, &mut touches);
+                    return Some((*p, touches));
+                }
+            }
+            pose = *poses.last().unwrap_or(&pose);
+        }
+        None
     }
 
     /// Whether the rest of the active plan is still allowed on `map` from where the plan says
