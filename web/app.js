@@ -1654,11 +1654,15 @@ function renderStatus() {
       row.classList.toggle('selected', r.id === state.selectedRobot);
       row.querySelector('.dot').style.background = ROBOT_COLOURS[k++ % ROBOT_COLOURS.length];
       row.querySelector('.id').textContent = r.id;
-      const mode = r.stopped ? `STOPPED${r.reason ? ` (${r.reason})` : ''}` : `${r.mode || '?'}${r.reason ? ` · ${r.reason}` : ''}`;
+      const stuck = r.mode === 'stuck';
+      const mode = r.stopped ? `STOPPED${r.reason ? ` (${r.reason})` : ''}`
+        : stuck ? `STUCK${r.reason ? ` · ${r.reason}` : ''}`
+        : `${r.mode || '?'}${r.reason ? ` · ${r.reason}` : ''}`;
       const modeEl = row.querySelector('.mode');
       modeEl.textContent = mode;
       modeEl.title = mode;
       modeEl.classList.toggle('dead', !!r.stopped);
+      modeEl.classList.toggle('stuck', stuck);
       const online = row.querySelector('.online');
       online.textContent = r.online ? 'online' : 'OFFLINE';
       online.className = `online pill ${r.online ? 'pill-ok' : 'pill-bad'}`;

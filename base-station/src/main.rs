@@ -80,6 +80,15 @@ struct PlanArgs {
     out: Option<PathBuf>,
 }
 
+/// `--seeds`: one value that stands for many seeds (clap would take a `Vec` for repeated
+/// flags).
+#[derive(Clone, Debug)]
+struct SeedList(Vec<u64>);
+
+fn parse_seed_list(text: &str) -> Result<SeedList, String> {
+    base_station::sweep::parse_seeds(text).map(SeedList)
+}
+
 fn parse_xy(text: &str) -> Result<[f64; 2], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     let [x, y] = parts.as_slice() else {
@@ -184,8 +193,8 @@ struct SuiteArgs {
     probing_only: bool,
     /// The seeds to run each scenario with: `7`, `1..20` (inclusive), `1,3,5` (default: each
     /// file's own seed).
-    #[arg(long, value_name = "SEEDS", value_parser = base_station::sweep::parse_seeds)]
-    seeds: Option<Vec<u64>>,
+    #[arg(long, value_name = "SEEDS", value_parser = parse_seed_list)]
+    seeds: Option<SeedList>,
     /// How many runs go at once (each is a base station and an agent process pair).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
@@ -424,7 +433,7 @@ async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
         }
     }
     let seeds: Vec<Option<u64>> = match &args.seeds {
-        Some(seeds) => seeds.iter().copied().map(Some).collect(),
+        Some(SeedList(seeds)) => seeds.iter().copied().map(Some).collect(),
         None => vec![None],
     };
     let mission_args = args.mission.clone();

@@ -26,7 +26,7 @@ use terrain::config::TerrainConfig;
 use terrain::grid_map::{GridMap, Position};
 use terrain::regions::Region;
 use terrain::semantics::SemanticClass;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 use crate::map_stream::MapStream;
 pub use crate::map_stream::wire_map;
@@ -75,9 +75,6 @@ pub struct AgentConfig {
     /// region (the arm reaches 0.35 to 0.8 m from the body centre; the body's nose is 0.33 m
     /// ahead of it).
     pub probe_depth_m: f64,
-    /// How many spots of one region the robot tries to reach before it reports the region
-    /// unreachable.
-    pub probe_spot_attempts: usize,
     pub probes: ProbingConfig,
     pub mission: MissionConfig,
     pub constraints: ConstraintConfig,
@@ -105,7 +102,6 @@ impl Default for AgentConfig {
             questionable_probability: 0.5,
             probe_inset_m: 0.15,
             probe_depth_m: 0.2,
-            probe_spot_attempts: 3,
             probes: ProbingConfig::default(),
             mission: MissionConfig::default(),
             constraints: ConstraintConfig::default(),
@@ -193,7 +189,13 @@ pub struct Agent {
     relaxed: ConstraintMap,
     relaxed_field: CostField,
     relaxed_seq: u64,
+    /// The fence in force: the base station's, inside the robot's own site bounds.
     fence: Fence,
+    /// The base station's fence as received.
+    base_fence: Fence,
+    /// The robot's own bounds (its configuration, or a simulated world's extent): they hold
+    /// whatever the base station sends.
+    site_bounds: Option<[[f64; 2]; 2]>,
     field: CostField,
     /// What the field was built for: rebuilt when the constraints or the aim change.
     field_for: Option<FieldKey>,
@@ -202,8 +204,6 @@ pub struct Agent {
     guidance: Option<Guidance>,
     /// When the motion layer may replan next without a reason that cannot wait.
     next_replan: Nanos,
-    /// Spots of the current probe target tried so far.
-    tried_spots: Vec<Position>,
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
     /// The spots the current probe target may take.
@@ -292,13 +292,14 @@ impl Agent {
             relaxed_seq: u64::MAX,
             constraints,
             fence: Fence::default(),
+            base_fence: Fence::default(),
+            site_bounds: None,
             field: CostField::default(),
             field_for: None,
             constraints_seq: 0,
             seeds: Vec::new(),
             guidance: None,
             next_replan: Nanos::ZERO,
-            tried_spots: Vec::new(),
             probe_near: None,
             probe_spots: Vec::new(),
             path: None,
@@ -393,8 +394,33 @@ impl Agent {
         self.map_changed_at
     }
 
-    /// Where the robot may go at all (the world's boundary, keep-out zones).
+    /// Where the robot may go at all, as the base station says (the field's boundary, keep-out
+    /// zones); the robot's own site bounds hold besides.
     pub fn set_fence(&mut self, fence: Fence) {
+        self.base_fence = fence;
+        self.apply_fence();
+    }
+
+    /// The robot's own bounds (`[min, max]` corners, world metres): the fence's keep-in is
+    /// never larger than these, whatever the base station sends. A simulated robot's are its
+    /// world's extent, since leaving it ends the run.
+    pub fn set_site_bounds(&mut self, bounds: Option<[[f64; 2]; 2]>) {
+        self.site_bounds = bounds;
+        self.apply_fence();
+    }
+
+    fn apply_fence(&mut self) {
+        let keep_in = match (self.base_fence.keep_in, self.site_bounds) {
+            (Some([a0, a1]), Some([b0, b1])) => Some([
+                [a0[0].max(b0[0]), a0[1].max(b0[1])],
+                [a1[0].min(b1[0]), a1[1].min(b1[1])],
+            ]),
+            (a, b) => a.or(b),
+        };
+        let fence = Fence {
+            keep_in,
+            keep_out: self.base_fence.keep_out.clone(),
+        };
         if self.fence != fence {
             self.fence = fence;
             self.refresh_constraints();
@@ -687,35 +713,38 @@ impl Agent {
                 self.counters.probes_denied += 1;
                 self.record(probe.probe_id, &probe.target, RecordKind::Denied, 1.0);
             }
-            Action::ReportUnreachable { target, why } => {
-                warn!(
-                    region = target.region_id,
-                    x = format!("{:.2}", target.spot.x),
-                    y = format!("{:.2}", target.spot.y),
-                    %why,
-                    "no safe pose reaches the probe spot; the region is avoided"
-                );
-                self.counters.probes_unreachable += 1;
-                let region_id = self
-                    .region_for(&target)
-                    .map_or(target.region_id, |(id, _)| id);
-                self.probing.note_unreachable(target.class, target.spot);
-                self.tried_spots.clear();
-                self.refresh_map();
-                self.outbox
-                    .push(Outgoing::ProbeUnreachable(protocol::ProbeUnreachable {
-                        region_id: RegionId(region_id),
-                        class: match target.class {
-                            SemanticClass::Plants => protocol::SemanticClass::Plants,
-                            SemanticClass::Water => protocol::SemanticClass::Water,
-                        },
-                        target_x_m: target.spot.x,
-                        target_y_m: target.spot.y,
-                        reason: why,
-                        stamp_s: now.as_secs_f64(),
-                    }));
-            }
+            Action::ReportUnreachable { target, why } => self.give_up_probe(now, target, why),
         }
+    }
+
+    /// Gives up on probing the ground at `target`: noted unreachable (suspect ground, avoided),
+    /// counted, and reported to the base station with `why`.
+    fn give_up_probe(&mut self, now: Nanos, target: ProbeTarget, why: String) {
+        warn!(
+            region = target.region_id,
+            x = format!("{:.2}", target.spot.x),
+            y = format!("{:.2}", target.spot.y),
+            %why,
+            "probing given up on this ground; it is avoided"
+        );
+        self.counters.probes_unreachable += 1;
+        let region_id = self
+            .region_for(&target)
+            .map_or(target.region_id, |(id, _)| id);
+        self.probing.note_unreachable(target.class, target.spot);
+        self.refresh_map();
+        self.outbox
+            .push(Outgoing::ProbeUnreachable(protocol::ProbeUnreachable {
+                region_id: RegionId(region_id),
+                class: match target.class {
+                    SemanticClass::Plants => protocol::SemanticClass::Plants,
+                    SemanticClass::Water => protocol::SemanticClass::Water,
+                },
+                target_x_m: target.spot.x,
+                target_y_m: target.spot.y,
+                reason: why,
+                stamp_s: now.as_secs_f64(),
+            }));
     }
 
     /// The region a target speaks of now: by its id, else the one at its spot.
@@ -757,7 +786,6 @@ impl Agent {
             );
         }
         self.refresh_map();
-        self.tried_spots.clear();
     }
 
     /// Whether a target still speaks of questionable ground (the region is still on the map).
@@ -953,7 +981,7 @@ impl Agent {
         let planned = self
             .driver
             .replan(&self.constraints, &self.field, pose, aim);
-        tracing::debug!(
+        debug!(
             t = format!("{:.2}", now.as_secs_f64()),
             x = format!("{:.2}", pose.x_m),
             y = format!("{:.2}", pose.y_m),
@@ -1083,15 +1111,52 @@ impl Agent {
                                 .or(samples.last())
                                 .map_or(at.point, |s| s.point);
                             let heading = (ahead[1] - at.point[1]).atan2(ahead[0] - at.point[0]);
-                            (contact, heading)
+                            let depth = self.config.probe_depth_m;
+                            let near = Position::new(
+                                contact.x + depth * heading.cos(),
+                                contact.y + depth * heading.sin(),
+                            );
+                            (contact, near)
                         },
                     )
                 });
-                if let Some((contact, heading)) = need
-                    && let Some(target) = self.probe_target(contact, heading)
-                {
-                    self.driver.clear();
-                    return MotionReport::NeedProbe(target);
+                match need.map(|(contact, near)| (contact, self.probe_target(contact, near))) {
+                    Some((_, Some(target))) => {
+                        self.driver.clear();
+                        return MotionReport::NeedProbe(target);
+                    }
+                    Some((contact, None)) => {
+                        // Unprobed ground on the way that no spot left can speak for (each
+                        // near it is probed already, or none is reachable): it is given up
+                        // on like an unreachable spot, reported, and avoided.
+                        let index = self.perception.map().geometry().index_of(contact);
+                        let class = index
+                            .and_then(|i| self.probing.component_at(i))
+                            .map(|(c, _)| c);
+                        if let Some(class) = class {
+                            let target = ProbeTarget {
+                                region_id: index
+                                    .and_then(|i| self.probing.region_at(i))
+                                    .unwrap_or(0),
+                                class,
+                                spot: contact,
+                            };
+                            self.give_up_probe(
+                                now,
+                                target,
+                                "no probe spot is left for this ground: every spot near it \
+                                 is probed already or out of reach"
+                                    .into(),
+                            );
+                            self.driver.clear();
+                            return MotionReport::Blocked(
+                                "unprobed ground that no probe can \
+                                 speak for; avoiding it"
+                                    .into(),
+                            );
+                        }
+                    }
+                    None => debug!("no unprobed ground on the way"),
                 }
             }
         }
@@ -1120,13 +1185,13 @@ impl Agent {
 
     /// Where the robot would go if unprobed questionable ground held: a plan on the relaxed
     /// constraints (that ground walkable, at a price), and the first unprobed cell the body
-    /// would touch along it, with the heading of the motion there.
+    /// would touch along it, with where on the way a probe would speak for most of it.
     fn relaxed_need(
         &mut self,
         pose: Pose2,
         samples: &[PathSample],
         horizon: f64,
-    ) -> Option<(Position, f64)> {
+    ) -> Option<(Position, Position)> {
         if self.relaxed_seq != self.constraints_seq {
             self.relaxed.rebuild_relaxed(
                 self.perception.map(),
@@ -1185,26 +1250,30 @@ impl Agent {
                 touches
                     .iter()
                     .filter(|t| t.reasons & reason::NEAR_HAZARD != 0)
-                    .flat_map(|t| g.circle_indices(centre(t), self.config.constraints.hazard_margin_m + res))
+                    .flat_map(|t| {
+                        g.circle_indices(centre(t), self.config.constraints.hazard_margin_m + res)
+                    })
                     .filter(|&i| self.constraints.flags(i) & reason::UNPROBED != 0)
                     .map(|i| g.position_of(i))
                     .min_by(|a, b| a.distance_to(here).total_cmp(&b.distance_to(here)))
             })?;
-        Some((touched, at.heading_rad))
-    }
-
-    /// The target for probing the region at `contact` (where the robot's way first meets it,
-    /// heading `heading` there): the region's cell nearest the way a little past the contact,
-    /// so that the verdict covers as much of the way as it can.
-    fn probe_target(&mut self, contact: Position, heading: f64) -> Option<ProbeTarget> {
-        let index = self.perception.map().geometry().index_of(contact)?;
-        let region_id = self.probing.region_at(index)?;
+        // The spot to aim for: `probe_depth_m` past the touch along the motion there.
         let depth = self.config.probe_depth_m;
         let near = Position::new(
-            contact.x + depth * heading.cos(),
-            contact.y + depth * heading.sin(),
+            touched.x + depth * at.heading_rad.cos(),
+            touched.y + depth * at.heading_rad.sin(),
         );
-        let spot = self.choose_spot(index, near, &|p| p.distance_to(near) <= PROBE_SPOT_SPREAD_M)?;
+        Some((touched, near))
+    }
+
+    /// The target for probing the region at `contact` (where the robot's way first meets it):
+    /// the region's cell nearest `near` (a little past the contact, on the way), so that the
+    /// verdict covers as much of the way as it can.
+    fn probe_target(&mut self, contact: Position, near: Position) -> Option<ProbeTarget> {
+        let index = self.perception.map().geometry().index_of(contact)?;
+        let region_id = self.probing.region_at(index)?;
+        let spot =
+            self.choose_spot(index, near, &|p| p.distance_to(near) <= PROBE_SPOT_SPREAD_M)?;
         self.probe_near = Some(near);
         let class = self.probing.region(region_id)?.class;
         Some(ProbeTarget {
@@ -1215,6 +1284,18 @@ impl Agent {
     }
 
     /// A probe spot in the patch around `index`, nearest `near` (see `choose_probe_spot`).
+    /// Spots no probe is asked for again: those probed already (the same ground would answer
+    /// the same: a need that such a probe did not meet is not met by asking again, so every
+    /// spot is probed at most once), and those no safe pose reaches.
+    fn excluded_spots(&self) -> Vec<Position> {
+        self.probing
+            .records()
+            .iter()
+            .map(|r| r.spot)
+            .chain(self.probing.unreachable())
+            .collect()
+    }
+
     fn choose_spot(
         &self,
         index: terrain::grid_map::Index,
@@ -1222,8 +1303,7 @@ impl Agent {
         reachable: &dyn Fn(Position) -> bool,
     ) -> Option<Position> {
         let (class, cells) = self.probing.component_at(index)?;
-        let mut exclude = self.tried_spots.clone();
-        exclude.extend(self.probing.unreachable());
+        let exclude = self.excluded_spots();
         choose_probe_spot(
             class,
             &cells,
@@ -1341,8 +1421,7 @@ impl Agent {
         else {
             return Vec::new();
         };
-        let mut exclude = self.tried_spots.clone();
-        exclude.extend(self.probing.unreachable());
+        let exclude = self.excluded_spots();
         let res = g.resolution_m;
         crate::probing::probe_candidates(
             class,

@@ -232,8 +232,6 @@ pub enum MotionReport {
     Arrived(ProbeTarget),
     /// To a probe pose: no safe pose reaches the spot.
     Unreachable(String),
-    /// To a probe pose: this spot cannot be reached, another of the region's is tried.
-    Retarget(ProbeTarget),
     /// To a probe pose: no questionable ground at the spot any more (the map changed).
     Gone,
 }
@@ -580,14 +578,6 @@ fn transition(
             Some(State::Following { blocked: None }),
             Vec::new(),
             "the ground at the probe spot is no longer questionable".into(),
-        ),
-        (State::ToProbePose { since, .. }, Event::Motion(MotionReport::Retarget(target))) => (
-            Some(State::ToProbePose {
-                target: *target,
-                since: *since,
-            }),
-            Vec::new(),
-            "another spot of the region".into(),
         ),
         (State::ToProbePose { target, .. }, Event::Motion(MotionReport::Unreachable(why))) => (
             Some(State::Following { blocked: None }),

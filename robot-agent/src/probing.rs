@@ -572,7 +572,8 @@ impl ProbingMap {
 /// thick enough: its border cells are the least certain (depth noise at range smears the
 /// semantic evidence a cell or more past the true edge), and a probe of the soil next to a soft
 /// patch would open ground that is not soil. A region too thin for that is probed where its
-/// evidence is strongest, the nearest among equals. `exclude` lists spots already tried;
+/// evidence is strongest, the nearest among equals, and so is the rim of a thick one where no
+/// interior spot will do. `exclude` lists spots already tried;
 /// `reachable` says which spots the arm can take (from where the robot stands, or any).
 pub fn choose_probe_spot(
     class: SemanticClass,
@@ -609,32 +610,34 @@ pub fn probe_candidates(
             })
         })
     };
-    let interior: Vec<Index> = cells.iter().copied().filter(inside).collect();
-    let thin = interior.is_empty();
-    let candidates = if thin { cells } else { &interior[..] };
-    // A region too thin to have an interior is often the smeared rim of a patch: its cell nearest
-    // to the robot is the least likely to be what the region stands for. There the most certain
-    // cells come first (evidence in steps of 0.05, the nearest among equals).
+    let interior: HashSet<Index> = cells.iter().copied().filter(inside).collect();
+    // The interior first; then (a region too thin for an interior, or a thin part of one: the
+    // rim left after probes of its inside, the smear past a patch's edge) the rim, where the
+    // most certain cells come first: a rim's cell nearest to the robot is the least likely to
+    // be what the region stands for (evidence in steps of 0.05, the nearest among equals). A
+    // rim spot's verdict does not reach past it along the robot's way (`verdict_ahead_m`), so a
+    // rim of soil probed hard does not open the patch behind it.
     let evidence = map.layer_id(match class {
         SemanticClass::Plants => terrain::semantics::PLANTS,
         SemanticClass::Water => terrain::semantics::WATER,
     });
-    let certainty = |cell: Index| -> i32 {
-        if !thin {
-            return 0;
+    let rank = |cell: Index| -> (u8, i32) {
+        if interior.contains(&cell) {
+            return (0, 0);
         }
-        evidence
+        let certainty = evidence
             .and_then(|id| map.get(id, cell))
             .filter(|v| v.is_finite())
-            .map_or(0, |v| (v / 0.05).round() as i32)
+            .map_or(0, |v| (v / 0.05).round() as i32);
+        (1, -certainty)
     };
-    let mut out: Vec<(i32, f64, Position)> = candidates
+    let mut out: Vec<((u8, i32), f64, Position)> = cells
         .iter()
         .map(|&c| (c, g.position_of(c)))
         .filter(|(_, p)| {
             p.distance_to(near) <= spread_m && exclude.iter().all(|e| e.distance_to(*p) > 0.2)
         })
-        .map(|(c, p)| (-certainty(c), p.distance_to(near), p))
+        .map(|(c, p)| (rank(c), p.distance_to(near), p))
         .collect();
     out.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
     out.into_iter().map(|(_, _, p)| p).collect()

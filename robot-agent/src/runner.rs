@@ -365,6 +365,7 @@ pub async fn run_sim(
         options.perturbation.apply(&mut scenario, &mut config);
     }
     let name = scenario.name.clone();
+    let scenario_size = scenario.size_m;
     let probing = config.probing;
     let mut sim = Simulator::with_options(
         scenario,
@@ -395,6 +396,9 @@ pub async fn run_sim(
         hw.odometry(),
     )
     .context("creating the agent")?;
+    // The simulated world ends at its edges (a foot past them ends the run): the robot's own
+    // bounds, whatever fence the base station sends.
+    agent.set_site_bounds(Some([[0.0, 0.0], scenario_size]));
     let mut link = Link::open(robot_id, zenoh).await?;
     info!(
         robot = %robot_id,

@@ -214,10 +214,10 @@ fn stops_at_the_border_probes_and_walks_over_hard_ground_but_not_soft() {
         first.collapsibility
     );
     assert_eq!(first.verdict, protocol::Verdict::Traversable);
-    // It walks over the first patch (the path runs along the border of two of its splitting
-    // tiles, so it may probe both) and stops at the second, soft, patch.
+    // It walks over the first patch (a probe speaks for a small disc around its spot, so it
+    // probes its way across, every probe reading hard) and stops at the second, soft, patch.
     let soft = |r: &Run| r.results.iter().any(|p| p.target_x_m > 5.0);
-    assert!(run.run_until(60.0, soft), "no probe of the soft patch");
+    assert!(run.run_until(150.0, soft), "no probe of the soft patch");
     let hard: Vec<_> = run.results.iter().filter(|p| p.target_x_m < 5.0).collect();
     assert!(hard.iter().all(|p| p.collapsibility < 0.1), "{hard:?}");
     let second = run.results.last().unwrap().clone();
@@ -233,12 +233,28 @@ fn stops_at_the_border_probes_and_walks_over_hard_ground_but_not_soft() {
     let map = run.agent.local_map();
     let spot = terrain::grid_map::Position::new(second.target_x_m, second.target_y_m);
     assert_eq!(map.at_position(TRAVERSABILITY, spot).unwrap(), 0.0);
-    run.run_until(5.0, |_| false);
+    // For the next 5 s no foot stands on the soft patch (x 5.5-7.0, y >= 1.3): the robot
+    // stops before it or walks around its south end.
+    let body = hardware::Body::new(run.sim.hardware().limits(), run.sim.hardware().geometry());
+    let mut worst: Option<[f64; 2]> = None;
+    run.run_until(5.0, |r| {
+        let o = r.odom;
+        let pose = hardware::Pose2 {
+            x_m: o.x_m,
+            y_m: o.y_m,
+            heading_rad: o.heading_rad,
+        };
+        for f in body.feet_at(pose) {
+            if f[0] >= 5.5 && f[0] <= 7.0 && f[1] >= 1.3 {
+                worst = Some(f);
+            }
+        }
+        false
+    });
     assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
-    let front = run.sim.hardware().odometry().x_m + half_length;
     assert!(
-        front < 5.5,
-        "the robot stays off the soft patch ({front:.2})"
+        worst.is_none(),
+        "a foot stood on the soft patch at {worst:?}"
     );
 }
 

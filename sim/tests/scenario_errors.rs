@@ -499,7 +499,9 @@ fn every_repo_and_shared_scenario_loads() {
         };
         for entry in entries {
             let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "toml") {
+            // `expected.toml` is the suite's manifest of outcomes (base-station/src/sweep.rs),
+            // not a scenario.
+            if path.extension().is_some_and(|e| e == "toml") && !path.ends_with("expected.toml") {
                 let s = Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"));
                 assert!(
                     s.warnings.is_empty(),
