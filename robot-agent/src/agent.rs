@@ -26,6 +26,7 @@ use terrain::config::TerrainConfig;
 use terrain::grid_map::{GridMap, Position};
 use terrain::regions::Region;
 use terrain::semantics::SemanticClass;
+use terrain::traversability::TRAVERSABILITY;
 use tracing::{debug, info, warn};
 
 use crate::map_stream::MapStream;
@@ -423,7 +424,7 @@ impl Agent {
         };
         if self.fence != fence {
             self.fence = fence;
-            self.refresh_constraints();
+            self.refresh_map();
         }
     }
 
@@ -548,7 +549,30 @@ impl Agent {
             self.probing
                 .apply_soft_prior(self.perception.map_mut(), c_max);
         }
+        self.mark_outside_fence();
         self.refresh_constraints();
+    }
+
+    /// Ground outside the fence's keep-in is impassable in the local map too, so that the
+    /// base station, whose map may reach past the field's edge, plans inside it.
+    fn mark_outside_fence(&mut self) {
+        let Some([lo, hi]) = self.fence.keep_in else {
+            return;
+        };
+        let map = self.perception.map_mut();
+        let Some(t) = map.layer_id(TRAVERSABILITY) else {
+            return;
+        };
+        let g = *map.geometry();
+        for y in 0..g.height {
+            for x in 0..g.width {
+                let index = terrain::grid_map::Index::new(x, y);
+                let p = g.position_of(index);
+                if p.x < lo[0] || p.y < lo[1] || p.x > hi[0] || p.y > hi[1] {
+                    map.set(t, index, 0.0);
+                }
+            }
+        }
     }
 
     fn refresh_constraints(&mut self) {
@@ -1133,7 +1157,8 @@ impl Agent {
                         let class = index
                             .and_then(|i| self.probing.component_at(i))
                             .map(|(c, _)| c);
-                        if let Some(class) = class {
+                        let again = self.probing.given_up_near(contact);
+                        if let Some(class) = class.filter(|_| !again) {
                             let target = ProbeTarget {
                                 region_id: index
                                     .and_then(|i| self.probing.region_at(i))

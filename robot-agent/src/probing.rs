@@ -421,6 +421,13 @@ impl ProbingMap {
         self.unreachable.push((class, spot));
     }
 
+    /// Whether `p` lies within the verdict radius of a spot noted unreachable (ground the robot
+    /// gave up probing).
+    pub fn given_up_near(&self, p: Position) -> bool {
+        let r = self.config.verdict_radius_m;
+        self.unreachable.iter().any(|(_, s)| s.distance_to(p) <= r)
+    }
+
     /// The spots noted unreachable.
     pub fn unreachable(&self) -> impl Iterator<Item = Position> + '_ {
         self.unreachable.iter().map(|(_, p)| *p)
@@ -640,6 +647,11 @@ pub fn probe_candidates(
         .map(|(c, p)| (rank(c), p.distance_to(near), p))
         .collect();
     out.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    // The rim only where no interior spot will do: a probe pose takes any spot of the list, and
+    // a rim spot next to an interior one is a probe of the soil beside the patch.
+    if out.first().is_some_and(|(rank, _, _)| rank.0 == 0) {
+        out.retain(|(rank, _, _)| rank.0 == 0);
+    }
     out.into_iter().map(|(_, _, p)| p).collect()
 }
 

@@ -225,6 +225,14 @@ impl ConstraintMap {
                         flags |= reason::UNPROBED;
                         self.scratch[i] = true;
                     }
+                    // Ground the robot gave up probing stays hard on the relaxed map too:
+                    // asking again where it would go if that ground held finds it again.
+                    (Some(Ground::Unprobed), Some(_))
+                        if probing.is_some_and(|p| p.given_up_near(g.position_of(index))) =>
+                    {
+                        flags |= reason::UNPROBED;
+                        self.scratch[i] = true;
+                    }
                     (Some(Ground::Unprobed), Some(extra)) => dear = extra,
                     _ => {}
                 }
