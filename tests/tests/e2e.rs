@@ -339,6 +339,17 @@ fn the_operator_decides_probes_and_overrides_verdicts_over_the_api() {
         Duration::from_secs(30),
         || (robot(&snapshot(s.http))["mode"] != "waiting_for_approval").then_some(()),
     );
+    // The denied region spans the course (seed-lab's first patch, from the world's south edge
+    // to its north edge): no way is left. The operator, who knows that ground, overrides the
+    // denial: the region opens and the robot goes on.
+    let (status, body) = http(
+        s.http,
+        "POST",
+        &format!("/api/v1/probes/{id}/override"),
+        Some(&json!({"verdict": "traversable", "operator": "test"})),
+    )
+    .unwrap();
+    assert_eq!(status, 200, "{body}");
     // Approve the requests that follow, until a probe result comes in.
     let result = wait_for("a probe result", Duration::from_secs(120), || {
         let snap = snapshot(s.http);

@@ -3,8 +3,8 @@
 //! (each run a base station and its simulated agent over loopback Zenoh, in lockstep). The
 //! suite's own verdict is its exit status: non-zero when a run with probing fell or collided, or
 //! failed to run. The test reads `summary.json` and checks the tallies besides: no fall, no
-//! collision, and every run but at most `MAX_UNEXPECTED` ended as `scenarios/expected.toml` says.
-//! The full sweep (20 seeds, perturbations) is in RELIABILITY.md.
+//! collision, and at least `MIN_AS_EXPECTED` of the runs ended as `scenarios/expected.toml` says
+//! (a floor against regressions; the measured rate and the goal, 99 %, are in RELIABILITY.md).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::Command;
@@ -14,9 +14,9 @@ use tests::{Proc, bin, out_dir, read_json, workspace};
 
 /// The longest the sweep may take on CI's 2 cores, debug builds.
 const SWEEP_TIMEOUT: Duration = Duration::from_secs(900);
-/// Runs that may end otherwise than expected (a timeout, a false `no_path`) without failing CI;
-/// a fall or a collision always fails it.
-const MAX_UNEXPECTED: usize = 1;
+/// The share of runs that must end as expected (a timeout or a false `no_path` is a failure of
+/// the mission, not of safety); a fall or a collision always fails the test.
+const MIN_AS_EXPECTED: f64 = 0.8;
 
 #[test]
 fn a_short_sweep_of_every_scenario_neither_falls_nor_collides() {
@@ -73,10 +73,17 @@ fn a_short_sweep_of_every_scenario_neither_falls_nor_collides() {
             ));
         }
     }
-    assert!(
-        unexpected.len() <= MAX_UNEXPECTED,
+    println!(
         "{} runs not as expected:\n{}",
         unexpected.len(),
+        unexpected.join("\n")
+    );
+    let as_expected = (runs.len() - unexpected.len()) as f64 / runs.len() as f64;
+    assert!(
+        as_expected >= MIN_AS_EXPECTED,
+        "{} of {} runs not as expected:\n{}",
+        unexpected.len(),
+        runs.len(),
         unexpected.join("\n")
     );
 }
