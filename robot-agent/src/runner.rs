@@ -379,7 +379,6 @@ pub async fn run_sim(
     // The link timeout is about the radio link, which runs on the wall clock; the agent measures
     // it on the robot's clock, which a faster-than-real-time simulation runs faster. Scale it, so
     // that a simulation at 3x does not count a heartbeat 0.2 s (wall) late as a lost link.
-    let mut config = config;
     if !options.lockstep && options.realtime_factor > 1.0 {
         config.link_timeout_s *= options.realtime_factor;
         info!(

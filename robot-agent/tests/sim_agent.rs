@@ -117,7 +117,7 @@ impl Run {
                 let _ = BaseHeartbeat { seq: 0, stamp_s };
             }
             // A path every 0.25 s, as a base station answering each map would.
-            if self.send_paths && (self.path_seq == 0 || self.now().0 % 250_000_000 == 0) {
+            if self.send_paths && (self.path_seq == 0 || self.now().0.is_multiple_of(250_000_000)) {
                 self.straight_path();
             }
             if self.sim.step_for(DT).is_some() {
