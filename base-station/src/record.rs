@@ -259,8 +259,8 @@ impl Recordable for protocol::ProbeUnreachable {
         rec.log(
             "log",
             &rerun::TextLog::new(format!(
-                "{id}: no safe pose reaches the probe spot ({:.2}, {:.2}) of region {}: {}",
-                self.target_x_m, self.target_y_m, self.region_id, self.reason
+                "{id}: cannot probe region {} at ({:.2}, {:.2}): {}; it avoids that ground",
+                self.region_id, self.target_x_m, self.target_y_m, self.reason
             ))
             .with_level(rerun::TextLogLevel::WARN),
         )

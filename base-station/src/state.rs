@@ -231,7 +231,7 @@ pub struct Counters {
     pub bad_messages: BTreeMap<String, u64>,
     pub last_error: Option<String>,
     pub maps_refused: u64,
-    /// Probe spots robots reported that no safe pose reaches.
+    /// Probe spots robots gave up on (no safe pose reaches them, or no spot left speaks for them).
     pub probes_unreachable: u64,
     last_warned: BTreeMap<String, Instant>,
 }
@@ -664,8 +664,8 @@ impl Station {
         out
     }
 
-    /// A robot found no safe pose from which its arm reaches ground its way needs probed; it
-    /// avoids that ground. The operator hears of it (and may override the region).
+    /// A robot gave up probing ground its way needs (no safe pose lets the arm reach it, or no
+    /// spot left can speak for it); it avoids that ground. The operator hears of it (and may override the region).
     pub fn on_probe_unreachable(
         &mut self,
         id: &RobotId,

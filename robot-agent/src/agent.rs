@@ -564,6 +564,12 @@ impl Agent {
             return;
         };
         let g = *map.geometry();
+        let first = g.position_of(terrain::grid_map::Index::new(0, 0));
+        let last = g.position_of(terrain::grid_map::Index::new(g.width - 1, g.height - 1));
+        if first.x >= lo[0] && first.y >= lo[1] && last.x <= hi[0] && last.y <= hi[1] {
+            // The whole map lies inside (the common case, away from the field's edges).
+            return;
+        }
         for y in 0..g.height {
             for x in 0..g.width {
                 let index = terrain::grid_map::Index::new(x, y);

@@ -391,19 +391,12 @@ fn transition(
             },
         ) => none(""),
         (State::Probing { probe, .. }, Event::ArmRefused { reason, .. })
-        | (State::Probing { probe, .. }, Event::ArmFailed(reason)) => {
-            let why = format!("the arm failed ({reason}); the region is avoided");
-            (
-                Some(State::Settling {
-                    until: now + secs(config.settle_s),
-                }),
-                vec![Action::Deny {
-                    probe: *probe,
-                    why: why.clone(),
-                }],
-                why,
-            )
-        }
+        | (State::Probing { probe, .. }, Event::ArmFailed(reason)) => deny_and_settle(
+            now,
+            config,
+            *probe,
+            format!("the arm failed ({reason}); the region is avoided"),
+        ),
         (
             State::Probing { probe, .. },
             Event::ArmDone {
@@ -614,16 +607,7 @@ fn transition(
                     "probe {} denied by {by}; the region is avoided",
                     probe.probe_id
                 );
-                (
-                    Some(State::Settling {
-                        until: now + secs(config.settle_s),
-                    }),
-                    vec![Action::Deny {
-                        probe: *probe,
-                        why: why.clone(),
-                    }],
-                    why,
-                )
+                deny_and_settle(now, config, *probe, why)
             }
         }
         (_, Event::Decision { probe_id, .. }) => {
@@ -639,6 +623,26 @@ fn transition(
         }
         _ => none(""),
     }
+}
+
+/// A probe that will not be taken (denied, or the arm failed): the region is avoided, and the
+/// robot settles before it moves on.
+fn deny_and_settle(
+    now: Nanos,
+    config: &MissionConfig,
+    probe: Probe,
+    why: String,
+) -> (Option<State>, Vec<Action>, String) {
+    (
+        Some(State::Settling {
+            until: now + Nanos::from_secs_f64(config.settle_s),
+        }),
+        vec![Action::Deny {
+            probe,
+            why: why.clone(),
+        }],
+        why,
+    )
 }
 
 /// Timers of the active states, once the monitor has passed.
