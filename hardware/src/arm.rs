@@ -163,6 +163,13 @@ pub struct ProbeReading {
     /// Tip force per sample, newtons, clipped to the sensor range.
     pub force_samples_n: Vec<f32>,
     pub joints: ArmJoints,
+    /// How far the tip travelled along its line from the shoulder when it stopped (the arm's
+    /// encoders): with [`ArmGeometry::tip_in_body`], the point the probe touched, which lies
+    /// past the aimed target where the support is lower than the ground the arm aimed at (the
+    /// bottom of a ford under the water's surface) and short of it where it is higher. `None`:
+    /// the tip met nothing within its travel, or the arm does not report it.
+    #[serde(default)]
+    pub tip_travel_m: Option<f64>,
 }
 
 impl ProbeReading {

@@ -16,6 +16,14 @@ pub struct BaseLimits {
     pub body_width_m: f64,
     /// Height of the body centre above the mean height of the feet when standing.
     pub body_height_m: f64,
+    /// The deepest water a foot may stand in: a probe that meets the bottom deeper than this
+    /// below the water's surface says the ground does not hold, whatever the force.
+    #[serde(default = "default_max_wade_depth_m")]
+    pub max_wade_depth_m: f64,
+}
+
+fn default_max_wade_depth_m() -> f64 {
+    0.15
 }
 
 impl Default for BaseLimits {
@@ -27,6 +35,7 @@ impl Default for BaseLimits {
             body_length_m: 0.65,
             body_width_m: 0.31,
             body_height_m: 0.4,
+            max_wade_depth_m: default_max_wade_depth_m(),
         }
     }
 }

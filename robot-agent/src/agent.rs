@@ -43,7 +43,9 @@ use crate::motion::{
     probe_seeds, sample_path,
 };
 use crate::perception::{FrameStats, Perception, PerceptionConfig};
-use crate::probing::{ProbingConfig, ProbingMap, RecordKind, RegionVerdict, choose_probe_spot};
+use crate::probing::{
+    ProbingConfig, ProbingMap, RecordKind, RegionVerdict, Touch, choose_probe_spot, judge_touch,
+};
 use crate::segmenter::{ColourIndexConfig, ColourIndexSegmenter};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -818,6 +820,37 @@ impl Agent {
         self.refresh_map();
     }
 
+    /// Where the probe's tip stopped, and what that says of its verdict
+    /// ([`crate::probing::judge_touch`]): from the arm's reported travel along its line, the
+    /// odometry (the robot stands still while it probes), and for water the surface the camera
+    /// saw around the aim.
+    fn judge_touch(&self, reading: &ProbeReading, target: &ProbeTarget) -> Touch {
+        let tip = reading
+            .tip_travel_m
+            .filter(|t| t.is_finite() && *t > 0.0)
+            .map(|travel| {
+                let tip = self.body.arm.tip_in_body(reading.joints, travel);
+                self.last_odometry.world_from_body().transform_point(tip)
+            });
+        let map = self.perception.map();
+        let surface_z = map.layer_id(terrain::elevation::ELEVATION).and_then(|id| {
+            let (sum, n) = map
+                .geometry()
+                .circle_indices(target.spot, 0.15)
+                .filter_map(|i| map.get(id, i))
+                .filter(|z| z.is_finite())
+                .fold((0.0, 0), |(s, n), z| (s + f64::from(z), n + 1));
+            (n > 0).then(|| sum / n as f64)
+        });
+        judge_touch(
+            target.spot,
+            target.class,
+            tip,
+            surface_z,
+            self.body.limits.max_wade_depth_m,
+        )
+    }
+
     /// Whether a target still speaks of questionable ground (the region is still on the map).
     fn target_alive(&self, target: &ProbeTarget) -> bool {
         self.region_for(target).is_some()
@@ -885,8 +918,9 @@ impl Agent {
 
     fn poll_arm(&mut self, now: Nanos, hw: &mut dyn RobotHardware) {
         let State::Probing {
-            started: Some(_), ..
-        } = self.mission.state()
+            probe,
+            started: Some(_),
+        } = *self.mission.state()
         else {
             return;
         };
@@ -894,8 +928,15 @@ impl Agent {
             ProbeStatus::Done(reading) => {
                 let cfg = &self.perception.terrain().collapsibility;
                 match evaluate_probe(&reading.force_samples_n, reading.sample_rate_hz, cfg) {
-                    Ok(verdict) => {
+                    Ok(mut verdict) => {
                         let c_max = self.perception.terrain().traversability.max_collapsibility;
+                        if verdict.collapsibility <= c_max
+                            && let Some(why) =
+                                self.judge_touch(&reading, &probe.target).disqualified
+                        {
+                            warn!(probe = probe.probe_id, "{why}: the ground does not hold");
+                            verdict.collapsibility = 1.0;
+                        }
                         let event = Event::ArmDone {
                             collapsibility: verdict.collapsibility,
                             traversable: verdict.collapsibility <= c_max,
@@ -935,6 +976,19 @@ impl Agent {
         let region_id = self
             .region_for(&probe.target)
             .map_or(probe.target.region_id, |(id, _)| id);
+        // The verdict speaks from the aim, not from where the tip stopped (`judge_touch`'s
+        // spot, logged): discs centred on the touch sit up to 0.15 m farther into the patch,
+        // and in a seeded sweep of the two ford scenarios (seeds 1-8) they fell as often or
+        // more (5 of 16 runs against 4), reaching farther over hidden edges.
+        let touched = self.judge_touch(&reading, &probe.target).spot;
+        if touched.distance_to(probe.target.spot) > 0.01 {
+            debug!(
+                probe = probe.probe_id,
+                aimed = format!("({:.2}, {:.2})", probe.target.spot.x, probe.target.spot.y),
+                touched = format!("({:.2}, {:.2})", touched.x, touched.y),
+                "the tip touched off its aim"
+            );
+        }
         self.record(
             probe.probe_id,
             &probe.target,

@@ -570,6 +570,65 @@ impl ProbingMap {
     }
 }
 
+/// A touch farther than this from the aim did not test the aimed ground.
+pub const MAX_TOUCH_OFFSET_M: f64 = 0.3;
+
+/// Where a probe touched, and whether that lets its force's verdict stand.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Touch {
+    /// Where the tip stopped, on the ground plane (past the aim where the support lies below
+    /// the ground the arm aimed at, a ford's bottom under the surface; short of it where it
+    /// lies above); the aim when the arm does not say, or when the touch is too far from it to
+    /// speak for it.
+    pub spot: Position,
+    /// Why a force that says "holds" must not be believed, if it must not.
+    pub disqualified: Option<String>,
+}
+
+/// Judges a probe's touch: `tip` is where the tip stopped (world, metres; `None` when the arm
+/// does not report it), `surface_z` the surface the camera saw around the aim. A touch more
+/// than [`MAX_TOUCH_OFFSET_M`] from the aim tested other ground; in water, a bottom met deeper
+/// below the surface than the legs wade (`max_wade_depth_m`) does not bear a foot, whatever
+/// the force (a tip that slides down a deep pool onto its bank reads hard).
+pub fn judge_touch(
+    aimed: Position,
+    class: SemanticClass,
+    tip: Option<[f64; 3]>,
+    surface_z: Option<f64>,
+    max_wade_depth_m: f64,
+) -> Touch {
+    let Some(tip) = tip.filter(|t| t.iter().all(|c| c.is_finite())) else {
+        return Touch {
+            spot: aimed,
+            disqualified: None,
+        };
+    };
+    let touched = Position::new(tip[0], tip[1]);
+    let off = touched.distance_to(aimed);
+    if off > MAX_TOUCH_OFFSET_M {
+        return Touch {
+            spot: aimed,
+            disqualified: Some(format!(
+                "the tip touched ({:.2}, {:.2}), {off:.2} m from its aim ({:.2}, {:.2})",
+                touched.x, touched.y, aimed.x, aimed.y
+            )),
+        };
+    }
+    let depth = match (class, surface_z) {
+        (SemanticClass::Water, Some(z)) if z.is_finite() => z - tip[2],
+        _ => 0.0,
+    };
+    Touch {
+        spot: touched,
+        disqualified: (depth > max_wade_depth_m).then(|| {
+            format!(
+                "the tip met the bottom {depth:.2} m below the water's surface, deeper than the \
+                 legs wade ({max_wade_depth_m:.2} m)"
+            )
+        }),
+    }
+}
+
 /// Where to probe a region whose ground the robot's way crosses at `near`: the region's cell
 /// nearest to `near` (method.md 5 picks the candidate nearest to the robot; we pick the one
 /// nearest to where the path needs the verdict, so that the verdict covers the ground the feet
@@ -868,5 +927,51 @@ mod tests {
         assert_eq!(after.len(), 3, "{after:?}");
         assert!(after.iter().all(|c| (c.y - 0.75).abs() > 0.3), "{after:?}");
         assert_eq!(c_at(&map, 1.525, 0.75), 0.0);
+    }
+
+    #[test]
+    fn a_touch_speaks_from_where_the_tip_stopped() {
+        let aimed = Position::new(1.0, 2.0);
+        // No travel reported: the aim.
+        let t = judge_touch(aimed, SemanticClass::Water, None, Some(0.0), 0.15);
+        assert_eq!(t.spot, aimed);
+        assert!(t.disqualified.is_none());
+        // A ford's bottom 0.08 m down, met 0.07 m past the aim: it holds, from there.
+        let t = judge_touch(
+            aimed,
+            SemanticClass::Water,
+            Some([1.07, 2.0, -0.08]),
+            Some(0.0),
+            0.15,
+        );
+        assert!((t.spot.x - 1.07).abs() < 1e-12 && t.disqualified.is_none());
+        // A bottom 0.3 m down (the tip slid down a pool's wall onto its bank): it does not.
+        let t = judge_touch(
+            aimed,
+            SemanticClass::Water,
+            Some([1.2, 2.0, -0.3]),
+            Some(0.0),
+            0.15,
+        );
+        assert!(t.disqualified.unwrap().contains("0.30 m below"));
+        // Plants: the surface the camera sees is the canopy, so depth says nothing.
+        let t = judge_touch(
+            aimed,
+            SemanticClass::Plants,
+            Some([1.1, 2.0, -0.3]),
+            Some(0.0),
+            0.15,
+        );
+        assert!(t.disqualified.is_none());
+        // A touch 0.45 m away tested other ground, whatever the class.
+        let t = judge_touch(
+            aimed,
+            SemanticClass::Plants,
+            Some([1.45, 2.0, 0.0]),
+            None,
+            0.15,
+        );
+        assert_eq!(t.spot, aimed);
+        assert!(t.disqualified.unwrap().contains("0.45 m from its aim"));
     }
 }

@@ -109,6 +109,8 @@ enum ProbeSlot {
         start_tick: u64,
         joints: ArmJoints,
         samples: Vec<f32>,
+        /// How far the tip travelled along its line before it stopped (None: it met nothing).
+        tip_travel_m: Option<f64>,
     },
     Done(ProbeReading),
 }
@@ -336,6 +338,7 @@ impl Simulator {
             max_backward_mps: robot.max_speed_mps / 2.0,
             body_length_m: robot.body_length_m,
             body_width_m: robot.body_width_m,
+            max_wade_depth_m: robot.max_wade_depth_m,
             ..BaseLimits::default()
         };
         let camera = CameraModel::new(&scenario.sensors.camera, limits.body_height_m);
@@ -481,6 +484,7 @@ impl Simulator {
             start_tick,
             joints,
             samples,
+            tip_travel_m,
         } = &self.hw.arm.probe
             && self.tick - start_tick >= self.probe_ticks()
         {
@@ -489,6 +493,7 @@ impl Simulator {
                 sample_rate_hz: self.scenario.sensors.probe.sample_rate_hz,
                 force_samples_n: samples.clone(),
                 joints: *joints,
+                tip_travel_m: *tip_travel_m,
             };
             self.hw.arm.probe = ProbeSlot::Done(reading);
         }
@@ -517,10 +522,23 @@ impl Simulator {
             expected_force_n: probe::hold_force_n(&contact, spec),
         });
         let samples = probe::force_profile(&contact, spec, &mut rng);
+        // What the arm's encoders report: where along its line the tip stopped.
+        let tip_travel_m = match contact {
+            probe::Contact::Support { point_m, .. } | probe::Contact::Stopped { point_m, .. } => {
+                Some(
+                    ((point_m[0] - origin[0]).powi(2)
+                        + (point_m[1] - origin[1]).powi(2)
+                        + (point_m[2] - origin[2]).powi(2))
+                    .sqrt(),
+                )
+            }
+            probe::Contact::Nothing => None,
+        };
         self.hw.arm.probe = ProbeSlot::Running {
             start_tick: self.tick,
             joints,
             samples,
+            tip_travel_m,
         };
     }
 

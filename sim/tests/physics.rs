@@ -169,6 +169,14 @@ fn water_drops_about_thirty_percent_of_returns() {
 
 /// Probes the ground 0.6 m ahead and returns the mean force of the last second.
 fn probe_ahead(extra: &str) -> f32 {
+    probe_ahead_reading(extra)
+        .mean_force_over_last_s(1.0)
+        .unwrap()
+}
+
+/// Probes the ground 0.6 m ahead (aimed at the ground the robot stands on) and returns the
+/// reading.
+fn probe_ahead_reading(extra: &str) -> hardware::ProbeReading {
     let mut sim = no_camera(scenario(extra));
     let hw = sim.hardware();
     let joints = hw.geometry().joints_for_target([0.6, 0.0, -0.4]).unwrap();
@@ -191,7 +199,7 @@ fn probe_ahead(extra: &str) -> f32 {
                     .all(|f| (0.0..=450.0).contains(f))
             );
             assert!(matches!(sim.hardware().poll(), ProbeStatus::Idle));
-            reading.mean_force_over_last_s(1.0).unwrap()
+            reading
         }
         other => panic!("probe not done: {other:?}"),
     }
@@ -259,6 +267,35 @@ fn probing_reads_the_contract_forces() {
         "surface = \"obstacle\"\nheight_m = 0.1",
     ));
     assert!(rock > 440.0, "obstacle read {rock} N");
+}
+
+#[test]
+fn the_reading_tells_where_the_tip_stopped() {
+    let geometry = hardware::ArmGeometry::default();
+    let tip = |extra: &str| {
+        let r = probe_ahead_reading(extra);
+        geometry.tip_in_body(r.joints, r.tip_travel_m.expect("the tip met something"))
+    };
+    // On hard ground, at the aim.
+    let [x, y, z] = tip("");
+    assert!((x - 0.6).abs() < 2e-3 && y.abs() < 1e-9 && (z + 0.4).abs() < 2e-3);
+    // Under 0.1 m of water the bottom is met 0.1 m lower, past the aim along the arm's line.
+    let [x, _, z] = tip(&region(
+        "shallow",
+        [2.45, 4.0],
+        [3.5, 6.0],
+        "surface = \"water\"\ndepth_m = 0.1",
+    ));
+    assert!((z + 0.5).abs() < 2e-3, "tip at z = {z}");
+    assert!(x > 0.65, "tip at x = {x}");
+    // In deep water the tip gives up 0.15 m below the surface.
+    let [_, _, z] = tip(&region(
+        "deep",
+        [2.45, 4.0],
+        [3.5, 6.0],
+        "surface = \"water\"\ndepth_m = 0.5",
+    ));
+    assert!((z + 0.55).abs() < 2e-3, "tip at z = {z}");
 }
 
 #[test]
