@@ -217,7 +217,7 @@ pub struct Agent {
     last_heartbeat: Option<Nanos>,
     last_tick: Option<Nanos>,
     /// The finished probe's reading and verdict, until the mission records it.
-    reading: Option<(ProbeReading, ProbeVerdict)>,
+    reading: Option<(ProbeReading, ProbeVerdict, Touch)>,
     pose_seq: u64,
     map_seq: u64,
     map_stream: MapStream,
@@ -930,9 +930,9 @@ impl Agent {
                 match evaluate_probe(&reading.force_samples_n, reading.sample_rate_hz, cfg) {
                     Ok(mut verdict) => {
                         let c_max = self.perception.terrain().traversability.max_collapsibility;
+                        let touch = self.judge_touch(&reading, &probe.target);
                         if verdict.collapsibility <= c_max
-                            && let Some(why) =
-                                self.judge_touch(&reading, &probe.target).disqualified
+                            && let Some(why) = &touch.disqualified
                         {
                             warn!(probe = probe.probe_id, "{why}: the ground does not hold");
                             verdict.collapsibility = 1.0;
@@ -941,7 +941,7 @@ impl Agent {
                             collapsibility: verdict.collapsibility,
                             traversable: verdict.collapsibility <= c_max,
                         };
-                        self.reading = Some((reading, verdict));
+                        self.reading = Some((reading, verdict, touch));
                         self.apply(now, event, hw);
                     }
                     Err(e) => {
@@ -959,7 +959,7 @@ impl Agent {
     }
 
     fn record_verdict(&mut self, now: Nanos, probe: Probe) {
-        let Some((reading, verdict)) = self.reading.take() else {
+        let Some((reading, verdict, touch)) = self.reading.take() else {
             warn!(probe = probe.probe_id, "no reading to record");
             return;
         };
@@ -980,7 +980,7 @@ impl Agent {
         // spot, logged): discs centred on the touch sit up to 0.15 m farther into the patch,
         // and in a seeded sweep of the two ford scenarios (seeds 1-8) they fell as often or
         // more (5 of 16 runs against 4), reaching farther over hidden edges.
-        let touched = self.judge_touch(&reading, &probe.target).spot;
+        let touched = touch.spot;
         if touched.distance_to(probe.target.spot) > 0.01 {
             debug!(
                 probe = probe.probe_id,
