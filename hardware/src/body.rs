@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmGeometry, ArmJoints, ReachError};
 use crate::base::{BaseLimits, VelocityCommand};
+use crate::geometry::RigidTransform;
 
 /// A pose in the plane: position of the body centre (world metres) and heading (0 faces +x,
 /// counter-clockwise positive).
@@ -202,6 +203,25 @@ impl Body {
     /// `margin_rad` on its bearing (flat ground, the body at its standing height). Probe poses
     /// are chosen with a margin, so that a stop a few centimetres off the planned pose still
     /// reaches.
+    /// Where the arm aims for the ground at world point `spot`, in the body frame: the spot on
+    /// the plane the feet stand on (`body_height_m` below the body, parallel to it), which is
+    /// how [`Body::arm_reaches`] sees it. On level ground that is the spot at the feet's
+    /// height; on a slope the plane rises and falls with the slope, so that a spot up or down
+    /// the hill is aimed at where its ground is, not in the air above it or under it.
+    pub fn ground_aim_in_body(&self, world_from_body: &RigidTransform, spot: [f64; 2]) -> [f64; 3] {
+        let n = world_from_body.transform_vector([0.0, 0.0, 1.0]);
+        let c = world_from_body.transform_point([0.0, 0.0, -self.limits.body_height_m]);
+        // A body on its side has no ground plane under it: aim at the feet's height.
+        let z = if n[2] > 0.1 {
+            c[2] - (n[0] * (spot[0] - c[0]) + n[1] * (spot[1] - c[1])) / n[2]
+        } else {
+            c[2]
+        };
+        world_from_body
+            .inverse()
+            .transform_point([spot[0], spot[1], z])
+    }
+
     pub fn arm_reaches(
         &self,
         pose: Pose2,
@@ -226,6 +246,44 @@ mod tests {
 
     fn body() -> Body {
         Body::new(BaseLimits::default(), ArmGeometry::default())
+    }
+
+    #[test]
+    fn the_arm_aims_at_the_ground_plane_under_the_feet() {
+        let b = body();
+        let h = b.limits.body_height_m;
+        // Level: the spot at the feet's height.
+        let level = RigidTransform::from_xyz_rpy([2.0, 1.0, 0.5 + h], 0.0, 0.0, 0.3);
+        let spot = [2.0 + 0.6 * 0.3f64.cos(), 1.0 + 0.6 * 0.3f64.sin()];
+        let a = b.ground_aim_in_body(&level, spot);
+        assert!((a[0] - 0.6).abs() < 1e-9 && a[1].abs() < 1e-9 && (a[2] + h).abs() < 1e-9);
+        // Facing up a 12 degree slope, across it turned 60 degrees: the aim lies on the
+        // plane through the feet, below the body as on level ground, and the arm reaches it
+        // wherever the planner's check says it does.
+        let pitch = -12f64.to_radians();
+        let mut checked = 0;
+        for (roll, heading) in [(0.0, 0.0), (0.1, -1.0), (-0.2, 2.0)] {
+            let tilted = RigidTransform::from_xyz_rpy([4.0, 3.0, 0.9], roll, pitch, heading);
+            let pose = Pose2::new(4.0, 3.0, heading);
+            for (f, l) in [(0.5, 0.0), (0.7, 0.2), (0.45, -0.25)] {
+                let spot = [
+                    4.0 + f * heading.cos() - l * heading.sin(),
+                    3.0 + f * heading.sin() + l * heading.cos(),
+                ];
+                let a = b.ground_aim_in_body(&tilted, spot);
+                assert!((a[2] + h).abs() < 1e-9, "{a:?}");
+                let w = tilted.transform_point(a);
+                assert!((w[0] - spot[0]).abs() < 1e-9 && (w[1] - spot[1]).abs() < 1e-9);
+                if b.arm_reaches(pose, spot, 0.05, 10f64.to_radians()) {
+                    assert!(
+                        b.arm.joints_for_target(a).is_ok(),
+                        "{roll} {heading} {f} {l}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 6, "{checked}");
     }
 
     #[test]

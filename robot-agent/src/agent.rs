@@ -120,6 +120,10 @@ impl Default for AgentConfig {
 
 /// A probe may take any spot of its patch within this of the one chosen for it.
 const PROBE_SPOT_SPREAD_M: f64 = 0.6;
+
+/// How many times in a row a plan to a probe pose may end where the arm reaches no spot before
+/// the spot is given up (each miss plans again from where the robot stands).
+const MAX_ARRIVAL_MISSES: u32 = 3;
 /// On the probing planner's relaxed map, unprobed ground costs this much more per metre.
 const RELAXED_UNPROBED_COST: f32 = 2.0;
 
@@ -207,6 +211,8 @@ pub struct Agent {
     guidance: Option<Guidance>,
     /// When the motion layer may replan next without a reason that cannot wait.
     next_replan: Nanos,
+    /// Plans to the current probe pose that ended where the arm reached no spot, in a row.
+    arrival_misses: u32,
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
     /// The spots the current probe target may take.
@@ -303,6 +309,7 @@ impl Agent {
             seeds: Vec::new(),
             guidance: None,
             next_replan: Nanos::ZERO,
+            arrival_misses: 0,
             probe_near: None,
             probe_spots: Vec::new(),
             path: None,
@@ -598,6 +605,13 @@ impl Agent {
         odom.z_m - self.body.limits.body_height_m
     }
 
+    /// Where the arm aims for a probe spot, in the body frame (the spot on the plane the feet
+    /// stand on: see [`hardware::Body::ground_aim_in_body`]).
+    fn aim_in_body(&self, odom: &Odometry, spot: Position) -> [f64; 3] {
+        self.body
+            .ground_aim_in_body(&odom.world_from_body(), [spot.x, spot.y])
+    }
+
     /// One control step at `now` (the robot's clock).
     pub fn tick(&mut self, now: Nanos, hw: &mut dyn RobotHardware) {
         let odom = hw.odometry();
@@ -713,11 +727,7 @@ impl Agent {
             Action::RequestProbe(probe) => self.request_probe(now, probe),
             Action::StartArm(probe) => {
                 let odom = hw.odometry();
-                let target = odom.world_from_body().inverse().transform_point([
-                    probe.target.spot.x,
-                    probe.target.spot.y,
-                    self.ground_z(&odom),
-                ]);
+                let target = self.aim_in_body(&odom, probe.target.spot);
                 let started = hw
                     .geometry()
                     .joints_for_target(target)
@@ -1442,6 +1452,7 @@ impl Agent {
         let fresh_field = self.field_for != Some(key);
         let near = self.probe_near.unwrap_or(target.spot);
         if fresh_field {
+            self.arrival_misses = 0;
             // Where to stand is chosen with what to probe: any spot of the patch near the
             // chosen one will do, and the search takes the cheapest pose that reaches one.
             self.probe_spots = self.spot_candidates(&target, near);
@@ -1462,12 +1473,9 @@ impl Agent {
         // spot nearest to where the way needs the verdict, among those it reaches (the camera has
         // now seen the patch close up: a spot chosen from afar may lie on its rim).
         if self.driver.executing(&aim) && self.driver.complete() && self.driver.finished() {
-            let ground_z = self.ground_z(odom);
-            let body_from_world = odom.world_from_body().inverse();
             let arm = self.body.arm;
             let reaches = |p: Position| {
-                arm.joints_for_target(body_from_world.transform_point([p.x, p.y, ground_z]))
-                    .is_ok()
+                arm.joints_for_target(self.aim_in_body(odom, p)).is_ok()
                     && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
             };
             let best = self
@@ -1475,10 +1483,29 @@ impl Agent {
                 .into_iter()
                 .chain(std::iter::once(target.spot))
                 .find(|p| reaches(*p));
+            self.driver.clear();
             if let Some(spot) = best {
-                self.driver.clear();
+                self.arrival_misses = 0;
                 return MotionReport::Arrived(ProbeTarget { spot, ..target });
             }
+            // The plan is done but the arm reaches no spot from where the robot stands (the legs
+            // ended off the plan's end, or the body stands tilted and the joints do not reach
+            // what reaches in the plane): plan again from here, and give the spot up when that
+            // keeps happening, rather than wait there for ever.
+            self.arrival_misses += 1;
+            if self.arrival_misses >= MAX_ARRIVAL_MISSES {
+                self.arrival_misses = 0;
+                let why = match arm.joints_for_target(self.aim_in_body(odom, target.spot)) {
+                    Err(e) => e.to_string(),
+                    Ok(_) => "the spot lies outside the arm's margins".into(),
+                };
+                return MotionReport::Unreachable(format!(
+                    "the arm does not reach the ground within {:.1} m of ({:.2}, {:.2}) from \
+                     the poses planned for it ({why})",
+                    PROBE_SPOT_SPREAD_M, spot[0], spot[1]
+                ));
+            }
+            self.next_replan = now;
         }
         if self.must_replan(now, pose, &aim, fresh_field) {
             let planned = self.replan(now, pose, aim);
