@@ -78,6 +78,9 @@ pub struct AgentConfig {
     /// region (the arm reaches 0.35 to 0.8 m from the body centre; the body's nose is 0.33 m
     /// ahead of it).
     pub probe_depth_m: f64,
+    /// A foothold's probe spot lies this far past the foot along the motion (the verdict then
+    /// covers the foot's next `2 * verdict_radius_m` or so).
+    pub foothold_ahead_m: f64,
     pub probes: ProbingConfig,
     pub mission: MissionConfig,
     pub constraints: ConstraintConfig,
@@ -105,6 +108,7 @@ impl Default for AgentConfig {
             questionable_probability: 0.5,
             probe_inset_m: 0.15,
             probe_depth_m: 0.2,
+            foothold_ahead_m: 0.15,
             probes: ProbingConfig::default(),
             mission: MissionConfig::default(),
             constraints: ConstraintConfig::default(),
@@ -120,6 +124,19 @@ impl Default for AgentConfig {
 
 /// A probe may take any spot of its patch within this of the one chosen for it.
 const PROBE_SPOT_SPREAD_M: f64 = 0.6;
+
+/// ... and the spots of a foothold's probe, within this of where the foot needs it.
+const FOOTHOLD_SPOT_SPREAD_M: f64 = 0.15;
+
+/// Where the robot's way first needs a verdict: the unprobed cell it meets (`contact`), where
+/// the verdict is needed most (`near`, a little past it along the way), and whether a foot,
+/// not the body, meets it there (a foothold, probed on the foot's track).
+#[derive(Clone, Copy, Debug)]
+struct Need {
+    contact: Position,
+    near: Position,
+    foothold: bool,
+}
 
 /// How many times in a row a plan to a probe pose may end where the arm reaches no spot before
 /// the spot is given up (each miss plans again from where the robot stands).
@@ -215,6 +232,8 @@ pub struct Agent {
     arrival_misses: u32,
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
+    /// The inset and spread of the current probe target's spots (see [`Agent::probe_target`]).
+    probe_spread: (f64, f64),
     /// The spots the current probe target may take.
     probe_spots: Vec<Position>,
     path: Option<ActivePath>,
@@ -311,6 +330,7 @@ impl Agent {
             next_replan: Nanos::ZERO,
             arrival_misses: 0,
             probe_near: None,
+            probe_spread: (0.15, PROBE_SPOT_SPREAD_M),
             probe_spots: Vec::new(),
             path: None,
             goal: None,
@@ -1210,11 +1230,15 @@ impl Agent {
                                 contact.x + depth * heading.cos(),
                                 contact.y + depth * heading.sin(),
                             );
-                            (contact, near)
+                            Need {
+                                contact,
+                                near,
+                                foothold: false,
+                            }
                         },
                     )
                 });
-                match need.map(|(contact, near)| (contact, self.probe_target(contact, near))) {
+                match need.map(|need| (need.contact, self.probe_target(need))) {
                     Some((_, Some(target))) => {
                         self.driver.clear();
                         return MotionReport::NeedProbe(target);
@@ -1281,12 +1305,7 @@ impl Agent {
     /// Where the robot would go if unprobed questionable ground held: a plan on the relaxed
     /// constraints (that ground walkable, at a price), and the first unprobed cell the body
     /// would touch along it, with where on the way a probe would speak for most of it.
-    fn relaxed_need(
-        &mut self,
-        pose: Pose2,
-        samples: &[PathSample],
-        horizon: f64,
-    ) -> Option<(Position, Position)> {
+    fn relaxed_need(&mut self, pose: Pose2, samples: &[PathSample], horizon: f64) -> Option<Need> {
         if self.relaxed_seq != self.constraints_seq {
             self.relaxed.rebuild_relaxed(
                 self.perception.map(),
@@ -1334,11 +1353,28 @@ impl Agent {
             )
         };
         let here = Position::new(at.x_m, at.y_m);
+        // A foot on unprobed ground the body may reach over: the probe goes on the foot's
+        // track, just ahead of it, wherever in the patch that is.
+        let foothold = touches
+            .iter()
+            .find(|t| t.reasons & reason::FOOTHOLD != 0)
+            .map(centre);
+        if let Some(foot) = foothold {
+            let depth = self.config.foothold_ahead_m;
+            return Some(Need {
+                contact: foot,
+                near: Position::new(
+                    foot.x + depth * at.heading_rad.cos(),
+                    foot.y + depth * at.heading_rad.sin(),
+                ),
+                foothold: true,
+            });
+        }
         // The unprobed cell touched nearest the body; a touch of the hazard margin alone means
         // the unprobed ground next to it.
         let touched = touches
             .iter()
-            .filter(|t| t.reasons & reason::UNPROBED != 0)
+            .filter(|t| t.reasons & (reason::UNPROBED | reason::FOOTHOLD) != 0)
             .map(centre)
             .min_by(|a, b| a.distance_to(here).total_cmp(&b.distance_to(here)))
             .or_else(|| {
@@ -1358,18 +1394,33 @@ impl Agent {
             touched.x + depth * at.heading_rad.cos(),
             touched.y + depth * at.heading_rad.sin(),
         );
-        Some((touched, near))
+        Some(Need {
+            contact: touched,
+            near,
+            foothold: false,
+        })
     }
 
     /// The target for probing the region at `contact` (where the robot's way first meets it):
     /// the region's cell nearest `near` (a little past the contact, on the way), so that the
     /// verdict covers as much of the way as it can.
-    fn probe_target(&mut self, contact: Position, near: Position) -> Option<ProbeTarget> {
+    fn probe_target(&mut self, need: Need) -> Option<ProbeTarget> {
+        let Need {
+            contact,
+            near,
+            foothold,
+        } = need;
         let index = self.perception.map().geometry().index_of(contact)?;
         let region_id = self.probing.region_at(index)?;
-        let spot =
-            self.choose_spot(index, near, &|p| p.distance_to(near) <= PROBE_SPOT_SPREAD_M)?;
+        // A foothold is probed where the foot will stand, not in the patch's interior.
+        let (inset, spread) = if foothold {
+            (0.0, FOOTHOLD_SPOT_SPREAD_M)
+        } else {
+            (self.config.probe_inset_m, PROBE_SPOT_SPREAD_M)
+        };
+        let spot = self.choose_spot(index, near, inset, &|p| p.distance_to(near) <= spread)?;
         self.probe_near = Some(near);
+        self.probe_spread = (inset, spread);
         let class = self.probing.region(region_id)?.class;
         Some(ProbeTarget {
             region_id,
@@ -1395,6 +1446,7 @@ impl Agent {
         &self,
         index: terrain::grid_map::Index,
         near: Position,
+        inset_m: f64,
         reachable: &dyn Fn(Position) -> bool,
     ) -> Option<Position> {
         let (class, cells) = self.probing.component_at(index)?;
@@ -1404,7 +1456,7 @@ impl Agent {
             &cells,
             self.perception.map(),
             near,
-            self.config.probe_inset_m,
+            inset_m,
             &exclude,
             reachable,
         )
@@ -1540,9 +1592,9 @@ impl Agent {
             &cells,
             self.perception.map(),
             near,
-            self.config.probe_inset_m,
+            self.probe_spread.0,
             &exclude,
-            PROBE_SPOT_SPREAD_M,
+            self.probe_spread.1,
         )
         .into_iter()
         .filter(|p| {

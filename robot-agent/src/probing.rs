@@ -29,8 +29,16 @@ use terrain::traversability::COLLAPSIBILITY;
 #[serde(default, deny_unknown_fields)]
 pub struct ProbingConfig {
     /// A verdict that the ground holds covers its region's cells within this of the spot the
-    /// probe touched: a bet that the ground does not change within it, so it is small.
+    /// probe touched: a bet that the ground does not change within it, so it is small. A foot
+    /// stands on questionable ground only where such a verdict covers it (or where a foot
+    /// stood before).
     pub verdict_radius_m: f64,
+    /// The body (not a foot) may reach over unprobed ground within this of a spot where a
+    /// probe found ground that holds: the box overhangs the ring between `verdict_radius_m`
+    /// and this, and its feet stand inside. A hidden edge (deep water beside a ford, the soft
+    /// half of a patch) within this of a touch is harmless to the body; under a foot it is a
+    /// fall. Spots given up on are avoided within this too.
+    pub overhang_radius_m: f64,
     /// ... and no farther than this past the spot, as seen from where the robot stood to
     /// probe: ground beyond the stick is ground the stick did not touch.
     pub verdict_ahead_m: f64,
@@ -54,7 +62,8 @@ pub struct ProbingConfig {
 impl Default for ProbingConfig {
     fn default() -> Self {
         Self {
-            verdict_radius_m: 0.35,
+            verdict_radius_m: 0.2,
+            overhang_radius_m: 0.35,
             verdict_ahead_m: 0.1,
             soft_verdict_radius_m: 0.6,
             soft_prior_radius_m: 1.5,
@@ -201,6 +210,15 @@ impl ProbingMap {
         &self.records
     }
 
+    /// The spots where a probe found ground that holds (collapsibility at most `c_max`; an
+    /// operator's override counts as the probe's verdict).
+    pub fn holding_spots(&self, c_max: f64) -> impl Iterator<Item = Position> + '_ {
+        self.records
+            .iter()
+            .filter(move |r| r.kind == RecordKind::Probed && r.collapsibility <= c_max)
+            .map(|r| r.spot)
+    }
+
     pub fn regions(&self) -> &[(u64, Region)] {
         &self.regions
     }
@@ -274,10 +292,27 @@ impl ProbingMap {
             .filter(|r| r.collapsibility > c_max)
             .map(|r| (r.class, r.spot))
             .collect();
-        let shadowed = |class: SemanticClass, spot: Position, p: Position| {
-            let d = p.distance_to(spot);
-            soft.iter()
-                .any(|(c, s)| *c == class && p.distance_to(*s) < d)
+        // ... and the other way round: a verdict that does not hold does not speak for a cell
+        // nearer to a probe of its class that held (that ground stays unprobed, hard for the
+        // body, and can be probed again; a wide disc of "collapsing" over a narrow ford closed
+        // it for good).
+        let firm: Vec<(SemanticClass, Position)> = self
+            .records
+            .iter()
+            .filter(|r| r.kind == RecordKind::Probed && r.collapsibility <= c_max)
+            .map(|r| (r.class, r.spot))
+            .collect();
+        // (An operator's denial speaks for its whole region.)
+        let shadowed = |record: &ProbeRecord, p: Position| {
+            let others = match (record.kind, record.collapsibility <= c_max) {
+                (RecordKind::Denied, _) => return false,
+                (_, true) => &soft,
+                (_, false) => &firm,
+            };
+            let d = p.distance_to(record.spot);
+            others
+                .iter()
+                .any(|(c, s)| *c == record.class && p.distance_to(*s) < d)
         };
         // Verdicts that hold first, those that do not after them: where both speak, the
         // cautious one is written last.
@@ -290,7 +325,7 @@ impl ProbingMap {
             let mut queue = VecDeque::new();
             for &cell in &record.cells {
                 if let Some(index) = g.index_of_lattice(cell) {
-                    if holds && shadowed(record.class, record.spot, g.position_of(index)) {
+                    if shadowed(record, g.position_of(index)) {
                         continue;
                     }
                     map.set(c_id, index, record.collapsibility as f32);
@@ -312,7 +347,7 @@ impl ProbingMap {
                     let p = g.position_of(n);
                     if classes[i] == Some(record.class)
                         && record.reaches(p, radius, ahead, holds)
-                        && !(holds && shadowed(record.class, record.spot, p))
+                        && !shadowed(record, p)
                     {
                         classes[i] = None;
                         owner[i] = k;
@@ -424,7 +459,7 @@ impl ProbingMap {
     /// Whether `p` lies within the verdict radius of a spot noted unreachable (ground the robot
     /// gave up probing).
     pub fn given_up_near(&self, p: Position) -> bool {
-        let r = self.config.verdict_radius_m;
+        let r = self.config.overhang_radius_m;
         self.unreachable.iter().any(|(_, s)| s.distance_to(p) <= r)
     }
 
@@ -452,7 +487,7 @@ impl ProbingMap {
             .chain(
                 self.unreachable
                     .iter()
-                    .map(|&(c, p)| (c, p, self.config.verdict_radius_m)),
+                    .map(|&(c, p)| (c, p, self.config.overhang_radius_m)),
             );
         for (class, spot, r) in suspects {
             for index in g.circle_indices(spot, r) {
@@ -844,6 +879,58 @@ mod tests {
     }
 
     #[test]
+    fn the_body_may_reach_over_ground_beside_a_touch_that_held_its_feet_may_not() {
+        use crate::motion::constraints::{ConstraintConfig, ConstraintMap, Fence, Sweep, reason};
+        use crate::motion::shield::Motion;
+        use hardware::{ArmGeometry, BaseLimits, Body, Pose2};
+        // A plant strip from x = 1.3 to 3.5 m; two probes along y = 1.0 held.
+        let config = TerrainConfig::default();
+        let mut map = plants_map(1.3, 3.5);
+        let mut probing = ProbingMap::new();
+        probing.update(&mut map, &config, 0.7);
+        probe(&mut probing, &map, [1.5, 1.0], 0.0, [0.8, 1.0]);
+        probing.update(&mut map, &config, 0.7);
+        probe(&mut probing, &map, [1.85, 1.0], 0.0, [1.2, 1.0]);
+        probing.update(&mut map, &config, 0.7);
+        let (r, overhang) = (
+            probing.config().verdict_radius_m,
+            probing.config().overhang_radius_m,
+        );
+        let constraints = ConstraintConfig {
+            max_collapsibility: config.traversability.max_collapsibility,
+            ..ConstraintConfig::default()
+        };
+        let m = ConstraintMap::build(&map, Some(&probing), &Fence::default(), &constraints);
+        // Within a verdict's radius: free. In the ring out to the overhang radius: no foot.
+        // Past it: hard for the whole body.
+        assert_eq!(m.flags_at(1.5, 1.0 + r - 0.03), 0);
+        assert_eq!(m.flags_at(1.5, 1.0 + r + 0.04), reason::FOOTHOLD);
+        assert_eq!(m.flags_at(1.5, 1.0 + overhang - 0.03), reason::FOOTHOLD);
+        assert_ne!(m.flags_at(1.5, 1.0 + overhang + 0.05) & reason::UNPROBED, 0);
+        assert_eq!(reason::FOOTHOLD & reason::BOX, 0);
+        // A body between the two spots: its box lies within the two overhang discs and touches
+        // nothing hard; its feet stand in the rings and are refused.
+        let body = Body::new(BaseLimits::default(), ArmGeometry::default());
+        let between = Pose2::new(1.675, 1.1, 0.0);
+        assert!(!m.box_touches_hard(&body.box_at(between, 0.0)));
+        let sweep = Sweep {
+            margin_m: 0.0,
+            step_m: 0.05,
+        };
+        let motion = Motion::from(&m, &body, Pose2::new(0.5, 1.0, 0.0), sweep, None);
+        let refused = motion.feet_allowed(&m, &body, between).unwrap_err();
+        assert_eq!(refused.reasons, reason::FOOTHOLD);
+        // Rear feet on the bank, front feet inside the first verdict's disc: allowed.
+        let entering = Pose2::new(1.5 - body.half_length_m() + 0.05, 1.0, 0.0);
+        assert!(!m.box_touches_hard(&body.box_at(entering, 0.0)));
+        assert!(motion.feet_allowed(&m, &body, entering).is_ok());
+        // The relaxed map (where the robot would go if unprobed ground held) has no ring.
+        let mut relaxed = m.clone();
+        relaxed.rebuild_relaxed(&map, &probing, &Fence::default(), &constraints, 2.0);
+        assert_eq!(relaxed.flags_at(1.5, 1.0 + r + 0.04), 0);
+    }
+
+    #[test]
     fn a_verdict_that_holds_yields_to_a_collapsing_one_nearer_the_ground() {
         // Two probes 0.4 m apart on one strip: the first held, the second did not. Ground
         // nearer the second spot is not the first's to speak for.
@@ -860,6 +947,20 @@ mod tests {
         // 1.75 m is within the first verdict's radius but nearer the second spot... barely not:
         // 1.85 m is.
         assert!(c_at(&map, 1.85, 1.0) > c_max);
+        // ... and the collapsing verdict, wider, does not speak for ground nearer the first
+        // spot, though within its radius: (1.67, 1.0) is the first's (within its radius),
+        // (1.76, 1.3) neither's (unprobed, to be probed again).
+        assert_eq!(c_at(&map, 1.67, 1.0), 0.0);
+        let g = *map.geometry();
+        let beside = g.index_of(Position::new(1.76, 1.3)).unwrap();
+        let p = g.position_of(beside);
+        let (to_held, to_soft) = (
+            p.distance_to(Position::new(1.6, 1.0)),
+            p.distance_to(Position::new(2.0, 1.0)),
+        );
+        assert!(to_held < to_soft && to_soft < probing.config().soft_verdict_radius_m);
+        assert!(to_held > probing.config().verdict_radius_m);
+        assert_eq!(probing.ground_at(beside), Ground::Unprobed);
         // Unprobed ground near the collapsing spot is suspect: it scores low for the planners.
         let t_id = map.ensure_layer(terrain::traversability::TRAVERSABILITY);
         map.storage_mut(t_id).fill(0.8);

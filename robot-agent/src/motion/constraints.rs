@@ -30,8 +30,13 @@ pub mod reason {
     /// Within the hazard margin of questionable or collapsing ground (its semantic border is
     /// known to a cell or two only).
     pub const NEAR_HAZARD: u8 = 32;
-    /// The reasons that keep the whole body off a cell (all of them).
-    pub const BOX: u8 = !0;
+    /// Unprobed ground within a probe's overhang radius of a touch that held
+    /// (`ProbingConfig::overhang_radius_m`): the body may reach over it, a foot may not stand
+    /// on it.
+    pub const FOOTHOLD: u8 = 64;
+    /// The reasons that keep the whole body off a cell (all but [`FOOTHOLD`]); a foot keeps off
+    /// a cell with any reason.
+    pub const BOX: u8 = !FOOTHOLD;
 
     /// The reasons, for people.
     pub fn describe(flags: u8) -> String {
@@ -45,6 +50,7 @@ pub mod reason {
                 NEAR_HAZARD,
                 "the margin of questionable or collapsing ground",
             ),
+            (FOOTHOLD, "unprobed ground beside a probe, for no foot"),
         ];
         let parts: Vec<&str> = names
             .iter()
@@ -200,6 +206,16 @@ impl ConstraintMap {
         let k = config.cost_k as f32;
         self.scratch.clear();
         self.scratch.resize(n, false);
+        // Where the body may overhang unprobed ground: near a touch that held.
+        let mut overhang = vec![false; if relaxed.is_none() { n } else { 0 }];
+        if let (Some(p), None) = (probing, relaxed) {
+            let r = p.config().overhang_radius_m;
+            for spot in p.holding_spots(config.max_collapsibility) {
+                for index in g.circle_indices(spot, r) {
+                    overhang[g.linear(index)] = true;
+                }
+            }
+        }
         for y in 0..g.height {
             for x in 0..g.width {
                 let index = Index::new(x, y);
@@ -221,6 +237,7 @@ impl ConstraintMap {
                 };
                 let mut dear = 0.0;
                 match (probing.map(|p| p.ground_at(index)), relaxed) {
+                    (Some(Ground::Unprobed), None) if overhang[i] => flags |= reason::FOOTHOLD,
                     (Some(Ground::Unprobed), None) => {
                         flags |= reason::UNPROBED;
                         self.scratch[i] = true;
@@ -297,7 +314,8 @@ impl ConstraintMap {
                         let j = (ny * w + nx) as usize;
                         // Ground a verdict covers is not grown into: its edge is where the
                         // verdict's radius ends, known exactly, not a border vision placed.
-                        if self.flags[j] & reason::BOX == 0 && !covered[j] {
+                        // Nor is the overhang ring: its edge is the overhang radius.
+                        if self.flags[j] == 0 && !covered[j] {
                             self.flags[j] |= reason::NEAR_HAZARD;
                             self.factor[j] = f32::INFINITY;
                         }

@@ -347,6 +347,7 @@ impl Driver {
     ) -> Option<(Pose2, Vec<constraints::Touch>)> {
         let mut poses = Vec::new();
         let mut pose = plan.start;
+        let motion = shield::Motion::from(map, &self.body, plan.start, sweep, Some(&self.trail));
         for seg in &plan.segments {
             poses.clear();
             sweep.poses(&self.body, pose, seg.cmd, seg.duration_s, &mut poses);
@@ -356,6 +357,10 @@ impl Driver {
                     let mut touches = Vec::new();
                     map.box_touches(&b, &mut touches);
                     return Some((*p, touches));
+                }
+                // A foot on ground no probe confirmed (where the box may reach over it).
+                if let Err(touch) = motion.feet_allowed(map, &self.body, *p) {
+                    return Some((*p, vec![touch]));
                 }
             }
             pose = *poses.last().unwrap_or(&pose);
