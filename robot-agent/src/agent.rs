@@ -1233,7 +1233,9 @@ impl Agent {
                             Need {
                                 contact,
                                 near,
-                                foothold: false,
+                                foothold: self.constraints.flags_at(contact.x, contact.y)
+                                    & reason::FOOTHOLD
+                                    != 0,
                             }
                         },
                     )

@@ -476,8 +476,9 @@ impl Driver {
 }
 
 /// The first unprobed questionable ground that a body walking `samples` (from the robot on, up
-/// to `distance_m` along) would touch: the region's cell nearest the path there, and how far
-/// along. The body is taken as a disc of `radius_m` around each sample.
+/// to `distance_m` along) would touch, or its feet stand on (`reason::FOOTHOLD`): the region's
+/// cell nearest the path there, and how far along. The body is taken as a disc of `radius_m`
+/// around each sample.
 pub fn first_unprobed_on_path(
     map: &ConstraintMap,
     samples: &[PathSample],
@@ -489,7 +490,7 @@ pub fn first_unprobed_on_path(
         let centre = Position::new(s.point[0], s.point[1]);
         let hit = g
             .circle_indices(centre, radius_m)
-            .filter(|&i| map.flags(i) & reason::UNPROBED != 0)
+            .filter(|&i| map.flags(i) & (reason::UNPROBED | reason::FOOTHOLD) != 0)
             .map(|i| g.position_of(i))
             .min_by(|a, b| a.distance_to(centre).total_cmp(&b.distance_to(centre)));
         if let Some(p) = hit {
