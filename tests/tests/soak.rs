@@ -1,5 +1,5 @@
 //! A soak: one base station and one agent, the robot sent back and forth across seed-lab for
-//! `TERRAPROBE_SOAK_S` simulated seconds (default 240; the figures in RELIABILITY.md come from
+//! `TERRAPROBE_SOAK_S` simulated seconds (default 360; the figures in RELIABILITY.md come from
 //! 1800), in lockstep. Memory (VmRSS) and open file counts of both processes are sampled; they
 //! must stay flat after the warm-up, and the robot must never fall.
 //!
@@ -39,7 +39,7 @@ fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
     let soak_s: f64 = std::env::var("TERRAPROBE_SOAK_S")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(240.0);
+        .unwrap_or(360.0);
     let dir = out_dir(env!("CARGO_TARGET_TMPDIR"), "soak");
     let config = seed_lab_base_config(&dir, 5.0, "");
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
