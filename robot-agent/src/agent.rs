@@ -228,8 +228,9 @@ pub struct Agent {
     guidance: Option<Guidance>,
     /// When the motion layer may replan next without a reason that cannot wait.
     next_replan: Nanos,
-    /// Plans to the current probe pose that ended where the arm reached no spot, in a row.
-    arrival_misses: u32,
+    /// Plans to a probe pose that ended where the arm reached no spot, in a row, and the
+    /// lattice cell of the spot they were for (a rebuilt field for the same spot keeps the count).
+    arrival_misses: ([i64; 2], u32),
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
     /// The inset and spread of the current probe target's spots (see [`Agent::probe_target`]).
@@ -328,9 +329,9 @@ impl Agent {
             seeds: Vec::new(),
             guidance: None,
             next_replan: Nanos::ZERO,
-            arrival_misses: 0,
+            arrival_misses: ([i64::MIN; 2], 0),
             probe_near: None,
-            probe_spread: (0.15, PROBE_SPOT_SPREAD_M),
+            probe_spread: (config.probe_inset_m, PROBE_SPOT_SPREAD_M),
             probe_spots: Vec::new(),
             path: None,
             goal: None,
@@ -1506,7 +1507,11 @@ impl Agent {
         let fresh_field = self.field_for != Some(key);
         let near = self.probe_near.unwrap_or(target.spot);
         if fresh_field {
-            self.arrival_misses = 0;
+            // The field is rebuilt whenever the constraints change (5 Hz): only a new spot
+            // starts the count of misses anew.
+            if self.arrival_misses.0 != g.lattice_cell(target.spot) {
+                self.arrival_misses = (g.lattice_cell(target.spot), 0);
+            }
             // Where to stand is chosen with what to probe: any spot of the patch near the
             // chosen one will do, and the search takes the cheapest pose that reaches one.
             self.probe_spots = self.spot_candidates(&target, near);
@@ -1539,16 +1544,16 @@ impl Agent {
                 .find(|p| reaches(*p));
             self.driver.clear();
             if let Some(spot) = best {
-                self.arrival_misses = 0;
+                self.arrival_misses.1 = 0;
                 return MotionReport::Arrived(ProbeTarget { spot, ..target });
             }
             // The plan is done but the arm reaches no spot from where the robot stands (the legs
             // ended off the plan's end, or the body stands tilted and the joints do not reach
             // what reaches in the plane): plan again from here, and give the spot up when that
             // keeps happening, rather than wait there for ever.
-            self.arrival_misses += 1;
-            if self.arrival_misses >= MAX_ARRIVAL_MISSES {
-                self.arrival_misses = 0;
+            self.arrival_misses.1 += 1;
+            if self.arrival_misses.1 >= MAX_ARRIVAL_MISSES {
+                self.arrival_misses.1 = 0;
                 let why = match arm.joints_for_target(self.aim_in_body(odom, target.spot)) {
                     Err(e) => e.to_string(),
                     Ok(_) => "the spot lies outside the arm's margins".into(),

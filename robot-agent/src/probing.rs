@@ -854,15 +854,28 @@ mod tests {
         ));
     }
 
+    /// A plant strip from `x0` to `x1` with the given probes recorded in turn: each is
+    /// (spot, collapsibility, where the robot stood), as the agent records them.
+    fn probed_strip(
+        x0: f64,
+        x1: f64,
+        probes: &[([f64; 2], f64, [f64; 2])],
+    ) -> (GridMap, ProbingMap, TerrainConfig) {
+        let config = TerrainConfig::default();
+        let mut map = plants_map(x0, x1);
+        let mut probing = ProbingMap::new();
+        probing.update(&mut map, &config, 0.7);
+        for &(at, c, from) in probes {
+            probe(&mut probing, &map, at, c, from);
+            probing.update(&mut map, &config, 0.7);
+        }
+        (map, probing, config)
+    }
+
     #[test]
     fn a_verdict_speaks_for_a_small_disc_and_not_past_the_spot() {
         // A plant strip from x = 1 to 3.5 m; the robot probed (1.5, 1.0) from (0.8, 1.0).
-        let config = TerrainConfig::default();
-        let mut map = plants_map(1.0, 3.5);
-        let mut probing = ProbingMap::new();
-        probing.update(&mut map, &config, 0.7);
-        probe(&mut probing, &map, [1.5, 1.0], 0.0, [0.8, 1.0]);
-        probing.update(&mut map, &config, 0.7);
+        let (map, probing, _) = probed_strip(1.0, 3.5, &[([1.5, 1.0], 0.0, [0.8, 1.0])]);
         let r = probing.config().verdict_radius_m;
         let ahead = probing.config().verdict_ahead_m;
         // Behind and beside the spot, within the radius: the verdict speaks.
@@ -884,14 +897,14 @@ mod tests {
         use crate::motion::shield::Motion;
         use hardware::{ArmGeometry, BaseLimits, Body, Pose2};
         // A plant strip from x = 1.3 to 3.5 m; two probes along y = 1.0 held.
-        let config = TerrainConfig::default();
-        let mut map = plants_map(1.3, 3.5);
-        let mut probing = ProbingMap::new();
-        probing.update(&mut map, &config, 0.7);
-        probe(&mut probing, &map, [1.5, 1.0], 0.0, [0.8, 1.0]);
-        probing.update(&mut map, &config, 0.7);
-        probe(&mut probing, &map, [1.85, 1.0], 0.0, [1.2, 1.0]);
-        probing.update(&mut map, &config, 0.7);
+        let (map, probing, config) = probed_strip(
+            1.3,
+            3.5,
+            &[
+                ([1.5, 1.0], 0.0, [0.8, 1.0]),
+                ([1.85, 1.0], 0.0, [1.2, 1.0]),
+            ],
+        );
         let (r, overhang) = (
             probing.config().verdict_radius_m,
             probing.config().overhang_radius_m,
@@ -934,14 +947,14 @@ mod tests {
     fn a_verdict_that_holds_yields_to_a_collapsing_one_nearer_the_ground() {
         // Two probes 0.4 m apart on one strip: the first held, the second did not. Ground
         // nearer the second spot is not the first's to speak for.
-        let config = TerrainConfig::default();
-        let mut map = plants_map(1.0, 3.5);
-        let mut probing = ProbingMap::new();
-        probing.update(&mut map, &config, 0.7);
-        probe(&mut probing, &map, [1.6, 1.0], 0.0, [0.9, 1.0]);
-        probing.update(&mut map, &config, 0.7);
-        probe(&mut probing, &map, [2.0, 1.0], 0.95, [1.3, 1.0]);
-        probing.update(&mut map, &config, 0.7);
+        let (mut map, mut probing, config) = probed_strip(
+            1.0,
+            3.5,
+            &[
+                ([1.6, 1.0], 0.0, [0.9, 1.0]),
+                ([2.0, 1.0], 0.95, [1.3, 1.0]),
+            ],
+        );
         let c_max = config.traversability.max_collapsibility as f32;
         assert_eq!(c_at(&map, 1.45, 1.0), 0.0);
         // 1.75 m is within the first verdict's radius but nearer the second spot... barely not:

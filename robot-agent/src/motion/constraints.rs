@@ -130,6 +130,10 @@ pub struct ConstraintMap {
     clearance_sq: Vec<u32>,
     hard_cells: usize,
     scratch: Vec<bool>,
+    /// Scratch per rebuild: cells the body may overhang (near a touch that held).
+    overhang: Vec<bool>,
+    /// Scratch per rebuild: cells a verdict covers.
+    covered: Vec<bool>,
 }
 
 impl ConstraintMap {
@@ -143,6 +147,8 @@ impl ConstraintMap {
             clearance_sq: vec![0; n],
             hard_cells: n,
             scratch: Vec::new(),
+            overhang: Vec::new(),
+            covered: Vec::new(),
         }
     }
 
@@ -207,7 +213,9 @@ impl ConstraintMap {
         self.scratch.clear();
         self.scratch.resize(n, false);
         // Where the body may overhang unprobed ground: near a touch that held.
-        let mut overhang = vec![false; if relaxed.is_none() { n } else { 0 }];
+        let mut overhang = std::mem::take(&mut self.overhang);
+        overhang.clear();
+        overhang.resize(n, false);
         if let (Some(p), None) = (probing, relaxed) {
             let r = p.config().overhang_radius_m;
             for spot in p.holding_spots(config.max_collapsibility) {
@@ -287,15 +295,16 @@ impl ConstraintMap {
         }
         // The hazard margin: every cell within it of a hazard cell (marked above) is hard,
         // unless a verdict covers it.
-        let covered: Vec<bool> = match c_layer {
-            Some(id) => (0..n)
-                .map(|i| {
-                    map.get(id, Index::new(i % g.width, i / g.width))
-                        .is_some_and(|c| c.is_finite())
-                })
-                .collect(),
-            None => vec![false; n],
-        };
+        self.overhang = overhang;
+        let mut covered = std::mem::take(&mut self.covered);
+        covered.clear();
+        match c_layer {
+            Some(id) => covered.extend((0..n).map(|i| {
+                map.get(id, Index::new(i % g.width, i / g.width))
+                    .is_some_and(|c| c.is_finite())
+            })),
+            None => covered.resize(n, false),
+        }
         let r = (config.hazard_margin_m / g.resolution_m).floor() as i64;
         if r > 0 {
             let r2 = r * r;
@@ -323,6 +332,7 @@ impl ConstraintMap {
                 }
             }
         }
+        self.covered = covered;
         self.scratch.clear();
         self.scratch
             .extend(self.flags.iter().map(|&f| f & reason::BOX != 0));
