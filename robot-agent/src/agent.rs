@@ -1533,15 +1533,11 @@ impl Agent {
         // now seen the patch close up: a spot chosen from afar may lie on its rim).
         if self.driver.executing(&aim) && self.driver.complete() && self.driver.finished() {
             let arm = self.body.arm;
-            let reaches = |p: Position| {
-                arm.joints_for_target(self.aim_in_body(odom, p)).is_ok()
-                    && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
-            };
             let best = self
                 .spot_candidates(&target, near)
                 .into_iter()
                 .chain(std::iter::once(target.spot))
-                .find(|p| reaches(*p));
+                .find(|p| self.arm_reaches_from(pose, odom, *p));
             self.driver.clear();
             if let Some(spot) = best {
                 self.arrival_misses.1 = 0;
@@ -1569,9 +1565,22 @@ impl Agent {
         if self.must_replan(now, pose, &aim, fresh_field) {
             let planned = self.replan(now, pose, aim);
             if !matches!(planned, Planned::Complete { .. }) {
-                // No pose reaches the patch here (a plan that falls short of every spot is no
-                // way to one): the robot reports it and avoids that ground.
                 self.driver.clear();
+                // No pose reaches the spot from here (a plan that falls short of every spot is
+                // no way to one). A robot hemmed in by ground no probe spoke for (standing in
+                // a ford, say, where no foot may move off the probed discs) probes what its arm
+                // reaches from where it stands, the spot of the patch nearest the one it wants:
+                // each such probe widens the ground it may stand on, and spots probed already
+                // are not taken again, so this ends.
+                if let Some(spot) = self.spot_from_here(pose, odom, &target) {
+                    debug!(
+                        x = %format!("{:.2}", spot.x),
+                        y = %format!("{:.2}", spot.y),
+                        "no pose reaches the spot: probing the nearest ground the arm reaches from here"
+                    );
+                    return MotionReport::Arrived(ProbeTarget { spot, ..target });
+                }
+                // Nothing to probe from here either: the robot reports it and avoids that ground.
                 return MotionReport::Unreachable(format!(
                     "no safe pose from which the arm reaches the ground within {:.1} m of \
                      ({:.2}, {:.2})",
@@ -1580,6 +1589,44 @@ impl Agent {
             }
         }
         MotionReport::Moving
+    }
+
+    /// Whether the arm reaches `p` on the ground from `pose` (joints and margins).
+    fn arm_reaches_from(&self, pose: Pose2, odom: &Odometry, p: Position) -> bool {
+        self.body
+            .arm
+            .joints_for_target(self.aim_in_body(odom, p))
+            .is_ok()
+            && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
+    }
+
+    /// The unprobed spot of the target's patch that the arm reaches from where the robot
+    /// stands, nearest the target's spot (interior before rim, as every choice of spot).
+    fn spot_from_here(
+        &self,
+        pose: Pose2,
+        odom: &Odometry,
+        target: &ProbeTarget,
+    ) -> Option<Position> {
+        let g = self.perception.map().geometry();
+        let (class, cells) = g
+            .index_of(target.spot)
+            .and_then(|i| self.probing.component_at(i))?;
+        let exclude = self.excluded_spots();
+        let reach = self.body.arm.max_reach_m;
+        let here = Position::new(pose.x_m, pose.y_m);
+        crate::probing::probe_candidates(
+            class,
+            &cells,
+            self.perception.map(),
+            target.spot,
+            0.0,
+            &exclude,
+            f64::INFINITY,
+        )
+        .into_iter()
+        .filter(|p| p.distance_to(here) <= reach)
+        .find(|p| self.arm_reaches_from(pose, odom, *p))
     }
 
     /// The spots of the target's patch within [`PROBE_SPOT_SPREAD_M`] of `near`, best first

@@ -947,7 +947,7 @@ mod tests {
     fn a_verdict_that_holds_yields_to_a_collapsing_one_nearer_the_ground() {
         // Two probes 0.4 m apart on one strip: the first held, the second did not. Ground
         // nearer the second spot is not the first's to speak for.
-        let (mut map, mut probing, config) = probed_strip(
+        let (mut map, probing, config) = probed_strip(
             1.0,
             3.5,
             &[

@@ -187,8 +187,8 @@ impl Driver {
         Driver {
             body,
             config,
-            planner: LocalPlanner::new(planner),
-            shield: Shield::new(shield),
+            planner: LocalPlanner::behind_shield(planner.clone(), shield.step_m / 2.0),
+            shield: Shield::behind_planner(shield, planner.sweep()),
             active: None,
             last_block: None,
             plans: 0,
@@ -376,7 +376,8 @@ impl Driver {
         };
         let sweep = self.planner.config().sweep();
         let start = active.plan.pose_at(active.done_s);
-        let mut motion = shield::Motion::from(map, &self.body, start, sweep, Some(&self.trail));
+        let mut motion = shield::Motion::from(map, &self.body, start, sweep, Some(&self.trail))
+            .with_contact_slack(self.planner.contact_slack_m());
         let mut poses = Vec::new();
         let mut t = 0.0;
         for seg in &active.plan.segments {

@@ -152,6 +152,8 @@ pub struct Motion<'a> {
     start_feet: [[i64; 2]; 4],
     trail: Option<&'a FootTrail>,
     scratch: Vec<Touch>,
+    /// Added to the half step by which the body's box is grown where new contact is checked.
+    contact_slack_m: f64,
 }
 
 impl<'a> Motion<'a> {
@@ -161,6 +163,25 @@ impl<'a> Motion<'a> {
         body: &Body,
         start: Pose2,
         sweep: Sweep,
+        trail: Option<&'a FootTrail>,
+    ) -> Motion<'a> {
+        Motion::allowing(map, body, start, sweep, 0.0, trail)
+    }
+
+    /// [`Motion::from`], but with the cells near the start (which the motion may stay near)
+    /// taken with the box grown by `allowance_m` rather than by the sweep's own growth (its
+    /// margin and half its step; the larger of the two counts). The shield takes them as the
+    /// local planner does: with the planner's growth, wider than its own. A planner that plans from a start near hard cells may keep
+    /// the body near every cell its own wider box touched at the start; a shield that counted
+    /// only the cells its narrower box touched refused such a plan, as the body came near a
+    /// cell it had not been near "at the start" by the shield's count, and the robot stood
+    /// replanning the same plan for ever.
+    pub fn allowing(
+        map: &ConstraintMap,
+        body: &Body,
+        start: Pose2,
+        sweep: Sweep,
+        allowance_m: f64,
         trail: Option<&'a FootTrail>,
     ) -> Motion<'a> {
         let g = map.geometry();
@@ -174,8 +195,9 @@ impl<'a> Motion<'a> {
             start_feet: feet,
             trail,
             scratch: Vec::new(),
+            contact_slack_m: 0.0,
         };
-        let near = sweep.box_at(body, start);
+        let near = body.box_at(start, allowance_m.max(sweep.margin_m + sweep.step_m / 2.0));
         if map.box_touches_hard(&near) {
             map.box_touches(&near, &mut m.start_near);
             m.start_near.sort_unstable();
@@ -185,6 +207,16 @@ impl<'a> Motion<'a> {
             m.start_contact.dedup();
         }
         m
+    }
+
+    /// This motion, with new body contact near hard cells checked on the box grown by
+    /// `slack_m` more than half a step. The planner's poses lie up to half its step from those
+    /// the shield checks, and the shield grows the body by half its own step: a planner that
+    /// grows by that much more refuses every contact the shield would, and the shield passes
+    /// the plans it makes (property-tested).
+    pub fn with_contact_slack(mut self, slack_m: f64) -> Motion<'a> {
+        self.contact_slack_m = slack_m.max(0.0);
+        self
     }
 
     /// Whether the robot stands clear of every hard cell, with the sweep's margin.
@@ -262,7 +294,7 @@ impl<'a> Motion<'a> {
         {
             return Err(*t);
         }
-        let body_box = body.box_at(pose, self.sweep.step_m / 2.0);
+        let body_box = body.box_at(pose, self.sweep.step_m / 2.0 + self.contact_slack_m);
         self.scratch.clear();
         map.box_touches(&body_box, &mut self.scratch);
         if let Some(t) = self
@@ -279,6 +311,9 @@ impl<'a> Motion<'a> {
 /// The shield (see the module documentation).
 pub struct Shield {
     config: ShieldConfig,
+    /// The growth of the box whose cells near the start a command may stay near
+    /// ([`Motion::allowing`]; 0: the shield's own).
+    allowance_m: f64,
     poses: Vec<Pose2>,
     stops: u64,
 }
@@ -286,9 +321,19 @@ pub struct Shield {
 impl Shield {
     pub fn new(config: ShieldConfig) -> Shield {
         Shield {
+            allowance_m: 0.0,
             config,
             poses: Vec::new(),
             stops: 0,
+        }
+    }
+
+    /// The shield behind a planner that plans with `planner`'s sweep: near hard cells, it
+    /// allows what that planner's rule allows from the same start (see [`Motion::allowing`]).
+    pub fn behind_planner(config: ShieldConfig, planner: Sweep) -> Shield {
+        Shield {
+            allowance_m: planner.margin_m + planner.step_m / 2.0,
+            ..Shield::new(config)
         }
     }
 
@@ -322,7 +367,7 @@ impl Shield {
             return Ok(());
         }
         let sweep = self.config.sweep();
-        let mut motion = Motion::from(map, body, pose, sweep, trail);
+        let mut motion = Motion::allowing(map, body, pose, sweep, self.allowance_m, trail);
         self.poses.clear();
         sweep.poses(body, pose, cmd, self.config.horizon_s, &mut self.poses);
         let n = self.poses.len();

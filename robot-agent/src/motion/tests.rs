@@ -409,3 +409,39 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(600))]
+
+    /// What the local planner's rule allows from a start, the shield behind it passes from that
+    /// start: a plan the follower refuses would leave the robot replanning the same plan for
+    /// ever (it did, next to the margin of unprobed water, where the planner's wider box counted
+    /// cells near the start that the shield's narrower one did not).
+    #[test]
+    fn the_shield_passes_what_the_planner_allows_from_the_same_start(
+        blobs in proptest::collection::vec((0u8..3, 0.0f64..3.0, 0.0f64..3.0, 0.05f64..0.4), 1..6),
+        x in 0.5f64..2.5,
+        y in 0.5f64..2.5,
+        heading in -3.2f64..3.2,
+        forward in prop::sample::select(vec![-0.2, 0.0, 0.2, 0.4]),
+        yaw in prop::sample::select(vec![-0.8, -0.4, 0.0, 0.4, 0.8]),
+    ) {
+        let map = random_map(&blobs);
+        let b = body();
+        let start = Pose2::new(x, y, heading);
+        prop_assume!(!touches(&map, start, 0.0));
+        let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
+        prop_assume!(cmd != VelocityCommand::STOP);
+        let planner = LocalPlannerConfig::default();
+        let sweep = planner.sweep();
+        let shield_config = ShieldConfig::default();
+        let mut motion = shield::Motion::from(&map, &b, start, sweep, None)
+            .with_contact_slack(shield_config.step_m / 2.0);
+        let mut poses = Vec::new();
+        sweep.poses(&b, start, cmd, planner.primitive_s, &mut poses);
+        prop_assume!(poses.iter().all(|p| motion.allowed(&map, &b, *p).is_ok()));
+        let mut shield = Shield::behind_planner(shield_config, sweep);
+        let checked = shield.check(cmd, start, &b, &map, None);
+        prop_assert!(checked.is_ok(), "the planner allows {cmd:?} from {start:?}; the shield: {checked:?}");
+    }
+}
