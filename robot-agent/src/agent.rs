@@ -233,8 +233,9 @@ pub struct Agent {
     arrival_misses: ([i64; 2], u32),
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
-    /// The inset and spread of the current probe target's spots (see [`Agent::probe_target`]).
-    probe_spread: (f64, f64),
+    /// The inset, spread and separation from spots tried of the current probe target's spots
+    /// (see [`Agent::probe_target`]).
+    probe_spread: (f64, f64, f64),
     /// The spots the current probe target may take.
     probe_spots: Vec<Position>,
     path: Option<ActivePath>,
@@ -331,7 +332,11 @@ impl Agent {
             next_replan: Nanos::ZERO,
             arrival_misses: ([i64::MIN; 2], 0),
             probe_near: None,
-            probe_spread: (config.probe_inset_m, PROBE_SPOT_SPREAD_M),
+            probe_spread: (
+                config.probe_inset_m,
+                PROBE_SPOT_SPREAD_M,
+                crate::probing::ProbingConfig::default().verdict_radius_m,
+            ),
             probe_spots: Vec::new(),
             path: None,
             goal: None,
@@ -1049,7 +1054,7 @@ impl Agent {
     /// The motion layer in a moving state: plans when it must, reports what it found.
     fn drive(&mut self, now: Nanos, pose: Pose2, odom: &Odometry) -> MotionReport {
         match *self.mission.state() {
-            State::Following { .. } => self.drive_following(now, pose),
+            State::Following { .. } => self.drive_following(now, pose, odom),
             State::ToProbePose { target, .. } => self.drive_to_probe(now, pose, odom, target),
             _ => MotionReport::Moving,
         }
@@ -1111,7 +1116,7 @@ impl Agent {
         planned
     }
 
-    fn drive_following(&mut self, now: Nanos, pose: Pose2) -> MotionReport {
+    fn drive_following(&mut self, now: Nanos, pose: Pose2, odom: &Odometry) -> MotionReport {
         let Some(active) = &self.path else {
             return MotionReport::Blocked("no path".into());
         };
@@ -1243,6 +1248,16 @@ impl Agent {
                 });
                 match need.map(|need| (need.contact, self.probe_target(need))) {
                     Some((_, Some(target))) => {
+                        self.driver.clear();
+                        return MotionReport::NeedProbe(target);
+                    }
+                    Some((contact, None))
+                        if let Some(target) = self.target_from_here(pose, odom, contact) =>
+                    {
+                        // No spot near the need is left, but the arm reaches unprobed ground
+                        // of that patch from where the robot stands: the nearest such spot
+                        // widens what the robot may stand on toward the need (standing in a
+                        // ford between probed discs, every motion refused, it waited there).
                         self.driver.clear();
                         return MotionReport::NeedProbe(target);
                     }
@@ -1415,15 +1430,22 @@ impl Agent {
         } = need;
         let index = self.perception.map().geometry().index_of(contact)?;
         let region_id = self.probing.region_at(index)?;
-        // A foothold is probed where the foot will stand, not in the patch's interior.
-        let (inset, spread) = if foothold {
-            (0.0, FOOTHOLD_SPOT_SPREAD_M)
+        // A foothold is probed where the foot will stand, not in the patch's interior, and
+        // nearer a spot probed already than another probe would be: the ground it asks for lies
+        // just past such a spot's verdict, and a probe half a verdict's radius from it covers
+        // ground no verdict covers (at least a verdict's radius away from every spot, a foothold
+        // beside two or three held probes had no spot left, and the robot waited beside it).
+        let r = self.probing.config().verdict_radius_m;
+        let (inset, spread, separation) = if foothold {
+            (0.0, FOOTHOLD_SPOT_SPREAD_M, r / 2.0)
         } else {
-            (self.config.probe_inset_m, PROBE_SPOT_SPREAD_M)
+            (self.config.probe_inset_m, PROBE_SPOT_SPREAD_M, r)
         };
-        let spot = self.choose_spot(index, near, inset, &|p| p.distance_to(near) <= spread)?;
+        let spot = self.choose_spot(index, near, inset, separation, &|p| {
+            p.distance_to(near) <= spread
+        })?;
         self.probe_near = Some(near);
-        self.probe_spread = (inset, spread);
+        self.probe_spread = (inset, spread, separation);
         let class = self.probing.region(region_id)?.class;
         Some(ProbeTarget {
             region_id,
@@ -1450,6 +1472,7 @@ impl Agent {
         index: terrain::grid_map::Index,
         near: Position,
         inset_m: f64,
+        separation_m: f64,
         reachable: &dyn Fn(Position) -> bool,
     ) -> Option<Position> {
         let (class, cells) = self.probing.component_at(index)?;
@@ -1461,6 +1484,7 @@ impl Agent {
             near,
             inset_m,
             &exclude,
+            separation_m,
             reachable,
         )
     }
@@ -1600,6 +1624,28 @@ impl Agent {
             && self.body.arm_reaches(pose, [p.x, p.y], 0.02, 0.05)
     }
 
+    /// A probe of the patch at `contact` from where the robot stands (see
+    /// [`Agent::spot_reachable_from`]), with the spot as its own "near".
+    fn target_from_here(
+        &mut self,
+        pose: Pose2,
+        odom: &Odometry,
+        contact: Position,
+    ) -> Option<ProbeTarget> {
+        let index = self.perception.map().geometry().index_of(contact)?;
+        let region_id = self.probing.region_at(index)?;
+        let class = self.probing.region(region_id)?.class;
+        let separation = self.probing.config().verdict_radius_m / 2.0;
+        let spot = self.spot_reachable_from(pose, odom, contact, separation)?;
+        self.probe_near = Some(spot);
+        self.probe_spread = (0.0, FOOTHOLD_SPOT_SPREAD_M, separation);
+        Some(ProbeTarget {
+            region_id,
+            class,
+            spot,
+        })
+    }
+
     /// The unprobed spot of the target's patch that the arm reaches from where the robot
     /// stands, nearest the target's spot (interior before rim, as every choice of spot).
     fn spot_from_here(
@@ -1608,10 +1654,20 @@ impl Agent {
         odom: &Odometry,
         target: &ProbeTarget,
     ) -> Option<Position> {
+        self.spot_reachable_from(pose, odom, target.spot, self.probe_spread.2)
+    }
+
+    /// The unprobed spot of the patch at `at` that the arm reaches from `pose`, nearest `at`,
+    /// at least `separation_m` from every spot tried.
+    fn spot_reachable_from(
+        &self,
+        pose: Pose2,
+        odom: &Odometry,
+        at: Position,
+        separation_m: f64,
+    ) -> Option<Position> {
         let g = self.perception.map().geometry();
-        let (class, cells) = g
-            .index_of(target.spot)
-            .and_then(|i| self.probing.component_at(i))?;
+        let (class, cells) = g.index_of(at).and_then(|i| self.probing.component_at(i))?;
         let exclude = self.excluded_spots();
         let reach = self.body.arm.max_reach_m;
         let here = Position::new(pose.x_m, pose.y_m);
@@ -1619,9 +1675,10 @@ impl Agent {
             class,
             &cells,
             self.perception.map(),
-            target.spot,
+            at,
             0.0,
             &exclude,
+            separation_m,
             f64::INFINITY,
         )
         .into_iter()
@@ -1648,6 +1705,7 @@ impl Agent {
             near,
             self.probe_spread.0,
             &exclude,
+            self.probe_spread.2,
             self.probe_spread.1,
         )
         .into_iter()

@@ -674,8 +674,10 @@ pub fn judge_touch(
 /// semantic evidence a cell or more past the true edge), and a probe of the soil next to a soft
 /// patch would open ground that is not soil. A region too thin for that is probed where its
 /// evidence is strongest, the nearest among equals, and so is the rim of a thick one where no
-/// interior spot will do. `exclude` lists spots already tried;
-/// `reachable` says which spots the arm can take (from where the robot stands, or any).
+/// interior spot will do. `exclude` lists spots already tried, and no candidate lies within
+/// `separation_m` of one; `reachable` says which spots the arm can take (from where the robot
+/// stands, or any).
+#[allow(clippy::too_many_arguments)]
 pub fn choose_probe_spot(
     class: SemanticClass,
     cells: &[Index],
@@ -683,14 +685,25 @@ pub fn choose_probe_spot(
     near: Position,
     inset_m: f64,
     exclude: &[Position],
+    separation_m: f64,
     reachable: &dyn Fn(Position) -> bool,
 ) -> Option<Position> {
-    probe_candidates(class, cells, map, near, inset_m, exclude, f64::INFINITY)
-        .into_iter()
-        .find(|p| reachable(*p))
+    probe_candidates(
+        class,
+        cells,
+        map,
+        near,
+        inset_m,
+        exclude,
+        separation_m,
+        f64::INFINITY,
+    )
+    .into_iter()
+    .find(|p| reachable(*p))
 }
 
 /// The spots [`choose_probe_spot`] would take, best first, within `spread_m` of `near`.
+#[allow(clippy::too_many_arguments)]
 pub fn probe_candidates(
     class: SemanticClass,
     cells: &[Index],
@@ -698,6 +711,7 @@ pub fn probe_candidates(
     near: Position,
     inset_m: f64,
     exclude: &[Position],
+    separation_m: f64,
     spread_m: f64,
 ) -> Vec<Position> {
     let g = map.geometry();
@@ -736,7 +750,8 @@ pub fn probe_candidates(
         .iter()
         .map(|&c| (c, g.position_of(c)))
         .filter(|(_, p)| {
-            p.distance_to(near) <= spread_m && exclude.iter().all(|e| e.distance_to(*p) > 0.2)
+            p.distance_to(near) <= spread_m
+                && exclude.iter().all(|e| e.distance_to(*p) > separation_m)
         })
         .map(|(c, p)| (rank(c), p.distance_to(near), p))
         .collect();
@@ -934,7 +949,8 @@ mod tests {
         let refused = motion.feet_allowed(&m, &body, between).unwrap_err();
         assert_eq!(refused.reasons, reason::FOOTHOLD);
         // Rear feet on the bank, front feet inside the first verdict's disc: allowed.
-        let entering = Pose2::new(1.5 - body.half_length_m() + 0.05, 1.0, 0.0);
+        let entering = Pose2::new(1.5 - body.half_length_m(), 1.0, 0.0);
+        assert!(body.feet_at(entering).iter().any(|f| f[0] > 1.35));
         assert!(!m.box_touches_hard(&body.box_at(entering, 0.0)));
         assert!(motion.feet_allowed(&m, &body, entering).is_ok());
         // The relaxed map (where the robot would go if unprobed ground held) has no ring.
@@ -961,9 +977,9 @@ mod tests {
         // 1.85 m is.
         assert!(c_at(&map, 1.85, 1.0) > c_max);
         // ... and the collapsing verdict, wider, does not speak for ground nearer the first
-        // spot, though within its radius: (1.67, 1.0) is the first's (within its radius),
-        // (1.76, 1.3) neither's (unprobed, to be probed again).
-        assert_eq!(c_at(&map, 1.67, 1.0), 0.0);
+        // spot, though within its radius: (1.62, 1.0) is the first's (within its radius, at
+        // the spot as the robot saw it), (1.76, 1.3) neither's (unprobed, to be probed again).
+        assert_eq!(c_at(&map, 1.62, 1.0), 0.0);
         let g = *map.geometry();
         let beside = g.index_of(Position::new(1.76, 1.3)).unwrap();
         let p = g.position_of(beside);

@@ -548,7 +548,7 @@ pub(crate) mod tests {
     use super::*;
 
     /// A constraint map from an ASCII picture, top row first: `#` impassable, `?` unprobed,
-    /// `.` free, `~` free and dear, ` ` unknown. Cells of `resolution_m`, the lower-left corner at `origin`.
+    /// `.` free, `~` free and dear, `f` no foot (the box may reach over it), ` ` unknown. Cells of `resolution_m`, the lower-left corner at `origin`.
     pub fn from_ascii(picture: &str, resolution_m: f64, origin: Position) -> ConstraintMap {
         let rows: Vec<&str> = picture.lines().filter(|l| !l.is_empty()).collect();
         let (h, w) = (rows.len(), rows.iter().map(|r| r.len()).max().unwrap_or(0));
@@ -564,6 +564,7 @@ pub(crate) mod tests {
                     b'?' => (reason::UNPROBED, f32::INFINITY),
                     b'.' => (0, 1.0),
                     b'~' => (0, 2.5),
+                    b'f' => (reason::FOOTHOLD, 1.0),
                     _ => (reason::UNKNOWN, f32::INFINITY),
                 };
                 m.flags[i] = f;

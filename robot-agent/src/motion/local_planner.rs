@@ -176,9 +176,9 @@ pub struct LocalPlanner {
     generation: u32,
     poses: Vec<Pose2>,
     primitives: Vec<VelocityCommand>,
-    /// How much wider than its own rule the planner checks new body contact near hard cells:
-    /// the growth of the shield's own check ([`Motion::with_contact_slack`]).
-    contact_slack_m: f64,
+    /// The step of the shield that passes this planner's plans (0: none; see
+    /// [`Motion::behind_shield`]).
+    shield_step_m: f64,
 }
 
 impl LocalPlanner {
@@ -191,21 +191,21 @@ impl LocalPlanner {
             generation: 0,
             poses: Vec::new(),
             primitives: Vec::new(),
-            contact_slack_m: 0.0,
+            shield_step_m: 0.0,
         }
     }
 
-    /// A planner whose plans a shield with body growth `slack_m` passes (see
-    /// [`Motion::with_contact_slack`]).
-    pub fn behind_shield(config: LocalPlannerConfig, slack_m: f64) -> LocalPlanner {
+    /// A planner whose plans a shield of step `shield_step_m` passes (see
+    /// [`Motion::behind_shield`]).
+    pub fn behind_shield(config: LocalPlannerConfig, shield_step_m: f64) -> LocalPlanner {
         LocalPlanner {
-            contact_slack_m: slack_m.max(0.0),
+            shield_step_m: shield_step_m.max(0.0),
             ..LocalPlanner::new(config)
         }
     }
 
-    pub fn contact_slack_m(&self) -> f64 {
-        self.contact_slack_m
+    pub fn shield_step_m(&self) -> f64 {
+        self.shield_step_m
     }
 
     pub fn config(&self) -> &LocalPlannerConfig {
@@ -294,8 +294,11 @@ impl LocalPlanner {
         trail: Option<&FootTrail>,
     ) -> Option<LocalPlan> {
         let sweep = self.config.sweep();
-        let mut motion =
-            Motion::from(map, body, start, sweep, trail).with_contact_slack(self.contact_slack_m);
+        let mut motion = if self.shield_step_m > 0.0 {
+            Motion::behind_shield(map, body, start, sweep, self.shield_step_m, trail)
+        } else {
+            Motion::from(map, body, start, sweep, trail)
+        };
         let bins = self.bins(map);
         if self.best.len() != bins {
             self.best.clear();

@@ -187,7 +187,7 @@ impl Driver {
         Driver {
             body,
             config,
-            planner: LocalPlanner::behind_shield(planner.clone(), shield.step_m / 2.0),
+            planner: LocalPlanner::behind_shield(planner.clone(), shield.step_m),
             shield: Shield::behind_planner(shield, planner.sweep()),
             active: None,
             last_block: None,
@@ -376,8 +376,14 @@ impl Driver {
         };
         let sweep = self.planner.config().sweep();
         let start = active.plan.pose_at(active.done_s);
-        let mut motion = shield::Motion::from(map, &self.body, start, sweep, Some(&self.trail))
-            .with_contact_slack(self.planner.contact_slack_m());
+        let mut motion = shield::Motion::behind_shield(
+            map,
+            &self.body,
+            start,
+            sweep,
+            self.planner.shield_step_m(),
+            Some(&self.trail),
+        );
         let mut poses = Vec::new();
         let mut t = 0.0;
         for seg in &active.plan.segments {

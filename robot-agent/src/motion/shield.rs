@@ -140,6 +140,37 @@ impl FootTrail {
     }
 }
 
+/// How much a motion may keep of what it touches at its start, beyond its own check's reach:
+/// the box near hard cells, and the feet on cells no foot may stand on.
+///
+/// The local planner checks its poses coarser than the shield (a body point moves up to half its
+/// step between a shield pose and the planner's nearest), so it checks wider: its box grown more,
+/// new body contact half the shield's step wider ([`Motion::behind_shield`]), each foot as a
+/// square of half its step. The shield, for its part, takes what the start touches as the
+/// planner does ([`Allowance::of_planner`]). Then what the planner allows from a start, the
+/// shield passes from it (property-tested): a shield that counted what the start touches with
+/// its own narrower box refused a turn the planner had planned beside unprobed water, the robot
+/// replanned the same turn, and stood replanning it for ever.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Allowance {
+    /// The growth of the box whose hard cells at the start the motion may stay near (0: the
+    /// sweep's own, its margin and half its step; the larger counts).
+    pub near_m: f64,
+    /// Half the side of the square round each foot whose cells count as under the feet at the
+    /// start (0: the foot's own cell).
+    pub foot_m: f64,
+}
+
+impl Allowance {
+    /// What a planner that plans with `planner` allows at the start.
+    pub fn of_planner(planner: Sweep) -> Allowance {
+        Allowance {
+            near_m: planner.margin_m + planner.step_m / 2.0,
+            foot_m: planner.step_m / 2.0,
+        }
+    }
+}
+
 /// What a motion may touch, given where it starts: the check shared by the shield and the local
 /// planner.
 pub struct Motion<'a> {
@@ -148,12 +179,33 @@ pub struct Motion<'a> {
     start_near: Vec<Touch>,
     /// Hard cells the body itself overlaps at the start (sorted).
     start_contact: Vec<Touch>,
-    /// The cells under the feet at the start.
-    start_feet: [[i64; 2]; 4],
+    /// The cells under the feet at the start (each foot's square of the allowance).
+    start_feet: Vec<[i64; 2]>,
     trail: Option<&'a FootTrail>,
     scratch: Vec<Touch>,
     /// Added to the half step by which the body's box is grown where new contact is checked.
     contact_slack_m: f64,
+    /// Half the side of the square of cells each foot is checked on (0: the foot's own cell).
+    foot_reach_m: f64,
+}
+
+/// The lattice cells a square of half side `half_m` round `p` overlaps (the point's own cell
+/// when `half_m` is 0).
+fn cells_round(g: &terrain::grid_map::Geometry, p: [f64; 2], half_m: f64, out: &mut Vec<[i64; 2]>) {
+    let res = g.resolution_m;
+    let lo = [
+        ((p[0] - half_m) / res).floor() as i64,
+        ((p[1] - half_m) / res).floor() as i64,
+    ];
+    let hi = [
+        ((p[0] + half_m) / res).floor() as i64,
+        ((p[1] + half_m) / res).floor() as i64,
+    ];
+    for y in lo[1]..=hi[1] {
+        for x in lo[0]..=hi[0] {
+            out.push([x, y]);
+        }
+    }
 }
 
 impl<'a> Motion<'a> {
@@ -165,39 +217,40 @@ impl<'a> Motion<'a> {
         sweep: Sweep,
         trail: Option<&'a FootTrail>,
     ) -> Motion<'a> {
-        Motion::allowing(map, body, start, sweep, 0.0, trail)
+        Motion::allowing(map, body, start, sweep, Allowance::default(), trail)
     }
 
-    /// [`Motion::from`], but with the cells near the start (which the motion may stay near)
-    /// taken with the box grown by `allowance_m` rather than by the sweep's own growth (its
-    /// margin and half its step; the larger of the two counts). The shield takes them as the
-    /// local planner does: with the planner's growth, wider than its own. A planner that plans from a start near hard cells may keep
-    /// the body near every cell its own wider box touched at the start; a shield that counted
-    /// only the cells its narrower box touched refused such a plan, as the body came near a
-    /// cell it had not been near "at the start" by the shield's count, and the robot stood
-    /// replanning the same plan for ever.
+    /// [`Motion::from`], but keeping what the start touches as `allowance` says (see
+    /// [`Allowance`]).
     pub fn allowing(
         map: &ConstraintMap,
         body: &Body,
         start: Pose2,
         sweep: Sweep,
-        allowance_m: f64,
+        allowance: Allowance,
         trail: Option<&'a FootTrail>,
     ) -> Motion<'a> {
         let g = map.geometry();
-        let feet = body
-            .feet_at(start)
-            .map(|f| g.lattice_cell(terrain::grid_map::Position::new(f[0], f[1])));
+        let mut start_feet = Vec::new();
+        for f in body.feet_at(start) {
+            cells_round(g, f, allowance.foot_m.max(0.0), &mut start_feet);
+        }
+        start_feet.sort_unstable();
+        start_feet.dedup();
         let mut m = Motion {
             sweep,
             start_near: Vec::new(),
             start_contact: Vec::new(),
-            start_feet: feet,
+            start_feet,
             trail,
             scratch: Vec::new(),
             contact_slack_m: 0.0,
+            foot_reach_m: 0.0,
         };
-        let near = body.box_at(start, allowance_m.max(sweep.margin_m + sweep.step_m / 2.0));
+        let near = body.box_at(
+            start,
+            allowance.near_m.max(sweep.margin_m + sweep.step_m / 2.0),
+        );
         if map.box_touches_hard(&near) {
             map.box_touches(&near, &mut m.start_near);
             m.start_near.sort_unstable();
@@ -209,14 +262,22 @@ impl<'a> Motion<'a> {
         m
     }
 
-    /// This motion, with new body contact near hard cells checked on the box grown by
-    /// `slack_m` more than half a step. The planner's poses lie up to half its step from those
-    /// the shield checks, and the shield grows the body by half its own step: a planner that
-    /// grows by that much more refuses every contact the shield would, and the shield passes
-    /// the plans it makes (property-tested).
-    pub fn with_contact_slack(mut self, slack_m: f64) -> Motion<'a> {
-        self.contact_slack_m = slack_m.max(0.0);
-        self
+    /// The planner's motion, checked wide enough that a shield whose own step is
+    /// `shield_step_m` passes what it allows (see [`Allowance`]): new body contact on the box
+    /// grown by half that step more, each foot on the square of half the planner's step, and
+    /// the start's feet counted on such squares too.
+    pub fn behind_shield(
+        map: &ConstraintMap,
+        body: &Body,
+        start: Pose2,
+        sweep: Sweep,
+        shield_step_m: f64,
+        trail: Option<&'a FootTrail>,
+    ) -> Motion<'a> {
+        let mut m = Motion::allowing(map, body, start, sweep, Allowance::of_planner(sweep), trail);
+        m.contact_slack_m = (shield_step_m / 2.0).max(0.0);
+        m.foot_reach_m = sweep.step_m / 2.0;
+        m
     }
 
     /// Whether the robot stands clear of every hard cell, with the sweep's margin.
@@ -248,21 +309,25 @@ impl<'a> Motion<'a> {
     /// has stood there before (now or on its trail).
     pub fn feet_allowed(&self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
         let g = map.geometry();
+        let mut cells = Vec::with_capacity(16);
         for foot in body.feet_at(pose) {
-            let cell = g.lattice_cell(terrain::grid_map::Position::new(foot[0], foot[1]));
-            let flags = g
-                .index_of_lattice(cell)
-                .map_or(reason::UNKNOWN, |i| map.flags(i));
-            if flags == 0 {
-                continue;
-            }
-            let trodden =
-                self.start_feet.contains(&cell) || self.trail.is_some_and(|t| t.contains(cell));
-            if !trodden {
-                return Err(Touch {
-                    cell,
-                    reasons: flags,
-                });
+            cells.clear();
+            cells_round(g, foot, self.foot_reach_m, &mut cells);
+            for &cell in &cells {
+                let flags = g
+                    .index_of_lattice(cell)
+                    .map_or(reason::UNKNOWN, |i| map.flags(i));
+                if flags == 0 {
+                    continue;
+                }
+                let trodden = self.start_feet.binary_search(&cell).is_ok()
+                    || self.trail.is_some_and(|t| t.contains(cell));
+                if !trodden {
+                    return Err(Touch {
+                        cell,
+                        reasons: flags,
+                    });
+                }
             }
         }
         Ok(())
@@ -311,9 +376,8 @@ impl<'a> Motion<'a> {
 /// The shield (see the module documentation).
 pub struct Shield {
     config: ShieldConfig,
-    /// The growth of the box whose cells near the start a command may stay near
-    /// ([`Motion::allowing`]; 0: the shield's own).
-    allowance_m: f64,
+    /// What a command may keep of what the robot touches where it stands (see [`Allowance`]).
+    allowance: Allowance,
     poses: Vec<Pose2>,
     stops: u64,
 }
@@ -321,7 +385,7 @@ pub struct Shield {
 impl Shield {
     pub fn new(config: ShieldConfig) -> Shield {
         Shield {
-            allowance_m: 0.0,
+            allowance: Allowance::default(),
             config,
             poses: Vec::new(),
             stops: 0,
@@ -332,7 +396,7 @@ impl Shield {
     /// allows what that planner's rule allows from the same start (see [`Motion::allowing`]).
     pub fn behind_planner(config: ShieldConfig, planner: Sweep) -> Shield {
         Shield {
-            allowance_m: planner.margin_m + planner.step_m / 2.0,
+            allowance: Allowance::of_planner(planner),
             ..Shield::new(config)
         }
     }
@@ -367,7 +431,7 @@ impl Shield {
             return Ok(());
         }
         let sweep = self.config.sweep();
-        let mut motion = Motion::allowing(map, body, pose, sweep, self.allowance_m, trail);
+        let mut motion = Motion::allowing(map, body, pose, sweep, self.allowance, trail);
         self.poses.clear();
         sweep.poses(body, pose, cmd, self.config.horizon_s, &mut self.poses);
         let n = self.poses.len();

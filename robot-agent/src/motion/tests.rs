@@ -356,6 +356,11 @@ fn a_robot_whose_map_changed_under_it_may_move_off_the_bad_ground_but_not_onto_m
 
 /// A random map of 3 x 3 m: a few rectangles and discs of hard cells of random kinds.
 fn random_map(blobs: &[(u8, f64, f64, f64)]) -> ConstraintMap {
+    random_map_of(blobs, b"#? ")
+}
+
+/// [`random_map`] with the blobs' kinds drawn from `kinds` (as `from_ascii` reads them).
+fn random_map_of(blobs: &[(u8, f64, f64, f64)], kinds: &[u8]) -> ConstraintMap {
     let (w, h) = (60usize, 60usize);
     let mut text = String::new();
     for row in 0..h {
@@ -365,10 +370,8 @@ fn random_map(blobs: &[(u8, f64, f64, f64)]) -> ConstraintMap {
             let c = blobs
                 .iter()
                 .find(|(_, cx, cy, r)| (p[0] - cx).hypot(p[1] - cy) <= *r)
-                .map_or('.', |(k, ..)| match k % 3 {
-                    0 => '#',
-                    1 => '?',
-                    _ => ' ',
+                .map_or('.', |(k, ..)| {
+                    char::from(kinds[usize::from(*k) % kinds.len()])
                 });
             text.push(c);
         }
@@ -414,29 +417,31 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(600))]
 
     /// What the local planner's rule allows from a start, the shield behind it passes from that
-    /// start: a plan the follower refuses would leave the robot replanning the same plan for
-    /// ever (it did, next to the margin of unprobed water, where the planner's wider box counted
-    /// cells near the start that the shield's narrower one did not).
+    /// start, on maps with hard cells and ground no foot may stand on: a plan the follower
+    /// refuses would leave the robot replanning the same plan for ever (it did, beside the
+    /// margin of unprobed water, where the planner's wider box counted cells near the start that
+    /// the shield's narrower one did not; and on a hillside, where the planner's coarser poses
+    /// stepped a foot over a corner of ground no probe spoke for that the shield's caught).
     #[test]
     fn the_shield_passes_what_the_planner_allows_from_the_same_start(
-        blobs in proptest::collection::vec((0u8..3, 0.0f64..3.0, 0.0f64..3.0, 0.05f64..0.4), 1..6),
+        blobs in proptest::collection::vec((0u8..4, 0.0f64..3.0, 0.0f64..3.0, 0.05f64..0.4), 1..6),
         x in 0.5f64..2.5,
         y in 0.5f64..2.5,
         heading in -3.2f64..3.2,
         forward in prop::sample::select(vec![-0.2, 0.0, 0.2, 0.4]),
         yaw in prop::sample::select(vec![-0.8, -0.4, 0.0, 0.4, 0.8]),
     ) {
-        let map = random_map(&blobs);
+        let map = random_map_of(&blobs, b"#? f");
         let b = body();
         let start = Pose2::new(x, y, heading);
-        prop_assume!(!touches(&map, start, 0.0));
+        prop_assume!(!map.box_touches_hard(&b.box_at(start, 0.0)));
         let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
         prop_assume!(cmd != VelocityCommand::STOP);
         let planner = LocalPlannerConfig::default();
         let sweep = planner.sweep();
         let shield_config = ShieldConfig::default();
-        let mut motion = shield::Motion::from(&map, &b, start, sweep, None)
-            .with_contact_slack(shield_config.step_m / 2.0);
+        let mut motion =
+            shield::Motion::behind_shield(&map, &b, start, sweep, shield_config.step_m, None);
         let mut poses = Vec::new();
         sweep.poses(&b, start, cmd, planner.primitive_s, &mut poses);
         prop_assume!(poses.iter().all(|p| motion.allowed(&map, &b, *p).is_ok()));
