@@ -107,6 +107,13 @@ pub trait LeggedBase {
     /// runs the base stands still and commands are discarded.
     fn command_velocity(&mut self, cmd: VelocityCommand);
     fn odometry(&self) -> Odometry;
+    /// The odometry at `stamp_s` (the robot's clock), if the driver still holds it: a camera
+    /// frame is placed where the body was when the frame was taken, not where it is when the
+    /// frame is read (a body that pitched by a few degrees in between, stepping into a ford,
+    /// mapped flat ground metres away 0.4-0.8 m too low). None: the caller takes the newest.
+    fn odometry_at(&self, _stamp_s: f64) -> Option<Odometry> {
+        None
+    }
     /// The feet, in the odometry's world frame, ordered front-left, front-right, rear-left,
     /// rear-right.
     fn feet_in_world(&self) -> [[f64; 3]; 4];

@@ -182,6 +182,8 @@ struct ActivePath {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct AgentCounters {
     pub frames: u64,
+    /// Frames placed at the odometry of their capture, older than the newest.
+    pub frames_placed_in_past: u64,
     pub maps_published: u64,
     pub probes_requested: u32,
     pub probes_completed: u32,
@@ -650,11 +652,18 @@ impl Agent {
         self.last_tick = Some(now);
         self.driver.record_feet(pose);
         if let Some(frame) = hw.poll_frame() {
+            // Where the body was when the frame was taken (the newest odometry when the
+            // driver keeps none): a frame read a few ticks late, with the body pitching over a
+            // step meanwhile, otherwise lands degrees off, metres of map away.
+            let at = hw.odometry_at(frame.stamp_s).unwrap_or(odom);
+            if at.stamp_s != odom.stamp_s {
+                self.counters.frames_placed_in_past += 1;
+            }
             let stats = self.perception.process(
                 &frame,
-                &odom.world_from_body(),
+                &at.world_from_body(),
                 &self.mount,
-                self.ground_z(&odom),
+                self.ground_z(&at),
             );
             self.counters.frames += 1;
             self.last_frame = Some(stats);

@@ -192,6 +192,8 @@ pub struct SimBase {
     limits: BaseLimits,
     command: VelocityCommand,
     odometry: Odometry,
+    /// The odometry of the last ticks, oldest first (see [`LeggedBase::odometry_at`]).
+    history: std::collections::VecDeque<Odometry>,
     feet: [[f64; 3]; 4],
     /// A probe runs: the base stands still and discards commands.
     probing: bool,
@@ -215,8 +217,29 @@ impl LeggedBase for SimBase {
         self.odometry
     }
 
+    fn odometry_at(&self, stamp_s: f64) -> Option<Odometry> {
+        self.history
+            .iter()
+            .rev()
+            .find(|o| (o.stamp_s - stamp_s).abs() <= TICK_S / 2.0)
+            .copied()
+    }
+
     fn feet_in_world(&self) -> [[f64; 3]; 4] {
         self.feet
+    }
+}
+
+impl SimBase {
+    /// How many ticks of odometry the base keeps (one second).
+    const HISTORY: usize = 100;
+
+    fn set_odometry(&mut self, odometry: Odometry) {
+        self.odometry = odometry;
+        if self.history.len() == Self::HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back(odometry);
     }
 }
 
@@ -289,6 +312,10 @@ impl LeggedBase for SimHardware {
         let probing = self.arm.busy();
         self.base.probing |= probing;
         self.base.command_velocity(cmd);
+    }
+
+    fn odometry_at(&self, stamp_s: f64) -> Option<Odometry> {
+        self.base.odometry_at(stamp_s)
     }
 
     fn odometry(&self) -> Odometry {
@@ -366,6 +393,7 @@ impl Simulator {
                 limits,
                 command: VelocityCommand::STOP,
                 odometry: base.odometry(),
+                history: std::collections::VecDeque::from([base.odometry()]),
                 feet: base.feet_in_odometry(),
                 probing: false,
             },
@@ -476,7 +504,7 @@ impl Simulator {
         self.base.step(&self.world, cmd, dt_s, now_s);
         self.hw.now_tick = self.tick;
         self.hw.arm.now_tick = self.tick;
-        self.hw.base.odometry = self.base.odometry();
+        self.hw.base.set_odometry(self.base.odometry());
         self.hw.base.feet = self.base.feet_in_odometry();
         self.hw.arm.base_still = self.hw.base.odometry.is_still();
 

@@ -665,3 +665,41 @@ fn rough_rock_is_walkable_and_a_slope_is_measured_on_the_ground_not_the_feet() {
     // It falls as soon as the fit over the footprint passes 30 degrees, on the way onto the ramp.
     assert!(why.contains("body on a slope of 30."), "{why}");
 }
+
+#[test]
+fn a_frame_read_late_finds_the_odometry_of_its_capture() {
+    // The robot walks onto a 0.1 m step up; frames fall due between the agent's reads, and the
+    // body pitches while it climbs: the odometry at the frame's stamp is the pose it was taken
+    // from, not the newest.
+    let step = region(
+        "step",
+        [2.6, 0.0],
+        [20.0, 10.0],
+        "surface = \"soil\"\nheight_m = 0.1",
+    );
+    let mut sim = Simulator::new(scenario(&format!("{SMALL_CAMERA}{step}")), None);
+    let mut late = 0;
+    for _ in 0..60 {
+        sim.hardware().command_velocity(VelocityCommand {
+            forward_mps: 0.4,
+            yaw_rate_radps: 0.0,
+        });
+        assert!(sim.step_for(hardware::Nanos::from_millis(50)).is_none());
+        let hw = sim.hardware();
+        let now = hw.odometry();
+        if let Some(frame) = hw.poll_frame() {
+            let at = hw
+                .odometry_at(frame.stamp_s)
+                .expect("the capture's odometry is kept");
+            assert_eq!(at.stamp_s, frame.stamp_s);
+            if at.stamp_s < now.stamp_s {
+                late += 1;
+                assert!(at.x_m < now.x_m, "{at:?} {now:?}");
+            }
+        }
+        // A stamp older than the history holds, or later than the newest tick, has no odometry.
+        assert!(hw.odometry_at(now.stamp_s - 5.0).is_none());
+        assert!(hw.odometry_at(now.stamp_s + 0.007).is_none());
+    }
+    assert!(late > 0, "no frame fell due between two reads");
+}

@@ -76,6 +76,11 @@ fn deterministic_part(r: &Value) -> Value {
     let o = r.as_object_mut().unwrap();
     o.remove("wall_time_s");
     o.remove("speedup");
+    // The agent's byte count includes its status messages, whose text (`path_age_s`, a float
+    // printed at varying length) depends on when a path arrived over the link, which the load
+    // of the machine moves; the simulated run does not (a CI run under load differed here by
+    // 0.005 % and nowhere else).
+    o.remove("bytes_per_s");
     // Where the run's map was saved (each run has its own folder).
     o.remove("map_file");
     r
