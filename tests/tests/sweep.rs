@@ -12,8 +12,11 @@ use std::time::{Duration, Instant};
 
 use tests::{Proc, bin, out_dir, read_json, workspace};
 
-/// The longest the sweep may take on CI's 2 cores, debug builds.
-const SWEEP_TIMEOUT: Duration = Duration::from_secs(900);
+/// The longest the sweep may take on CI's 2 cores, debug builds. Measured: 773 s for 23 runs
+/// (stop 21); with `hemmed-in-ford` and the robot probing more, the 24 runs passed 900 s with
+/// `brush-field` (an 80 x 80 m world, about real time in a debug build) still walking. The goal
+/// of issue 15 is about 5 minutes; the simulation's speed is what stands between.
+const SWEEP_TIMEOUT: Duration = Duration::from_secs(1800);
 /// The share of runs that must end as expected (a timeout or a false `no_path` is a failure of
 /// the mission, not of safety); a fall or a collision always fails the test.
 const MIN_AS_EXPECTED: f64 = 0.8;
