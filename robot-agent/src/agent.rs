@@ -178,6 +178,15 @@ struct ActivePath {
     received: Nanos,
 }
 
+/// Where the spots of a probe target may lie: at least `inset_m` inside the patch, within
+/// `spread_m` of the point the way needs, and farther than `separation_m` from every spot tried.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SpotSpread {
+    inset_m: f64,
+    spread_m: f64,
+    separation_m: f64,
+}
+
 /// Counters for logs, the status message and tests.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct AgentCounters {
@@ -235,9 +244,8 @@ pub struct Agent {
     arrival_misses: ([i64; 2], u32),
     /// The point of the path the current probe target was chosen for.
     probe_near: Option<Position>,
-    /// The inset, spread and separation from spots tried of the current probe target's spots
-    /// (see [`Agent::probe_target`]).
-    probe_spread: (f64, f64, f64),
+    /// Where the current probe target's spots may lie (see [`Agent::probe_target`]).
+    probe_spread: SpotSpread,
     /// The spots the current probe target may take.
     probe_spots: Vec<Position>,
     path: Option<ActivePath>,
@@ -334,11 +342,11 @@ impl Agent {
             next_replan: Nanos::ZERO,
             arrival_misses: ([i64::MIN; 2], 0),
             probe_near: None,
-            probe_spread: (
-                config.probe_inset_m,
-                PROBE_SPOT_SPREAD_M,
-                crate::probing::ProbingConfig::default().verdict_radius_m,
-            ),
+            probe_spread: SpotSpread {
+                inset_m: config.probe_inset_m,
+                spread_m: PROBE_SPOT_SPREAD_M,
+                separation_m: crate::probing::ProbingConfig::default().verdict_radius_m,
+            },
             probe_spots: Vec::new(),
             path: None,
             goal: None,
@@ -1454,7 +1462,11 @@ impl Agent {
             p.distance_to(near) <= spread
         })?;
         self.probe_near = Some(near);
-        self.probe_spread = (inset, spread, separation);
+        self.probe_spread = SpotSpread {
+            inset_m: inset,
+            spread_m: spread,
+            separation_m: separation,
+        };
         let class = self.probing.region(region_id)?.class;
         Some(ProbeTarget {
             region_id,
@@ -1605,7 +1617,12 @@ impl Agent {
                 // reaches from where it stands, the spot of the patch nearest the one it wants:
                 // each such probe widens the ground it may stand on, and spots probed already
                 // are not taken again, so this ends.
-                if let Some(spot) = self.spot_from_here(pose, odom, &target) {
+                if let Some(spot) = self.spot_reachable_from(
+                    pose,
+                    odom,
+                    target.spot,
+                    self.probe_spread.separation_m,
+                ) {
                     debug!(
                         x = %format!("{:.2}", spot.x),
                         y = %format!("{:.2}", spot.y),
@@ -1647,23 +1664,16 @@ impl Agent {
         let separation = self.probing.config().verdict_radius_m / 2.0;
         let spot = self.spot_reachable_from(pose, odom, contact, separation)?;
         self.probe_near = Some(spot);
-        self.probe_spread = (0.0, FOOTHOLD_SPOT_SPREAD_M, separation);
+        self.probe_spread = SpotSpread {
+            inset_m: 0.0,
+            spread_m: FOOTHOLD_SPOT_SPREAD_M,
+            separation_m: separation,
+        };
         Some(ProbeTarget {
             region_id,
             class,
             spot,
         })
-    }
-
-    /// The unprobed spot of the target's patch that the arm reaches from where the robot
-    /// stands, nearest the target's spot (interior before rim, as every choice of spot).
-    fn spot_from_here(
-        &self,
-        pose: Pose2,
-        odom: &Odometry,
-        target: &ProbeTarget,
-    ) -> Option<Position> {
-        self.spot_reachable_from(pose, odom, target.spot, self.probe_spread.2)
     }
 
     /// The unprobed spot of the patch at `at` that the arm reaches from `pose`, nearest `at`,
@@ -1712,10 +1722,10 @@ impl Agent {
             &cells,
             self.perception.map(),
             near,
-            self.probe_spread.0,
+            self.probe_spread.inset_m,
             &exclude,
-            self.probe_spread.2,
-            self.probe_spread.1,
+            self.probe_spread.separation_m,
+            self.probe_spread.spread_m,
         )
         .into_iter()
         .filter(|p| {

@@ -176,9 +176,9 @@ pub struct LocalPlanner {
     generation: u32,
     poses: Vec<Pose2>,
     primitives: Vec<VelocityCommand>,
-    /// The step of the shield that passes this planner's plans (0: none; see
-    /// [`Motion::behind_shield`]).
-    shield_step_m: f64,
+    /// How the planner checks beyond its sweep (see [`super::shield::Allowance`]): its own
+    /// rule alone, or wide enough for the shield behind it.
+    allowance: super::shield::Allowance,
 }
 
 impl LocalPlanner {
@@ -191,21 +191,21 @@ impl LocalPlanner {
             generation: 0,
             poses: Vec::new(),
             primitives: Vec::new(),
-            shield_step_m: 0.0,
+            allowance: super::shield::Allowance::default(),
         }
     }
 
     /// A planner whose plans a shield of step `shield_step_m` passes (see
-    /// [`Motion::behind_shield`]).
+    /// [`super::shield::Allowance::for_planner`]).
     pub fn behind_shield(config: LocalPlannerConfig, shield_step_m: f64) -> LocalPlanner {
         LocalPlanner {
-            shield_step_m: shield_step_m.max(0.0),
+            allowance: super::shield::Allowance::for_planner(config.sweep(), shield_step_m),
             ..LocalPlanner::new(config)
         }
     }
 
-    pub fn shield_step_m(&self) -> f64 {
-        self.shield_step_m
+    pub fn allowance(&self) -> super::shield::Allowance {
+        self.allowance
     }
 
     pub fn config(&self) -> &LocalPlannerConfig {
@@ -294,11 +294,7 @@ impl LocalPlanner {
         trail: Option<&FootTrail>,
     ) -> Option<LocalPlan> {
         let sweep = self.config.sweep();
-        let mut motion = if self.shield_step_m > 0.0 {
-            Motion::behind_shield(map, body, start, sweep, self.shield_step_m, trail)
-        } else {
-            Motion::from(map, body, start, sweep, trail)
-        };
+        let mut motion = Motion::allowing(map, body, start, sweep, self.allowance, trail);
         let bins = self.bins(map);
         if self.best.len() != bins {
             self.best.clear();

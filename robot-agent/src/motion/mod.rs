@@ -376,12 +376,12 @@ impl Driver {
         };
         let sweep = self.planner.config().sweep();
         let start = active.plan.pose_at(active.done_s);
-        let mut motion = shield::Motion::behind_shield(
+        let mut motion = shield::Motion::allowing(
             map,
             &self.body,
             start,
             sweep,
-            self.planner.shield_step_m(),
+            self.planner.allowance(),
             Some(&self.trail),
         );
         let mut poses = Vec::new();

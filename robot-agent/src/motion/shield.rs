@@ -140,13 +140,14 @@ impl FootTrail {
     }
 }
 
-/// How much a motion may keep of what it touches at its start, beyond its own check's reach:
-/// the box near hard cells, and the feet on cells no foot may stand on.
+/// How a motion checks beyond its own sweep: what it may keep of what it touches at its start
+/// (the box near hard cells, the feet on cells no foot may stand on), and how much wider than
+/// its sweep it checks new contact.
 ///
 /// The local planner checks its poses coarser than the shield (a body point moves up to half its
-/// step between a shield pose and the planner's nearest), so it checks wider: its box grown more,
-/// new body contact half the shield's step wider ([`Motion::behind_shield`]), each foot as a
-/// square of half its step. The shield, for its part, takes what the start touches as the
+/// step between a shield pose and the planner's nearest), so it checks wider: new body contact
+/// half the shield's step wider, each foot as a square of half its own step
+/// ([`Allowance::for_planner`]). The shield, for its part, takes what the start touches as the
 /// planner does ([`Allowance::of_planner`]). Then what the planner allows from a start, the
 /// shield passes from it (property-tested): a shield that counted what the start touches with
 /// its own narrower box refused a turn the planner had planned beside unprobed water, the robot
@@ -159,14 +160,29 @@ pub struct Allowance {
     /// Half the side of the square round each foot whose cells count as under the feet at the
     /// start (0: the foot's own cell).
     pub foot_m: f64,
+    /// Added to the half step by which the body's box is grown where new contact is checked.
+    pub contact_slack_m: f64,
+    /// Half the side of the square of cells each foot is checked on (0: the foot's own cell).
+    pub foot_reach_m: f64,
 }
 
 impl Allowance {
-    /// What a planner that plans with `planner` allows at the start.
+    /// What a planner that plans with `planner` allows at the start (the shield behind it).
     pub fn of_planner(planner: Sweep) -> Allowance {
         Allowance {
             near_m: planner.margin_m + planner.step_m / 2.0,
             foot_m: planner.step_m / 2.0,
+            ..Allowance::default()
+        }
+    }
+
+    /// The planner's own: [`Allowance::of_planner`], checked wide enough that a shield whose
+    /// step is `shield_step_m` passes what it allows.
+    pub fn for_planner(planner: Sweep, shield_step_m: f64) -> Allowance {
+        Allowance {
+            contact_slack_m: (shield_step_m / 2.0).max(0.0),
+            foot_reach_m: planner.step_m / 2.0,
+            ..Allowance::of_planner(planner)
         }
     }
 }
@@ -191,21 +207,16 @@ pub struct Motion<'a> {
 
 /// The lattice cells a square of half side `half_m` round `p` overlaps (the point's own cell
 /// when `half_m` is 0).
-fn cells_round(g: &terrain::grid_map::Geometry, p: [f64; 2], half_m: f64, out: &mut Vec<[i64; 2]>) {
+fn cells_round(
+    g: &terrain::grid_map::Geometry,
+    p: [f64; 2],
+    half_m: f64,
+) -> impl Iterator<Item = [i64; 2]> {
     let res = g.resolution_m;
-    let lo = [
-        ((p[0] - half_m) / res).floor() as i64,
-        ((p[1] - half_m) / res).floor() as i64,
-    ];
-    let hi = [
-        ((p[0] + half_m) / res).floor() as i64,
-        ((p[1] + half_m) / res).floor() as i64,
-    ];
-    for y in lo[1]..=hi[1] {
-        for x in lo[0]..=hi[0] {
-            out.push([x, y]);
-        }
-    }
+    let cell = |v: f64| (v / res).floor() as i64;
+    let (x0, x1) = (cell(p[0] - half_m), cell(p[0] + half_m));
+    let (y0, y1) = (cell(p[1] - half_m), cell(p[1] + half_m));
+    (y0..=y1).flat_map(move |y| (x0..=x1).map(move |x| [x, y]))
 }
 
 impl<'a> Motion<'a> {
@@ -231,10 +242,11 @@ impl<'a> Motion<'a> {
         trail: Option<&'a FootTrail>,
     ) -> Motion<'a> {
         let g = map.geometry();
-        let mut start_feet = Vec::new();
-        for f in body.feet_at(start) {
-            cells_round(g, f, allowance.foot_m.max(0.0), &mut start_feet);
-        }
+        let mut start_feet: Vec<[i64; 2]> = body
+            .feet_at(start)
+            .into_iter()
+            .flat_map(|f| cells_round(g, f, allowance.foot_m.max(0.0)))
+            .collect();
         start_feet.sort_unstable();
         start_feet.dedup();
         let mut m = Motion {
@@ -244,8 +256,8 @@ impl<'a> Motion<'a> {
             start_feet,
             trail,
             scratch: Vec::new(),
-            contact_slack_m: 0.0,
-            foot_reach_m: 0.0,
+            contact_slack_m: allowance.contact_slack_m.max(0.0),
+            foot_reach_m: allowance.foot_reach_m.max(0.0),
         };
         let near = body.box_at(
             start,
@@ -259,24 +271,6 @@ impl<'a> Motion<'a> {
             m.start_contact.sort_unstable();
             m.start_contact.dedup();
         }
-        m
-    }
-
-    /// The planner's motion, checked wide enough that a shield whose own step is
-    /// `shield_step_m` passes what it allows (see [`Allowance`]): new body contact on the box
-    /// grown by half that step more, each foot on the square of half the planner's step, and
-    /// the start's feet counted on such squares too.
-    pub fn behind_shield(
-        map: &ConstraintMap,
-        body: &Body,
-        start: Pose2,
-        sweep: Sweep,
-        shield_step_m: f64,
-        trail: Option<&'a FootTrail>,
-    ) -> Motion<'a> {
-        let mut m = Motion::allowing(map, body, start, sweep, Allowance::of_planner(sweep), trail);
-        m.contact_slack_m = (shield_step_m / 2.0).max(0.0);
-        m.foot_reach_m = sweep.step_m / 2.0;
         m
     }
 
@@ -309,11 +303,8 @@ impl<'a> Motion<'a> {
     /// has stood there before (now or on its trail).
     pub fn feet_allowed(&self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
         let g = map.geometry();
-        let mut cells = Vec::with_capacity(16);
         for foot in body.feet_at(pose) {
-            cells.clear();
-            cells_round(g, foot, self.foot_reach_m, &mut cells);
-            for &cell in &cells {
+            for cell in cells_round(g, foot, self.foot_reach_m) {
                 let flags = g
                     .index_of_lattice(cell)
                     .map_or(reason::UNKNOWN, |i| map.flags(i));

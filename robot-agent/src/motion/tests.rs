@@ -440,8 +440,8 @@ proptest! {
         let planner = LocalPlannerConfig::default();
         let sweep = planner.sweep();
         let shield_config = ShieldConfig::default();
-        let mut motion =
-            shield::Motion::behind_shield(&map, &b, start, sweep, shield_config.step_m, None);
+        let allowance = shield::Allowance::for_planner(sweep, shield_config.step_m);
+        let mut motion = shield::Motion::allowing(&map, &b, start, sweep, allowance, None);
         let mut poses = Vec::new();
         sweep.poses(&b, start, cmd, planner.primitive_s, &mut poses);
         prop_assume!(poses.iter().all(|p| motion.allowed(&map, &b, *p).is_ok()));
