@@ -64,6 +64,10 @@ pub struct MapConfig {
     /// How each layer is fused (method.md 4). `None`: the defaults of [`default_fusion`], from
     /// the `[terrain]` constants.
     pub fusion: Option<Vec<LayerFusion>>,
+    /// Unprobed ground of a questionable class within this distance of a probe that found it
+    /// collapsing (and nearer that probe than any probe of the class that held) is ground the
+    /// planner avoids while any other path exists (`GlobalMap::preferred`); 0 turns it off.
+    pub likely_collapse_radius_m: f64,
 }
 
 impl Default for MapConfig {
@@ -77,6 +81,7 @@ impl Default for MapConfig {
             // 25 x 25 m at 0.05 m: three times the agent's 8 x 8 m local map on a side.
             max_local_cells: 500 * 500,
             fusion: None,
+            likely_collapse_radius_m: 2.0,
         }
     }
 }
@@ -100,6 +105,14 @@ impl MapConfig {
             anyhow::bail!(
                 "map.planning_margin_m must be >= 0, got {}",
                 self.planning_margin_m
+            );
+        }
+        if !(self.likely_collapse_radius_m.is_finite()
+            && (0.0..=20.0).contains(&self.likely_collapse_radius_m))
+        {
+            anyhow::bail!(
+                "map.likely_collapse_radius_m must be in [0, 20] m, got {}",
+                self.likely_collapse_radius_m
             );
         }
         let cells = (self.size_m[0] / self.resolution_m) * (self.size_m[1] / self.resolution_m);

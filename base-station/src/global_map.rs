@@ -9,6 +9,13 @@
 //!   may step there, not that the ground is better than it looks: otherwise the planner bends its
 //!   path toward every probed spot and each bend needs probes of its own); else the fused
 //!   traversability; NaN where nothing is known.
+//! - `preferred` (not a layer of the file; recomputed from the others): the planning score, but
+//!   0 on unprobed ground of a questionable class that a probe of the same class found collapsing
+//!   within `map.likely_collapse_radius_m` (and nearer than any probe of the class that held).
+//!   The planner plans on it first and on `planning` only when it finds no path (planning.rs).
+//!   A probe speaks for what it touched (the robot's feet and the shield go by touched ground
+//!   alone); for choosing a way, a river found deep at one point is likely deep a metre on, and
+//!   without this the planner tried every metre of it.
 //!
 //! Invariant: the map never moves, so its storage is in logical row-major order and a cell's
 //! storage offset is `y * width + x`.
@@ -18,6 +25,7 @@ use std::collections::VecDeque;
 use protocol::LocalMap;
 use protocol::mapfile::MapFile;
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
+use terrain::planner::{NO_OBSTACLE, squared_distance_transform};
 use terrain::registration::{LayerFusion, RegistrationStats, register};
 use terrain::semantics::{PLANTS, WATER};
 use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
@@ -75,6 +83,10 @@ pub struct GlobalMap {
     rewrites: VecDeque<(u64, CellRect)>,
     rewrites_from: u64,
     prior: Option<SemanticPrior>,
+    /// The preferred planning scores, row-major (see the module documentation).
+    preferred: Vec<f32>,
+    /// `map.likely_collapse_radius_m` in cells.
+    likely_radius_cells: f64,
 }
 
 /// The scores vision gives the questionable classes (Algorithm 1), which caps a probed cell's
@@ -137,6 +149,8 @@ impl GlobalMap {
         let map = GridMap::new(geometry, &refs)?;
         Ok(Self {
             changed_at: vec![0; map.geometry().len()],
+            preferred: vec![f32::NAN; map.geometry().len()],
+            likely_radius_cells: config.likely_collapse_radius_m.max(0.0) / r,
             map,
             fusion,
             max_collapsibility: max_collapsibility as f32,
@@ -196,7 +210,13 @@ impl GlobalMap {
         self.map.storage(id)
     }
 
-    /// The `seq` at which each cell's planning score last changed, row-major.
+    /// The preferred planning scores in row-major order: `planning`, with ground that nearby
+    /// probes say is likely to collapse made impassable (see the module documentation).
+    pub fn preferred(&self) -> &[f32] {
+        &self.preferred
+    }
+
+    /// The `seq` at which each cell's planning or preferred score last changed, row-major.
     pub fn changed_at(&self) -> &[u64] {
         &self.changed_at
     }
@@ -359,6 +379,7 @@ impl GlobalMap {
         }
         self.map = map;
         self.changed_at = vec![0; geometry.len()];
+        self.preferred = vec![f32::NAN; geometry.len()];
         self.seq = file
             .extra
             .get("seq")
@@ -377,9 +398,15 @@ impl GlobalMap {
         Ok(ignored)
     }
 
-    /// Recomputes the planning scores over `rect`; returns how many changed.
+    /// Recomputes the planning scores over `rect`, and the preferred ones over what they depend
+    /// on (`rect` grown by the likely-collapse radius); returns how many of either changed.
     fn refresh_planning(&mut self, rect: CellRect) -> usize {
         let width = self.map.width();
+        let wide = rect.grown(
+            self.likely_radius_cells.ceil() as usize,
+            width,
+            self.map.height(),
+        );
         let (Some(plan_id), Some(ov_id)) =
             (self.map.layer_id(PLANNING), self.map.layer_id(OVERRIDE))
         else {
@@ -395,7 +422,7 @@ impl GlobalMap {
         {
             self.rewrites_from = dropped;
         }
-        self.rewrites.push_back((seq, rect));
+        self.rewrites.push_back((seq, wide));
         let mut changed = 0;
         let mut row = vec![f32::NAN; rect.width];
         for y in rect.y0..rect.y0 + rect.height {
@@ -426,7 +453,119 @@ impl GlobalMap {
                 *old = new;
             }
         }
+        changed + self.refresh_preferred(wide)
+    }
+
+    /// Recomputes the preferred scores over `rect` from the planning scores and the probes
+    /// within the likely-collapse radius of it; returns how many changed.
+    fn refresh_preferred(&mut self, rect: CellRect) -> usize {
+        let width = self.map.width();
+        let likely = match self.prior {
+            Some(prior) if self.likely_radius_cells > 0.0 => {
+                let window = rect.grown(
+                    self.likely_radius_cells.ceil() as usize,
+                    width,
+                    self.map.height(),
+                );
+                Some((window, self.likely_collapsing(window, prior)))
+            }
+            _ => None,
+        };
+        let plan_id = self.map.layer_id(PLANNING).expect("created in new");
+        let (threshold, seq) = (self.change_threshold, self.seq);
+        let mut changed = 0;
+        for y in rect.y0..rect.y1() {
+            for x in rect.x0..rect.x1() {
+                let k = y * width + x;
+                let planning = self.map.storage(plan_id)[k];
+                let avoided = likely.as_ref().is_some_and(|(w, l)| {
+                    l.as_ref()
+                        .is_some_and(|l| l[(y - w.y0) * w.width + (x - w.x0)])
+                });
+                let new = if avoided { 0.0 } else { planning };
+                let old = self.preferred[k];
+                let moved = if old.is_nan() || new.is_nan() {
+                    old.is_nan() != new.is_nan()
+                } else {
+                    (new - old).abs() > threshold
+                };
+                if moved {
+                    changed += 1;
+                    self.changed_at[k] = seq;
+                }
+                self.preferred[k] = new;
+            }
+        }
         changed
+    }
+
+    /// Per cell of `window` (row-major within it): unprobed ground of a questionable class
+    /// (without an override) that a probed cell of the same class found collapsing (`C > C_max`)
+    /// lies within the likely-collapse radius of, nearer than any probed cell of that class that
+    /// held. `None` when no probe in the window collapsed.
+    fn likely_collapsing(&self, window: CellRect, prior: SemanticPrior) -> Option<Vec<bool>> {
+        let width = self.map.width();
+        let n = window.width * window.height;
+        let read = |name: &str| self.map.layer_id(name).map(|id| self.map.storage(id));
+        let (Some(c), Some(ov)) = (read(COLLAPSIBILITY), read(OVERRIDE)) else {
+            return None;
+        };
+        let (plants, water) = (read(PLANTS), read(WATER));
+        let cmax = self.max_collapsibility;
+        // Per questionable class (plants, water): probed cells that collapsed, that held, and
+        // the unprobed cells of the class.
+        let mut collapsed = [vec![false; n], vec![false; n]];
+        let mut held = [vec![false; n], vec![false; n]];
+        let mut unprobed = [vec![false; n], vec![false; n]];
+        let mut any = [false; 2];
+        for y in 0..window.height {
+            for x in 0..window.width {
+                let (i, k) = (
+                    y * window.width + x,
+                    (y + window.y0) * width + x + window.x0,
+                );
+                if !ov[k].is_nan() {
+                    continue;
+                }
+                let evidence =
+                    |layer: Option<&[f32]>| layer.is_some_and(|l| l[k] >= prior.known_probability);
+                for (class, of_class) in [evidence(plants), evidence(water)].into_iter().enumerate()
+                {
+                    if !of_class {
+                        continue;
+                    }
+                    if c[k].is_nan() {
+                        unprobed[class][i] = true;
+                    } else if c[k] > cmax {
+                        collapsed[class][i] = true;
+                        any[class] = true;
+                    } else {
+                        held[class][i] = true;
+                    }
+                }
+            }
+        }
+        if !any.iter().any(|&a| a) {
+            return None;
+        }
+        let limit = self.likely_radius_cells * self.likely_radius_cells * (1.0 + 1e-9);
+        let mut out = vec![false; n];
+        for class in 0..2 {
+            if !any[class] {
+                continue;
+            }
+            let to_collapsed =
+                squared_distance_transform(window.width, window.height, &collapsed[class]);
+            let to_held = squared_distance_transform(window.width, window.height, &held[class]);
+            for i in 0..n {
+                let d = to_collapsed[i];
+                if unprobed[class][i] && d != NO_OBSTACLE && f64::from(d) <= limit && d < to_held[i]
+                {
+                    out[i] = true;
+                }
+            }
+        }
+        Some(out)
     }
 }
 

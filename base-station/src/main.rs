@@ -677,6 +677,7 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
                 "waypoints": path.waypoints,
                 "cost": path.cost,
                 "length_m": path.length_m,
+                "through_likely_collapse": path.through_likely_collapse,
                 "expanded": path.expanded,
                 "window": path.window,
             }),

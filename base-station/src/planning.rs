@@ -15,6 +15,10 @@
 //! every cell to the goal between plans ([`GoalMemory`]): the second plan to a goal builds it
 //! (one whole-window backward search), and later ones repair it where the map changed and expand
 //! little more than the path's cells. `benches/replan.rs` has the figures.
+//!
+//! Two tiers: a plan is first sought on the map's preferred scores (`GlobalMap::preferred`:
+//! unprobed ground that nearby probes found collapsing is impassable there), and only when none
+//! exists on the planning scores themselves. Each tier keeps its own prepared window and memory.
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{
@@ -33,6 +37,9 @@ pub struct PlannedPath {
     pub length_m: f64,
     /// Every global cell on the path (row-major offsets), for "did the map change under it".
     pub cells: Vec<usize>,
+    /// The path crosses ground that nearby probes found collapsing: no way around it exists
+    /// (the second tier's plan).
+    pub through_likely_collapse: bool,
     /// The cells the search expanded and the window it searched.
     pub expanded: usize,
     pub window: CellRect,
@@ -49,8 +56,24 @@ pub struct PlannedPath {
 pub struct RobotPlanner {
     planner: Planner,
     window_values: Vec<f32>,
+    /// On the preferred scores.
+    preferred: Tier,
+    /// On the planning scores, when the preferred ones have no path.
+    fallback: Tier,
+}
+
+/// What one tier keeps between plans.
+#[derive(Default)]
+struct Tier {
     prepared: Option<Prepared>,
     memory: GoalMemory,
+}
+
+/// Which scores a tier plans on.
+#[derive(Clone, Copy, PartialEq)]
+enum Scores {
+    Preferred,
+    Planning,
 }
 
 /// A window prepared for planning, and the map it was read from.
@@ -66,7 +89,9 @@ impl RobotPlanner {
     /// How often the costs to the goal were built, and how many costs map changes lowered since
     /// (see `GoalMemory::stats`): for logs and tests.
     pub fn memory_stats(&self) -> (u64, u64) {
-        self.memory.stats()
+        let (a, b) = self.preferred.memory.stats();
+        let (c, d) = self.fallback.memory.stats();
+        (a + c, b + d)
     }
 
     /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
@@ -98,17 +123,17 @@ impl RobotPlanner {
             .union(CellRect::cell(goal_cell))
             .grown(margin, g.width, g.height);
         let (x0, y0) = (window.x0, window.y0);
-        self.prepare(map, config, window)?;
-        let prepared = &self.prepared.as_ref().expect("prepared above").grid;
         let local = |c: Index| Index::new(c.x - x0, c.y - y0);
         let (from, to) = (local(start_cell), local(goal_cell));
-        let path = match config.algorithm {
-            Algorithm::AStar => self
-                .planner
-                .plan_remembering(prepared, from, to, &mut self.memory),
-            Algorithm::Dijkstra => self.planner.plan(prepared, from, to),
-        }
-        .map_err(|e| explain(e, start, goal))?;
+        let mut through_likely_collapse = false;
+        let path = match self.plan_on(Scores::Preferred, map, config, window, from, to)? {
+            Ok(path) => path,
+            Err(_) => {
+                through_likely_collapse = true;
+                self.plan_on(Scores::Planning, map, config, window, from, to)?
+                    .map_err(|e| explain(e, start, goal))?
+            }
+        };
         let lower_left = Position::new(
             g.origin().x + x0 as f64 * g.resolution_m,
             g.origin().y + y0 as f64 * g.resolution_m,
@@ -134,60 +159,91 @@ impl RobotPlanner {
             cost: path.cost,
             length_m: path.length_m,
             cells,
+            through_likely_collapse,
             expanded: path.expanded,
             window,
         })
     }
 
-    /// Makes `self.prepared` the planning grid of `window` on `map` as it is now: updated over
-    /// the cells rewritten since it was prepared if it can be, prepared anew otherwise.
-    fn prepare(
+    /// Plans on one tier's scores (the outer error: the window could not be prepared).
+    fn plan_on(
         &mut self,
+        scores: Scores,
         map: &GlobalMap,
         config: &PlannerConfig,
         window: CellRect,
-    ) -> Result<(), String> {
-        let width = map.geometry().width;
-        let planning = map.planning();
-        let (generation, seq) = (map.generation(), map.seq());
-        if let Some(p) = self.prepared.as_mut()
-            && p.window == window
-            && p.config == *config
-            && let Some(rewritten) = map.rewritten_since(p.generation, p.seq)
-        {
-            let rect = rewritten.intersection(window);
-            if !rect.is_empty() {
-                copy_rect(planning, width, rect, &mut self.window_values);
-                let in_window = CellRect::new(
-                    rect.x0 - window.x0,
-                    rect.y0 - window.y0,
-                    rect.width,
-                    rect.height,
-                );
-                p.grid
-                    .update(in_window, &self.window_values)
-                    .map_err(|e| e.to_string())?;
-            }
-            p.seq = seq;
-            return Ok(());
-        }
-        copy_rect(planning, width, window, &mut self.window_values);
-        let grid = TraversabilityGrid {
-            width: window.width,
-            height: window.height,
-            resolution_m: map.geometry().resolution_m,
-            values: &self.window_values,
+        from: Index,
+        to: Index,
+    ) -> Result<Result<terrain::planner::Path, PlanError>, String> {
+        let tier = match scores {
+            Scores::Preferred => &mut self.preferred,
+            Scores::Planning => &mut self.fallback,
         };
-        let grid = PreparedGrid::new(&grid, config).map_err(|e| e.to_string())?;
-        self.prepared = Some(Prepared {
-            grid,
-            window,
-            config: *config,
-            generation,
-            seq,
-        });
-        Ok(())
+        let values = match scores {
+            Scores::Preferred => map.preferred(),
+            Scores::Planning => map.planning(),
+        };
+        prepare(tier, &mut self.window_values, map, values, config, window)?;
+        let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
+        Ok(match config.algorithm {
+            Algorithm::AStar => self
+                .planner
+                .plan_remembering(prepared, from, to, &mut tier.memory),
+            Algorithm::Dijkstra => self.planner.plan(prepared, from, to),
+        })
     }
+}
+
+/// Makes `tier.prepared` the planning grid of `window` on `values` (a layer of `map`) as it is
+/// now: updated over the cells rewritten since it was prepared if it can be, prepared anew
+/// otherwise.
+fn prepare(
+    tier: &mut Tier,
+    window_values: &mut Vec<f32>,
+    map: &GlobalMap,
+    planning: &[f32],
+    config: &PlannerConfig,
+    window: CellRect,
+) -> Result<(), String> {
+    let width = map.geometry().width;
+    let (generation, seq) = (map.generation(), map.seq());
+    if let Some(p) = tier.prepared.as_mut()
+        && p.window == window
+        && p.config == *config
+        && let Some(rewritten) = map.rewritten_since(p.generation, p.seq)
+    {
+        let rect = rewritten.intersection(window);
+        if !rect.is_empty() {
+            copy_rect(planning, width, rect, window_values);
+            let in_window = CellRect::new(
+                rect.x0 - window.x0,
+                rect.y0 - window.y0,
+                rect.width,
+                rect.height,
+            );
+            p.grid
+                .update(in_window, window_values)
+                .map_err(|e| e.to_string())?;
+        }
+        p.seq = seq;
+        return Ok(());
+    }
+    copy_rect(planning, width, window, window_values);
+    let grid = TraversabilityGrid {
+        width: window.width,
+        height: window.height,
+        resolution_m: map.geometry().resolution_m,
+        values: window_values,
+    };
+    let grid = PreparedGrid::new(&grid, config).map_err(|e| e.to_string())?;
+    tier.prepared = Some(Prepared {
+        grid,
+        window,
+        config: *config,
+        generation,
+        seq,
+    });
+    Ok(())
 }
 
 /// The cells of `rect` of a row-major layer `width` cells wide, row by row, into `out`.

@@ -169,6 +169,8 @@ pub struct Robot {
     pub goal: Option<Goal>,
     pub path: Option<PathView>,
     pub no_path: Option<String>,
+    /// The current path crosses ground that nearby probes found collapsing (no way round it).
+    pub through_likely_collapse: bool,
     pub stopped: bool,
     /// The newest mission time heard from this robot.
     pub time_s: f64,
@@ -203,6 +205,7 @@ impl Robot {
             goal: None,
             path: None,
             no_path: None,
+            through_likely_collapse: false,
             stopped: false,
             time_s: 0.0,
             last_map_seq: None,
@@ -1195,6 +1198,27 @@ impl Station {
                     builds, lowered, took_ms, "replanned"
                 );
                 robot.path_cells = path.cells;
+                if path.through_likely_collapse != robot.through_likely_collapse {
+                    robot.through_likely_collapse = path.through_likely_collapse;
+                    let (time_s, text) = (
+                        robot.time_s,
+                        if path.through_likely_collapse {
+                            format!(
+                                "robot {id}: no way round the ground that nearby probes found \
+                                 collapsing; the path crosses it, to be probed where it goes"
+                            )
+                        } else {
+                            format!(
+                                "robot {id}: the path keeps off ground that nearby probes found \
+                                 collapsing again"
+                            )
+                        },
+                    );
+                    self.event(out, time_s, "info", text);
+                }
+                let Some(robot) = self.robots.get_mut(id) else {
+                    return;
+                };
                 robot.path = Some(PathView {
                     waypoints: path.waypoints.clone(),
                     cost: path.cost,

@@ -721,6 +721,7 @@ impl Agent {
             goal_reached,
             path_m,
             base_still: odom.is_still(),
+            position: [odom.x_m, odom.y_m],
         }
     }
 

@@ -216,6 +216,8 @@ pub struct Facts {
     /// The base station's path length from the robot, if it has a fresh one.
     pub path_m: Option<f64>,
     pub base_still: bool,
+    /// Where the robot stands (odometry, metres): progress needs motion.
+    pub position: [f64; 2],
 }
 
 /// What the motion layer reports in a moving state.
@@ -287,6 +289,8 @@ pub enum Action {
 struct Progress {
     best_m: f64,
     since: Nanos,
+    /// Where the robot stood when it last made progress.
+    at: [f64; 2],
 }
 
 /// The machine: the state and the monitor that spans the active states.
@@ -459,6 +463,7 @@ fn transition(
             *progress = Some(Progress {
                 best_m: f.path_m.unwrap_or(f64::INFINITY),
                 since: now,
+                at: f.position,
             });
             (
                 Some(State::Following { blocked: None }),
@@ -476,6 +481,7 @@ fn transition(
                 *progress = Some(Progress {
                     best_m: f.path_m.unwrap_or(f64::INFINITY),
                     since: now,
+                    at: f.position,
                 });
                 (
                     Some(State::Following { blocked: None }),
@@ -497,12 +503,24 @@ fn transition(
             let p = progress.get_or_insert(Progress {
                 best_m: f.path_m.unwrap_or(f64::INFINITY),
                 since: now,
+                at: f.position,
             });
-            if let Some(m) = f.path_m
-                && (m < p.best_m - config.progress_m || !p.best_m.is_finite())
-            {
-                p.best_m = m;
-                p.since = now;
+            if let Some(m) = f.path_m {
+                let moved = (f.position[0] - p.at[0]).hypot(f.position[1] - p.at[1]);
+                if !p.best_m.is_finite() {
+                    (p.best_m, p.since, p.at) = (m, now, f.position);
+                } else if m > p.best_m + config.path_change_m {
+                    // The base station rerouted to a longer way (the shorter one closed):
+                    // progress counts along the new one, and the clock runs on.
+                    p.best_m = m;
+                } else if m < p.best_m - config.progress_m {
+                    // Shorter: progress if the robot walked it (a path that merely flips
+                    // between two ways while the robot stands is none).
+                    p.best_m = m;
+                    if moved >= config.progress_m {
+                        (p.since, p.at) = (now, f.position);
+                    }
+                }
             }
             if now - p.since >= secs(config.stuck_after_s) {
                 let reason = format!(
@@ -686,6 +704,7 @@ mod tests {
             goal_reached: false,
             path_m: Some(10.0),
             base_still: true,
+            position: [0.0, 0.0],
         }
     }
 
@@ -846,11 +865,70 @@ mod tests {
                 t,
                 Facts {
                     path_m: Some(left),
+                    position: [50.0 - left, 0.0],
                     ..facts()
                 },
             );
         }
         assert!(matches!(m.state(), State::Following { .. }));
+    }
+
+    /// The base station closes the short way and routes the robot a longer one: walking the
+    /// longer one is progress, although its remaining length stays above the best seen.
+    #[test]
+    fn walking_a_longer_reroute_is_progress() {
+        let config = MissionConfig::default();
+        let mut m = Mission::new(config.clone());
+        let (mut t, mut left, mut x) = (0.0, 30.0, 0.0);
+        let step = |m: &mut Mission, t: f64, left: f64, x: f64| {
+            tick(
+                m,
+                t,
+                Facts {
+                    path_m: Some(left),
+                    position: [x, 0.0],
+                    ..facts()
+                },
+            )
+        };
+        while t < 10.0 {
+            (t, left, x) = (t + 0.05, left - 0.02, x + 0.02);
+            step(&mut m, t, left, x);
+        }
+        // Rerouted: 30 m longer; the robot walks it at the same speed for three monitor spans.
+        left += 30.0;
+        while t < 10.0 + 3.0 * config.stuck_after_s {
+            (t, left, x) = (t + 0.05, left - 0.02, x + 0.02);
+            step(&mut m, t, left, x);
+        }
+        assert!(
+            matches!(m.state(), State::Following { .. }),
+            "{:?}",
+            m.state()
+        );
+    }
+
+    /// A path that flips between a short and a long way while the robot stands is no progress
+    /// (the flips then end `Stuck` again, as any changed path does).
+    #[test]
+    fn a_path_flipping_between_two_ways_is_no_progress() {
+        let config = MissionConfig::default();
+        let mut m = Mission::new(config.clone());
+        let mut t = 0.0;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < config.stuck_after_s + 1.0, "not stuck at {t} s");
+            t += 0.05;
+            let long = (t / 2.0).floor() as i64 % 2 == 0;
+            tick(
+                &mut m,
+                t,
+                Facts {
+                    path_m: Some(if long { 40.0 } else { 20.0 }),
+                    ..facts()
+                },
+            );
+        }
+        assert!(t >= config.stuck_after_s - 0.1, "stuck at {t} s");
     }
 
     #[test]

@@ -619,3 +619,90 @@ fn replans_that_keep_their_work_match_fresh_plans() {
         "built {builds}, lowered {lowered}"
     );
 }
+
+/// The whole 10 x 10 m: firm ground, and a river of unprobed water across it at x in
+/// [4.5, 5.5); probes (collapsibility discs of 0.3 m) at `probes` (x, y, C).
+fn river_map(seq: u64, probes: &[(f64, f64, f32)]) -> protocol::LocalMap {
+    let probes = probes.to_vec();
+    local_map(
+        seq,
+        1.0 + seq as f64 * 0.2,
+        R,
+        [0.0, 0.0],
+        [200, 200],
+        &[
+            "traversability",
+            "traversability_variance",
+            WATER,
+            "collapsibility",
+        ],
+        move |layer, x, y| {
+            let river = (4.5..5.5).contains(&x);
+            match layer {
+                "traversability" if river => 0.3,
+                "traversability" => 0.9,
+                "traversability_variance" => 0.01,
+                WATER if river => 1.0,
+                WATER => 0.0,
+                _ => probes
+                    .iter()
+                    .find(|(px, py, _)| river && (x - px).hypot(y - py) <= 0.3)
+                    .map_or(f32::NAN, |p| p.2),
+            }
+        },
+    )
+}
+
+/// The path's cells in the river, as world positions.
+fn river_crossing(s: &Station, a: &RobotId) -> Vec<Position> {
+    let g = *s.map().geometry();
+    s.robot(a)
+        .unwrap()
+        .path_cells
+        .iter()
+        .map(|&k| g.position_of(Index::new(k % g.width, k / g.width)))
+        .filter(|p| (4.5..5.5).contains(&p.x))
+        .collect()
+}
+
+#[test]
+fn ground_near_a_probe_that_collapsed_is_avoided_while_another_way_exists() {
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = walking(&mut s, now);
+    let radius = s.config().map.likely_collapse_radius_m;
+    // The river, found deep where the straight way crosses it.
+    s.on_local_map(&a, river_map(1, &[(4.8, 5.0, 0.99)]), now);
+    let robot = s.robot(&a).unwrap();
+    assert!(robot.path.is_some(), "{:?}", robot.no_path);
+    assert!(!robot.through_likely_collapse);
+    let crossing = river_crossing(&s, &a);
+    assert!(!crossing.is_empty());
+    for p in &crossing {
+        assert!(
+            (p.y - 5.0).abs() > radius - 0.1,
+            "crosses at ({:.2}, {:.2}), within {radius} m of the deep spot",
+            p.x,
+            p.y
+        );
+    }
+    // A probe that held 0.8 m from the deep one speaks for the ground nearer it: the planner
+    // may cross there.
+    s.on_local_map(&a, river_map(2, &[(4.8, 5.0, 0.99), (4.8, 5.9, 0.0)]), now);
+    let preferred = |x: f64, y: f64| {
+        let c = s.map().index_of(Position::new(x, y)).unwrap();
+        s.map().preferred()[c.y * s.map().geometry().width + c.x]
+    };
+    assert!(preferred(5.2, 6.0) > 0.05, "{}", preferred(5.2, 6.0));
+    assert_eq!(preferred(5.2, 4.6), 0.0);
+    // Deep wherever it was probed, every 2 m along it (no probe held): no way keeps off ground
+    // near a deep probe, and the planner crosses unprobed water after all (not `no_path`).
+    let mut s = station(PolicyMode::Auto);
+    let a = walking(&mut s, now);
+    let everywhere: Vec<_> = (0..5).map(|k| (4.8, 1.0 + 2.0 * k as f64, 0.99)).collect();
+    s.on_local_map(&a, river_map(3, &everywhere), now);
+    let robot = s.robot(&a).unwrap();
+    assert!(robot.path.is_some(), "{:?}", robot.no_path);
+    assert!(robot.through_likely_collapse);
+    assert!(!river_crossing(&s, &a).is_empty());
+}
