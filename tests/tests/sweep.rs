@@ -19,7 +19,7 @@ use tests::{Proc, bin, out_dir, read_json, workspace};
 const SWEEP_TIMEOUT: Duration = Duration::from_secs(1800);
 /// The share of runs that must end as expected (a timeout or a false `no_path` is a failure of
 /// the mission, not of safety); a fall or a collision always fails the test.
-const MIN_AS_EXPECTED: f64 = 0.8;
+const MIN_AS_EXPECTED: f64 = 0.9;
 
 #[test]
 fn a_short_sweep_of_every_scenario_neither_falls_nor_collides() {
