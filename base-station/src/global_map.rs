@@ -441,12 +441,7 @@ impl GlobalMap {
             }
             let plan = &mut self.map.storage_mut(plan_id)[base..base + rect.width];
             for (k, (&new, old)) in row.iter().zip(plan.iter_mut()).enumerate() {
-                let moved = if old.is_nan() || new.is_nan() {
-                    old.is_nan() != new.is_nan()
-                } else {
-                    (new - *old).abs() > threshold
-                };
-                if moved {
+                if score_moved(*old, new, threshold) {
                     changed += 1;
                     self.changed_at[base + k] = seq;
                 }
@@ -467,7 +462,7 @@ impl GlobalMap {
                     width,
                     self.map.height(),
                 );
-                Some((window, self.likely_collapsing(window, prior)))
+                self.likely_collapsing(window, prior).map(|l| (window, l))
             }
             _ => None,
         };
@@ -478,18 +473,11 @@ impl GlobalMap {
             for x in rect.x0..rect.x1() {
                 let k = y * width + x;
                 let planning = self.map.storage(plan_id)[k];
-                let avoided = likely.as_ref().is_some_and(|(w, l)| {
-                    l.as_ref()
-                        .is_some_and(|l| l[(y - w.y0) * w.width + (x - w.x0)])
-                });
+                let avoided = likely
+                    .as_ref()
+                    .is_some_and(|(w, l)| l[(y - w.y0) * w.width + (x - w.x0)]);
                 let new = if avoided { 0.0 } else { planning };
-                let old = self.preferred[k];
-                let moved = if old.is_nan() || new.is_nan() {
-                    old.is_nan() != new.is_nan()
-                } else {
-                    (new - old).abs() > threshold
-                };
-                if moved {
+                if score_moved(self.preferred[k], new, threshold) {
                     changed += 1;
                     self.changed_at[k] = seq;
                 }
@@ -566,6 +554,15 @@ impl GlobalMap {
             }
         }
         Some(out)
+    }
+}
+
+/// A score changed for replanning: became known or unknown, or moved by more than `threshold`.
+fn score_moved(old: f32, new: f32, threshold: f32) -> bool {
+    if old.is_nan() || new.is_nan() {
+        old.is_nan() != new.is_nan()
+    } else {
+        (new - old).abs() > threshold
     }
 }
 

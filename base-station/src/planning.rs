@@ -69,13 +69,6 @@ struct Tier {
     memory: GoalMemory,
 }
 
-/// Which scores a tier plans on.
-#[derive(Clone, Copy, PartialEq)]
-enum Scores {
-    Preferred,
-    Planning,
-}
-
 /// A window prepared for planning, and the map it was read from.
 struct Prepared {
     grid: PreparedGrid,
@@ -125,13 +118,26 @@ impl RobotPlanner {
         let (x0, y0) = (window.x0, window.y0);
         let local = |c: Index| Index::new(c.x - x0, c.y - y0);
         let (from, to) = (local(start_cell), local(goal_cell));
+        let Self {
+            planner,
+            window_values,
+            preferred,
+            fallback,
+        } = self;
+        let mut plan_on = |tier: &mut Tier, values: &[f32]| {
+            prepare(tier, window_values, map, values, config, window)?;
+            let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
+            Ok::<_, String>(match config.algorithm {
+                Algorithm::AStar => planner.plan_remembering(prepared, from, to, &mut tier.memory),
+                Algorithm::Dijkstra => planner.plan(prepared, from, to),
+            })
+        };
         let mut through_likely_collapse = false;
-        let path = match self.plan_on(Scores::Preferred, map, config, window, from, to)? {
+        let path = match plan_on(preferred, map.preferred())? {
             Ok(path) => path,
             Err(_) => {
                 through_likely_collapse = true;
-                self.plan_on(Scores::Planning, map, config, window, from, to)?
-                    .map_err(|e| explain(e, start, goal))?
+                plan_on(fallback, map.planning())?.map_err(|e| explain(e, start, goal))?
             }
         };
         let lower_left = Position::new(
@@ -162,34 +168,6 @@ impl RobotPlanner {
             through_likely_collapse,
             expanded: path.expanded,
             window,
-        })
-    }
-
-    /// Plans on one tier's scores (the outer error: the window could not be prepared).
-    fn plan_on(
-        &mut self,
-        scores: Scores,
-        map: &GlobalMap,
-        config: &PlannerConfig,
-        window: CellRect,
-        from: Index,
-        to: Index,
-    ) -> Result<Result<terrain::planner::Path, PlanError>, String> {
-        let tier = match scores {
-            Scores::Preferred => &mut self.preferred,
-            Scores::Planning => &mut self.fallback,
-        };
-        let values = match scores {
-            Scores::Preferred => map.preferred(),
-            Scores::Planning => map.planning(),
-        };
-        prepare(tier, &mut self.window_values, map, values, config, window)?;
-        let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
-        Ok(match config.algorithm {
-            Algorithm::AStar => self
-                .planner
-                .plan_remembering(prepared, from, to, &mut tier.memory),
-            Algorithm::Dijkstra => self.planner.plan(prepared, from, to),
         })
     }
 }

@@ -724,6 +724,19 @@ mod tests {
         m.handle(at(now_s), Event::Tick(f))
     }
 
+    /// A tick with `left` metres of path to go and the robot at (`x`, 0).
+    fn tick_on(m: &mut Mission, now_s: f64, left: f64, x: f64) -> Vec<Action> {
+        tick(
+            m,
+            now_s,
+            Facts {
+                path_m: Some(left),
+                position: [x, 0.0],
+                ..facts()
+            },
+        )
+    }
+
     #[test]
     fn a_probe_runs_from_need_to_verdict() {
         let mut m = Mission::new(MissionConfig::default());
@@ -860,15 +873,7 @@ mod tests {
         while t < 3.0 * config.stuck_after_s {
             t += 0.05;
             left -= 0.01;
-            tick(
-                &mut m,
-                t,
-                Facts {
-                    path_m: Some(left),
-                    position: [50.0 - left, 0.0],
-                    ..facts()
-                },
-            );
+            tick_on(&mut m, t, left, 50.0 - left);
         }
         assert!(matches!(m.state(), State::Following { .. }));
     }
@@ -880,26 +885,15 @@ mod tests {
         let config = MissionConfig::default();
         let mut m = Mission::new(config.clone());
         let (mut t, mut left, mut x) = (0.0, 30.0, 0.0);
-        let step = |m: &mut Mission, t: f64, left: f64, x: f64| {
-            tick(
-                m,
-                t,
-                Facts {
-                    path_m: Some(left),
-                    position: [x, 0.0],
-                    ..facts()
-                },
-            )
-        };
         while t < 10.0 {
             (t, left, x) = (t + 0.05, left - 0.02, x + 0.02);
-            step(&mut m, t, left, x);
+            tick_on(&mut m, t, left, x);
         }
         // Rerouted: 30 m longer; the robot walks it at the same speed for three monitor spans.
         left += 30.0;
         while t < 10.0 + 3.0 * config.stuck_after_s {
             (t, left, x) = (t + 0.05, left - 0.02, x + 0.02);
-            step(&mut m, t, left, x);
+            tick_on(&mut m, t, left, x);
         }
         assert!(
             matches!(m.state(), State::Following { .. }),
@@ -919,14 +913,7 @@ mod tests {
             assert!(t < config.stuck_after_s + 1.0, "not stuck at {t} s");
             t += 0.05;
             let long = (t / 2.0).floor() as i64 % 2 == 0;
-            tick(
-                &mut m,
-                t,
-                Facts {
-                    path_m: Some(if long { 40.0 } else { 20.0 }),
-                    ..facts()
-                },
-            );
+            tick_on(&mut m, t, if long { 40.0 } else { 20.0 }, 0.0);
         }
         assert!(t >= config.stuck_after_s - 0.1, "stuck at {t} s");
     }
