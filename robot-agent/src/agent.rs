@@ -1310,6 +1310,12 @@ impl Agent {
                                     .into(),
                             );
                         }
+                        debug!(
+                            x = format!("{:.2}", contact.x),
+                            y = format!("{:.2}", contact.y),
+                            given_up_before = again,
+                            "no probe can meet the need on the way"
+                        );
                     }
                     None => debug!("no unprobed ground on the way"),
                 }

@@ -276,13 +276,16 @@ impl ProbingMap {
         let ahead = self.config.verdict_ahead_m;
         let radius_of =
             move |r: &ProbeRecord| probing.record_radius(r.kind, r.collapsibility, c_max);
-        // The unprobed classes, before this frame's verdicts; the growth below reads them.
-        let mut classes = questionable_cells(map, known);
-        // Which record each cell belongs to (for the slivers).
-        let mut owner = vec![usize::MAX; g.width * g.height];
         // Cells that lost their collapsibility by leaving and re-entering the window come back
         // through the records, so the layer is rebuilt from them every frame.
         map.storage_mut(c_id).fill(f32::NAN);
+        // The questionable classes, before this frame's verdicts (the growth below reads them),
+        // with last frame's verdicts cleared first: ground a verdict no longer speaks for (a
+        // new probe nearby took it back) is questionable again at once, not plain ground for a
+        // frame.
+        let mut classes = questionable_cells(map, known);
+        // Which record each cell belongs to (for the slivers).
+        let mut owner = vec![usize::MAX; g.width * g.height];
         // Where probes found collapsing ground (and denials): a verdict that the ground holds
         // does not speak for a cell nearer to one of those of its class than to its own spot,
         // since the border between the two lies somewhere between them.
@@ -957,6 +960,31 @@ mod tests {
         let mut relaxed = m.clone();
         relaxed.rebuild_relaxed(&map, &probing, &Fence::default(), &constraints, 2.0);
         assert_eq!(relaxed.flags_at(1.5, 1.0 + r + 0.04), 0);
+    }
+
+    #[test]
+    fn ground_a_verdict_yields_to_a_nearer_one_is_never_plain_ground_meanwhile() {
+        // A probe held at (1.6, 1.0); then one beside it, 0.3 m off, did not. Ground of the
+        // first disc nearer the second spot is the second verdict's at once: the frame the
+        // verdict arrives, not one frame later (for that frame it was plain ground, which
+        // constrains no foot).
+        let (map, probing, config) = probed_strip(
+            1.0,
+            3.5,
+            &[
+                ([1.6, 1.0], 0.0, [0.9, 1.0]),
+                ([1.6, 1.3], 0.95, [0.9, 1.3]),
+            ],
+        );
+        let g = *map.geometry();
+        let taken = g.index_of(Position::new(1.6, 1.18)).unwrap();
+        let p = g.position_of(taken);
+        assert!(p.distance_to(Position::new(1.6, 1.0)) <= probing.config().verdict_radius_m);
+        assert_eq!(probing.ground_at(taken), Ground::Collapsing);
+        assert!(c_at(&map, p.x, p.y) > config.traversability.max_collapsibility as f32);
+        // ... and the first verdict keeps the ground nearer its own spot.
+        let kept = g.index_of(Position::new(1.6, 1.05)).unwrap();
+        assert_eq!(probing.ground_at(kept), Ground::Covered);
     }
 
     #[test]
