@@ -1296,6 +1296,7 @@ impl Station {
             "last_map_seq": robot.last_map_seq,
             "maps_registered": robot.maps_registered,
             "maps_refused": robot.maps_refused,
+            "maps_stale": robot.maps_stale,
             "footprint": {"length_m": 2.0 * r, "width_m": 2.0 * r},
         });
         if with_trail {

@@ -203,17 +203,20 @@ fn golden_bytes_decode_to_the_samples() {
 #[test]
 fn python_reader_agrees() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/decode_map.py");
-    let output = match std::process::Command::new("python3")
+    // The reader needs only Python's standard library; scripts/test.sh sets TERRAPROBE_PYTHON
+    // to the interpreter it installs. A machine without Python fails this test, not skips it.
+    let python = std::env::var_os("TERRAPROBE_PYTHON").unwrap_or_else(|| "python3".into());
+    let output = std::process::Command::new(&python)
         .arg(&script)
         .arg(golden_dir().join("local_map.bin"))
         .output()
-    {
-        Ok(output) => output,
-        Err(e) => {
-            eprintln!("python_reader_agrees: skipped, cannot run python3: {e}");
-            return;
-        }
-    };
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {} (set TERRAPROBE_PYTHON, or run scripts/test.sh, which installs \
+                 one): {e}",
+                python.to_string_lossy()
+            )
+        });
     assert!(
         output.status.success(),
         "decode_map.py failed: {}",

@@ -410,6 +410,13 @@ fn garbage_on_every_key_is_dropped_counted_and_the_mission_completes() {
     let outcome = read_json(&outcome_path);
     assert_eq!(outcome["outcome"], "reached_goal", "{outcome}");
     assert_eq!(outcome["falls"], 0);
+    // The replayed map was counted as stale and dropped (the mission reaching its goal over
+    // ground it called impassable says so too, but only if the robot happened to need it).
+    let stale = robot(http_port).map_or(0, |r| r["maps_stale"].as_u64().unwrap_or(0));
+    assert!(
+        stale >= 1,
+        "the replayed map was not counted stale ({stale})"
+    );
     let (_, health) = http(http_port, "GET", "/api/v1/health", None).unwrap();
     let bad = &health["counters"]["bad_messages"];
     println!(

@@ -1,6 +1,7 @@
 //! A soak: one base station and one agent, the robot sent back and forth across seed-lab for
 //! `TERRAPROBE_SOAK_S` simulated seconds (default 360; the figures in RELIABILITY.md come from
-//! 1800), in lockstep. Memory (VmRSS) and open file counts of both processes are sampled; they
+//! 1800), in lockstep. Memory (VmRSS) and open file counts of both processes are sampled, 40
+//! times spread over simulated time, from `/proc` (a test that cannot read them fails); they
 //! must stay flat after the warm-up, and the robot must never fall.
 //!
 //! The long run, with the release binaries:
@@ -23,16 +24,20 @@ type Usage = (u64, usize);
 /// Mission time, then the base station's and the agent's usage.
 type Sample = (f64, Usage, Usage);
 
-fn usage(pid: u32) -> Usage {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+/// What `/proc` says of a process; None when it cannot be read (the process is gone, or there
+/// is no `/proc`), never a made-up zero.
+fn usage(pid: u32) -> Option<Usage> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let rss = status
         .lines()
         .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0);
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count());
-    (rss, fds)
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
+    Some((rss, fds))
 }
+
+/// Samples per run, spread over simulated time (so a faster build takes as many).
+const SAMPLES: f64 = 40.0;
 
 #[test]
 fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
@@ -70,7 +75,8 @@ fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
     set_goal(http_port, goals[next]);
     let mut laps = 0;
     let mut samples: Vec<Sample> = Vec::new();
-    let mut last_sample = Instant::now() - Duration::from_secs(60);
+    let sample_every_s = soak_s / SAMPLES;
+    let mut next_sample_s = 0.0;
     let started = Instant::now();
     while !agent.exited() {
         assert!(
@@ -83,10 +89,24 @@ fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
                 next = 1 - next;
                 set_goal(http_port, goals[next]);
             }
-            if last_sample.elapsed() >= Duration::from_secs(5) {
-                last_sample = Instant::now();
-                let t = r["time_s"].as_f64().unwrap_or(0.0);
-                samples.push((t, usage(base.pid()), usage(agent.pid())));
+            let t = r["time_s"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("the robot's status has no time_s: {r}"));
+            if t >= next_sample_s {
+                match (usage(base.pid()), usage(agent.pid())) {
+                    (Some(b), Some(a)) => {
+                        samples.push((t, b, a));
+                        next_sample_s = t + sample_every_s;
+                    }
+                    // The agent ended its run between the check above and the read.
+                    _ if agent.exited() => break,
+                    _ => panic!(
+                        "cannot read the memory and open files of the base station (pid {}) \
+                         or the agent (pid {}) from /proc: the soak measures nothing without",
+                        base.pid(),
+                        agent.pid()
+                    ),
+                }
             }
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -99,7 +119,11 @@ fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
     assert_eq!(outcome["outcome"], "timeout", "{outcome}");
     assert!(laps >= 3, "only {laps} legs in {soak_s} s");
     // After the warm-up (the first third), memory and descriptors stay flat.
-    assert!(samples.len() >= 6, "{} samples", samples.len());
+    assert!(
+        samples.len() as f64 >= SAMPLES * 0.75,
+        "{} samples over {soak_s} s simulated",
+        samples.len()
+    );
     let warm = &samples[samples.len() / 3];
     let last = samples.last().unwrap();
     println!(
