@@ -1131,6 +1131,10 @@ impl Agent {
             segments = ?self.driver.plan().map(|p| p.segments.iter().map(|s| (s.cmd.forward_mps, s.cmd.yaw_rate_radps, s.duration_s)).collect::<Vec<_>>()),
             "local plan"
         );
+        if planned == Planned::Nothing && tracing::enabled!(tracing::Level::DEBUG) {
+            let refusals = self.driver.refusals(&self.constraints, pose);
+            debug!(?refusals, "no plan leaves the pose");
+        }
         planned
     }
 

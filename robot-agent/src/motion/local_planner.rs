@@ -46,6 +46,13 @@ pub struct LocalPlannerConfig {
     pub reverse_factor: f64,
     /// Turning costs this many metres of walking per radian.
     pub turn_cost_m_per_rad: f64,
+    /// Walking where the body could not turn in place (hard ground within its turning circle,
+    /// grown by the margin) costs this much more per metre: plans keep turning room beside a
+    /// hazard where they can. A legged base cannot step sideways: walked parallel to a straight
+    /// bank at less than its turning radius, it can only go on or back, and when the way turns
+    /// round there it is pinned (ditch-ford, seed 7, rates 1.2x: it walked south along the bank
+    /// to a probe, the way then led north, and it stood beside the water until the time ran out).
+    pub pinned_factor: f64,
     /// A probe pose reaches its spot with this much reach to spare, at both ends.
     pub arm_margin_m: f64,
     /// ... and this much bearing to spare.
@@ -65,6 +72,7 @@ impl Default for LocalPlannerConfig {
             primitive_s: 0.5,
             reverse_factor: 2.0,
             turn_cost_m_per_rad: 0.2,
+            pinned_factor: 1.0,
             arm_margin_m: 0.05,
             arm_margin_deg: 10.0,
         }
@@ -283,6 +291,34 @@ impl LocalPlanner {
         }
     }
 
+    /// For each primitive from `start`, the first pose of its sweep the rule refuses and the
+    /// cell that refuses it (None: the primitive is allowed all the way), for a robot that
+    /// finds no plan to say why.
+    pub fn refusals(
+        &mut self,
+        map: &ConstraintMap,
+        body: &Body,
+        start: Pose2,
+        trail: Option<&FootTrail>,
+    ) -> Vec<(VelocityCommand, Option<(Pose2, super::constraints::Touch)>)> {
+        let sweep = self.config.sweep();
+        let mut motion = Motion::allowing(map, body, start, sweep, self.allowance, trail);
+        self.primitives(body);
+        let primitives = std::mem::take(&mut self.primitives);
+        let mut out = Vec::with_capacity(primitives.len());
+        for &cmd in &primitives {
+            self.poses.clear();
+            sweep.poses(body, start, cmd, self.config.primitive_s, &mut self.poses);
+            let refused = self
+                .poses
+                .iter()
+                .find_map(|p| motion.allowed(map, body, *p).err().map(|t| (*p, t)));
+            out.push((cmd, refused));
+        }
+        self.primitives = primitives;
+        out
+    }
+
     /// Plans from `start` toward `target` with `field` as the heuristic.
     pub fn plan(
         &mut self,
@@ -341,6 +377,10 @@ impl LocalPlanner {
         let circumscribed = body.circumscribed_radius_m();
         let grow = sweep.margin_m + sweep.step_m / 2.0;
         let res = map.geometry().resolution_m;
+        // The clearance (centre to the nearest hard cell's centre) below which the body's
+        // turning circle, grown by the margin, may meet that cell's square.
+        let turn_room = circumscribed + grow + res * std::f64::consts::FRAC_1_SQRT_2;
+        let pinned = self.config.pinned_factor.max(0.0) as f32;
         let mut expansions = 0;
         let mut found = None;
         // The expanded node nearest the target in cost-to-go (the start excluded).
@@ -398,6 +438,9 @@ impl LocalPlanner {
                     } else {
                         1.0 + self.config.reverse_factor as f32 * 2.0
                     };
+                    if pinned > 0.0 && !clear && map.clearance_at(p.x_m, p.y_m) < turn_room {
+                        factor_sum += pinned;
+                    }
                 }
                 if !ok {
                     continue;

@@ -450,3 +450,61 @@ proptest! {
         prop_assert!(checked.is_ok(), "the planner allows {cmd:?} from {start:?}; the shield: {checked:?}");
     }
 }
+
+#[test]
+fn plans_keep_turning_room_beside_a_bank_where_they_can() {
+    // A bank of hard ground along the east (x >= 2.0 m); the robot stands 0.3 m from it,
+    // facing north, and the way leads 3.4 m north along it. A legged base cannot step
+    // sideways: walked parallel to the bank within its turning circle, it can only go on or
+    // back (ditch-ford seed 7, rates 1.2x: pinned so, it stood by the water until the time ran
+    // out). The plan steps out to turning room and back in near the end, where the aim lies.
+    let row = format!("|{}{}\n", ".".repeat(20), "#".repeat(4));
+    let map = blocks(&row.repeat(44));
+    let start = Pose2::new(1.7, 0.5, std::f64::consts::FRAC_PI_2);
+    let goal = [1.7, 3.9];
+    let (field, _) = guidance(&map, [1.7, 0.5], goal);
+    let b = body();
+    let config = LocalPlannerConfig::default();
+    let sweep = config.sweep();
+    let turn_room = b.circumscribed_radius_m()
+        + sweep.margin_m
+        + sweep.step_m / 2.0
+        + map.geometry().resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    // How far the plan walks with hard ground within its turning circle.
+    let pinned_m = |pinned_factor: f64| {
+        let mut planner = LocalPlanner::new(LocalPlannerConfig {
+            pinned_factor,
+            ..config.clone()
+        });
+        let plan = planner
+            .plan(
+                &map,
+                &b,
+                start,
+                &field,
+                &Target::Near {
+                    point: goal,
+                    radius_m: 0.15,
+                },
+                None,
+            )
+            .expect("a plan");
+        assert!(plan.complete, "{plan:?}");
+        let (mut length, mut last) = (0.0, start);
+        let steps = (plan.duration_s() / 0.05).ceil() as usize;
+        for k in 1..=steps {
+            let p = plan.pose_at(k as f64 * 0.05);
+            if map.clearance_at(p.x_m, p.y_m) < turn_room {
+                length += p.distance_to(last);
+            }
+            last = p;
+        }
+        length
+    };
+    let kept = pinned_m(LocalPlannerConfig::default().pinned_factor);
+    let careless = pinned_m(0.0);
+    assert!(
+        kept < careless / 2.0 && careless > 3.0,
+        "walked {kept:.2} m without turning room (without the cost: {careless:.2} m)"
+    );
+}
