@@ -65,7 +65,7 @@ impl Default for ProbingConfig {
             verdict_radius_m: 0.2,
             overhang_radius_m: 0.35,
             verdict_ahead_m: 0.1,
-            soft_verdict_radius_m: 0.35,
+            soft_verdict_radius_m: 0.6,
             soft_prior_radius_m: 1.5,
             soft_prior_score: 0.15,
 
@@ -305,29 +305,17 @@ impl ProbingMap {
             .filter(|r| r.kind == RecordKind::Probed && r.collapsibility <= c_max)
             .map(|r| (r.class, r.spot))
             .collect();
-        // Where a verdict that holds and a collapsing one of its class meet (their discs
-        // touch), the border between them lies anywhere between the two spots, just past the
-        // held one as likely as midway: so the held verdict speaks for no ground nearer the
-        // collapsing spot than its own spot is (cut at the midpoint, feet stood on the far half
-        // of the gap, past the hidden edge of a ford). That gap stays unprobed, to be probed
-        // again.
-        let meet = self.config.verdict_radius_m + self.config.soft_verdict_radius_m;
         // (An operator's denial speaks for its whole region.)
         let shadowed = |record: &ProbeRecord, p: Position| {
-            let holds = record.collapsibility <= c_max;
-            let others = match (record.kind, holds) {
+            let others = match (record.kind, record.collapsibility <= c_max) {
                 (RecordKind::Denied, _) => return false,
                 (_, true) => &soft,
                 (_, false) => &firm,
             };
             let d = p.distance_to(record.spot);
-            others.iter().any(|(c, s)| {
-                *c == record.class
-                    && (p.distance_to(*s) < d
-                        || holds
-                            && record.spot.distance_to(*s) <= meet
-                            && p.distance_to(*s) < record.spot.distance_to(*s))
-            })
+            others
+                .iter()
+                .any(|(c, s)| *c == record.class && p.distance_to(*s) < d)
         };
         // Verdicts that hold first, those that do not after them: where both speak, the
         // cautious one is written last.
@@ -994,13 +982,9 @@ mod tests {
         assert!(p.distance_to(Position::new(1.6, 1.0)) <= probing.config().verdict_radius_m);
         assert_eq!(probing.ground_at(taken), Ground::Collapsing);
         assert!(c_at(&map, p.x, p.y) > config.traversability.max_collapsibility as f32);
-        // ... the first verdict keeps the ground on its far side, and between the two spots
-        // (nearer the collapsing one than the held spot is) neither speaks: the border lies
-        // anywhere between them, and that ground is to be probed again.
-        let kept = g.index_of(Position::new(1.6, 0.9)).unwrap();
+        // ... and the first verdict keeps the ground nearer its own spot.
+        let kept = g.index_of(Position::new(1.6, 1.05)).unwrap();
         assert_eq!(probing.ground_at(kept), Ground::Covered);
-        let gap = g.index_of(Position::new(1.6, 1.06)).unwrap();
-        assert_eq!(probing.ground_at(gap), Ground::Unprobed);
     }
 
     #[test]
@@ -1020,16 +1004,12 @@ mod tests {
         // 1.75 m is within the first verdict's radius but nearer the second spot... barely not:
         // 1.85 m is.
         assert!(c_at(&map, 1.85, 1.0) > c_max);
-        // The two discs meet: the border lies anywhere between the spots, so the first
-        // verdict does not speak for ground nearer the second spot than its own spot is
-        // ((1.62, 1.0) is within its radius, yet in that gap: unprobed, to be probed again).
-        let g = *map.geometry();
-        assert!(c_at(&map, 1.62, 1.0).is_nan());
-        let gap = g.index_of(Position::new(1.62, 1.0)).unwrap();
-        assert_eq!(probing.ground_at(gap), Ground::Unprobed);
         // ... and the collapsing verdict, wider, does not speak for ground nearer the first
-        // spot, though within its radius: (1.76, 1.2) is neither's.
-        let beside = g.index_of(Position::new(1.76, 1.2)).unwrap();
+        // spot, though within its radius: (1.62, 1.0) is the first's (within its radius, at
+        // the spot as the robot saw it), (1.76, 1.3) neither's (unprobed, to be probed again).
+        assert_eq!(c_at(&map, 1.62, 1.0), 0.0);
+        let g = *map.geometry();
+        let beside = g.index_of(Position::new(1.76, 1.3)).unwrap();
         let p = g.position_of(beside);
         let (to_held, to_soft) = (
             p.distance_to(Position::new(1.6, 1.0)),

@@ -52,6 +52,8 @@ pub struct LocalPlannerConfig {
     /// bank at less than its turning radius, it can only go on or back, and when the way turns
     /// round there it is pinned (ditch-ford, seed 7, rates 1.2x: it walked south along the bank
     /// to a probe, the way then led north, and it stood beside the water until the time ran out).
+    /// Off (0) by default: at 1.0 it ended that stall, but the seeded sweep has not yet been run
+    /// with it alone (RELIABILITY.md, stop 25).
     pub pinned_factor: f64,
     /// A probe pose reaches its spot with this much reach to spare, at both ends.
     pub arm_margin_m: f64,
@@ -72,7 +74,7 @@ impl Default for LocalPlannerConfig {
             primitive_s: 0.5,
             reverse_factor: 2.0,
             turn_cost_m_per_rad: 0.2,
-            pinned_factor: 1.0,
+            pinned_factor: 0.0,
             arm_margin_m: 0.05,
             arm_margin_deg: 10.0,
         }

@@ -501,7 +501,7 @@ fn plans_keep_turning_room_beside_a_bank_where_they_can() {
         }
         length
     };
-    let kept = pinned_m(LocalPlannerConfig::default().pinned_factor);
+    let kept = pinned_m(1.0);
     let careless = pinned_m(0.0);
     assert!(
         kept < careless / 2.0 && careless > 3.0,
