@@ -52,8 +52,9 @@ pub struct LocalPlannerConfig {
     /// bank at less than its turning radius, it can only go on or back, and when the way turns
     /// round there it is pinned (ditch-ford, seed 7, rates 1.2x: it walked south along the bank
     /// to a probe, the way then led north, and it stood beside the water until the time ran out).
-    /// Off (0) by default: at 1.0 it ended that stall, but the seeded sweep has not yet been run
-    /// with it alone (RELIABILITY.md, stop 25).
+    /// Off (0) by default: at 1.0 it ended that stall, but alone it kept the robot off the bank
+    /// to scan the ditch with deep probes whose discs closed the ford (5 false `no_path` in 10
+    /// seeds; RELIABILITY.md, stop 25).
     pub pinned_factor: f64,
     /// A probe pose reaches its spot with this much reach to spare, at both ends.
     pub arm_margin_m: f64,
