@@ -449,6 +449,7 @@ async fn health(
         "counters": counters,
         "api_refused": refused_requests(),
         "ws_map_latency": app.hub.latency_json(),
+        "heap_bytes": crate::heap_bytes(),
     }))
 }
 

@@ -30,6 +30,18 @@ pub mod record;
 pub mod state;
 pub mod sweep;
 
+/// The process's allocator: the system's, counting the bytes it holds live, so that
+/// `/api/health` can say what the base station itself holds (`heap_bytes`). The resident set
+/// the kernel reports also counts what the allocator keeps of freed memory (glibc's per-thread
+/// arenas rise to a plateau over tens of minutes), which says nothing of a leak.
+#[global_allocator]
+static HEAP: cap::Cap<std::alloc::System> = cap::Cap::new(std::alloc::System, usize::MAX);
+
+/// Bytes the base station holds allocated right now.
+pub fn heap_bytes() -> usize {
+    HEAP.allocated()
+}
+
 /// Resolves on Ctrl-C (SIGINT) or SIGTERM (what `kill`, systemd and a closing terminal send), so
 /// that every way of stopping the base station saves the map and stops its simulated robot.
 pub async fn shutdown_signal() {
