@@ -1133,7 +1133,8 @@ impl Agent {
         );
         if planned == Planned::Nothing && tracing::enabled!(tracing::Level::DEBUG) {
             let refusals = self.driver.refusals(&self.constraints, pose);
-            debug!(?refusals, "no plan leaves the pose");
+            let search = self.driver.last_search();
+            debug!(?refusals, ?search, "no plan leaves the pose");
         }
         planned
     }

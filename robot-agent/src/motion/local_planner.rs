@@ -190,6 +190,20 @@ pub struct LocalPlanner {
     /// How the planner checks beyond its sweep (see [`super::shield::Allowance`]): its own
     /// rule alone, or wide enough for the shield behind it.
     allowance: super::shield::Allowance,
+    /// What the last search did, plan or none.
+    last: Search,
+}
+
+/// What one search did: for a robot that finds no plan, how far it looked.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Search {
+    /// Poses expanded.
+    pub expansions: usize,
+    /// Poses reached (expanded or not).
+    pub reached: usize,
+    /// The cost-to-go at the start, and the least the search reached (infinite: none).
+    pub h_start: f32,
+    pub h_best: f32,
 }
 
 impl LocalPlanner {
@@ -203,7 +217,13 @@ impl LocalPlanner {
             poses: Vec::new(),
             primitives: Vec::new(),
             allowance: super::shield::Allowance::default(),
+            last: Search::default(),
         }
+    }
+
+    /// What the last search did.
+    pub fn last_search(&self) -> Search {
+        self.last
     }
 
     /// A planner whose plans a shield of step `shield_step_m` passes (see
@@ -365,6 +385,12 @@ impl LocalPlanner {
         open.push(Open { f: 0.0, node: 0 });
         if self.is_target(body, start, h_start, target) {
             // There already: nothing to do.
+            self.last = Search {
+                expansions: 0,
+                reached: 1,
+                h_start,
+                h_best: h_start,
+            };
             self.open = open.into_vec();
             return Some(LocalPlan {
                 start,
@@ -486,6 +512,12 @@ impl LocalPlanner {
             }
         }
         self.open = open.into_vec();
+        self.last = Search {
+            expansions,
+            reached: self.nodes.len(),
+            h_start,
+            h_best: nearest.map_or(f32::INFINITY, |(h, _)| h),
+        };
         let (end, complete) = match found {
             Some(n) => (n, true),
             None => {

@@ -217,6 +217,11 @@ impl Driver {
         self.planner.config()
     }
 
+    /// What the last search did (see [`local_planner::Search`]).
+    pub fn last_search(&self) -> local_planner::Search {
+        self.planner.last_search()
+    }
+
     pub fn shield_stops(&self) -> u64 {
         self.shield.stops()
     }
