@@ -1297,6 +1297,8 @@ impl Station {
             "maps_registered": robot.maps_registered,
             "maps_refused": robot.maps_refused,
             "maps_stale": robot.maps_stale,
+            "commands_obeyed": robot.status.as_ref().map_or(0, |s| s.commands_obeyed),
+            "commands_refused": robot.status.as_ref().map_or(0, |s| s.commands_refused),
             "footprint": {"length_m": 2.0 * r, "width_m": 2.0 * r},
         });
         if with_trail {

@@ -256,6 +256,14 @@ pub struct RobotStatus {
     /// Local maps published since start.
     #[serde(default)]
     pub maps_published: u64,
+    /// Commands from the base station the robot obeyed since start: a new goal, a stop, a
+    /// resume, a probe decision, an operator override, a fence (paths are not counted).
+    #[serde(default)]
+    pub commands_obeyed: u64,
+    /// Commands the robot refused since start because they failed to decode or validate
+    /// (commands the link's access control refuses never reach it).
+    #[serde(default)]
+    pub commands_refused: u64,
 }
 
 impl Validate for RobotStatus {

@@ -199,7 +199,7 @@ fn golden_bytes_decode_to_the_samples() {
 }
 
 /// `docs/decode_map.py`, the reference reader for Python clients, must read the golden map the
-/// way Rust does. Skipped (with a note) where no `python3` is installed.
+/// way Rust does. A machine without Python fails it (it is never skipped).
 #[test]
 fn python_reader_agrees() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/decode_map.py");

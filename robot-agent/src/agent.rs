@@ -202,6 +202,45 @@ pub struct AgentCounters {
     pub shield_stops: u64,
     /// Local plans made.
     pub local_plans: u64,
+    /// Commands from the base station acted on (see [`Obeyed`]).
+    pub commands_obeyed: u64,
+    /// Commands dropped as malformed (the link's count, see [`Agent::set_commands_refused`]).
+    pub commands_refused: u64,
+}
+
+/// How many of the commands it obeyed the agent keeps on record (the count has them all).
+pub const OBEYED_RECORD: usize = 1024;
+
+/// A command from the base station that the robot acted on, as the robot records it: its own
+/// account of who drove it, for the status, the outcome file and tests.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "command", rename_all = "snake_case")]
+pub enum Obeyed {
+    /// A new goal (the same goal again changes nothing and is not recorded).
+    Goal {
+        stamp_s: f64,
+        goal_id: u64,
+        x_m: f64,
+        y_m: f64,
+    },
+    /// A stop, with its reason.
+    Stop { stamp_s: f64, reason: String },
+    /// A resume that ended a stop.
+    Resume { stamp_s: f64 },
+    /// A decision on the probe the robot was waiting for.
+    Decision {
+        stamp_s: f64,
+        probe_id: u64,
+        approved: bool,
+    },
+    /// An operator's verdict on a region the robot probed.
+    Override {
+        stamp_s: f64,
+        region_id: u64,
+        traversable: bool,
+    },
+    /// A new fence.
+    Fence { stamp_s: f64 },
 }
 
 /// The guidance as last built: the path it came from and its samples.
@@ -266,6 +305,8 @@ pub struct Agent {
     status_due: Schedule,
     outbox: Vec<Outgoing>,
     counters: AgentCounters,
+    /// The last [`OBEYED_RECORD`] commands obeyed, oldest first.
+    obeyed: std::collections::VecDeque<Obeyed>,
     last_frame: Option<FrameStats>,
     last_odometry: Odometry,
     /// When the local map last changed materially (see [`Agent::map_changed_at`]), and the count
@@ -364,6 +405,7 @@ impl Agent {
             status_due: Schedule::every_hz(config.status_rate_hz),
             outbox: Vec::new(),
             counters: AgentCounters::default(),
+            obeyed: std::collections::VecDeque::new(),
             last_frame: None,
             last_odometry: start,
             map_changed_at: Nanos::ZERO,
@@ -388,6 +430,25 @@ impl Agent {
             local_plans: self.driver.plans(),
             ..self.counters
         }
+    }
+
+    /// The commands the robot obeyed (the last [`OBEYED_RECORD`]), oldest first.
+    pub fn obeyed(&self) -> impl Iterator<Item = &Obeyed> {
+        self.obeyed.iter()
+    }
+
+    /// How many commands the link dropped as malformed since start (it counts them; the agent
+    /// reports them in its status).
+    pub fn set_commands_refused(&mut self, refused: u64) {
+        self.counters.commands_refused = refused;
+    }
+
+    fn obey(&mut self, command: Obeyed) {
+        self.counters.commands_obeyed += 1;
+        if self.obeyed.len() == OBEYED_RECORD {
+            self.obeyed.pop_front();
+        }
+        self.obeyed.push_back(command);
     }
 
     pub fn body(&self) -> &Body {
@@ -529,12 +590,22 @@ impl Agent {
                     y = goal.y_m,
                     "new goal"
                 );
+                self.obey(Obeyed::Goal {
+                    stamp_s: now.as_secs_f64(),
+                    goal_id: goal.goal_id.0,
+                    x_m: goal.x_m,
+                    y_m: goal.y_m,
+                });
                 self.goal = Some(goal);
                 self.apply(now, Event::NewGoal, hw);
             }
             Incoming::Stop(StopCommand { stop, reason }) => {
                 if stop {
                     info!(%reason, "operator stop");
+                    self.obey(Obeyed::Stop {
+                        stamp_s: now.as_secs_f64(),
+                        reason: reason.clone(),
+                    });
                     self.operator_stop = Some(if reason.is_empty() {
                         "operator".into()
                     } else {
@@ -542,24 +613,42 @@ impl Agent {
                     });
                 } else if self.operator_stop.take().is_some() {
                     info!("operator resume");
+                    self.obey(Obeyed::Resume {
+                        stamp_s: now.as_secs_f64(),
+                    });
                     self.apply(now, Event::Resumed, hw);
                 }
             }
-            Incoming::Decision(decision) => self.apply(
-                now,
-                Event::Decision {
-                    probe_id: decision.probe_id.0,
-                    approved: decision.approved,
-                    by: decision.decided_by,
-                },
-                hw,
-            ),
+            Incoming::Decision(decision) => {
+                // Only a decision on the probe the robot waits for is acted on.
+                if matches!(self.mission.state(), State::AwaitingDecision { probe, .. }
+                    if probe.probe_id == decision.probe_id.0)
+                {
+                    self.obey(Obeyed::Decision {
+                        stamp_s: now.as_secs_f64(),
+                        probe_id: decision.probe_id.0,
+                        approved: decision.approved,
+                    });
+                }
+                self.apply(
+                    now,
+                    Event::Decision {
+                        probe_id: decision.probe_id.0,
+                        approved: decision.approved,
+                        by: decision.decided_by,
+                    },
+                    hw,
+                )
+            }
             Incoming::Fence(f) => {
                 info!(
                     keep_in = ?f.keep_in,
                     keep_out = f.keep_out.len(),
                     "fence from the base station"
                 );
+                self.obey(Obeyed::Fence {
+                    stamp_s: now.as_secs_f64(),
+                });
                 self.set_fence(Fence {
                     keep_in: f.keep_in,
                     keep_out: f.keep_out,
@@ -569,6 +658,11 @@ impl Agent {
                 let traversable = o.verdict == Verdict::Traversable;
                 if self.probing.override_region(o.region_id.0, traversable) {
                     info!(region = o.region_id.0, ?o.verdict, operator = %o.operator, "operator override");
+                    self.obey(Obeyed::Override {
+                        stamp_s: now.as_secs_f64(),
+                        region_id: o.region_id.0,
+                        traversable,
+                    });
                     self.refresh_map();
                 } else {
                     warn!(
@@ -1792,6 +1886,8 @@ impl Agent {
             last_path_seq: self.path.as_ref().map(|p| p.update.seq),
             probes_completed: self.counters.probes_completed,
             maps_published: self.counters.maps_published,
+            commands_obeyed: self.counters.commands_obeyed,
+            commands_refused: self.counters.commands_refused,
         }
     }
 }

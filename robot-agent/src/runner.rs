@@ -182,6 +182,12 @@ pub struct SimOutcome {
     pub probes_unreachable: u32,
     /// Local plans made.
     pub local_plans: u64,
+    /// Every command from the base station the robot acted on (its own record, the last
+    /// [`crate::agent::OBEYED_RECORD`]), oldest first.
+    pub commands_obeyed: Vec<crate::agent::Obeyed>,
+    /// How many commands it obeyed, and how many it dropped as malformed.
+    pub commands_obeyed_count: u64,
+    pub commands_refused: u64,
 }
 
 /// In lockstep, how long (simulated) after local map N its answer is handed to the agent: one
@@ -483,6 +489,7 @@ pub async fn run_sim(
                 inbox.deliver(m, now, &mut agent, &mut sim, false);
             }
         }
+        agent.set_commands_refused(link.drops().total);
         if options.no_path.ends_run
             && let Some(since) = inbox.no_path_since
             && now - since >= patience
@@ -589,6 +596,9 @@ pub async fn run_sim(
         shield_stops: counters.shield_stops,
         probes_unreachable: counters.probes_unreachable,
         local_plans: counters.local_plans,
+        commands_obeyed: agent.obeyed().cloned().collect(),
+        commands_obeyed_count: counters.commands_obeyed,
+        commands_refused: link.drops().total,
     };
     info!(
         outcome = %result.outcome,

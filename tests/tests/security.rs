@@ -160,6 +160,9 @@ fn only_the_base_station_drives_the_robot_over_the_secured_link() {
     });
 
     set_goal(http_port, [9.3, 2.0]);
+    let base_goal_id = tests::robot(http_port).unwrap()["goal"]["goal_id"]
+        .as_u64()
+        .expect("the base station shows the goal it set");
     // While the robot walks, both try to stop it and to send it elsewhere, ten times a second.
     let mut attempts = 0;
     while !agent.exited() && attempts < 150 {
@@ -185,12 +188,28 @@ fn only_the_base_station_drives_the_robot_over_the_secured_link() {
         result["path_length_m"].as_f64().unwrap() > 1.0,
         "the robot hardly moved: {result}"
     );
-    let log = std::fs::read_to_string(dir.join("agent.log")).unwrap();
-    assert!(!log.contains("intruder"), "a stop got through:\n{log}");
-    assert!(!log.contains("goal_id=999"), "a goal got through:\n{log}");
+    // The robot's own record of every command it acted on: the base station's goal, and
+    // nothing else (no stop, no other goal). The forged commands are well formed: had the link
+    // let them in, they would be in this record, not among the refused.
+    let obeyed = result["commands_obeyed"].as_array().unwrap();
+    let goals: Vec<u64> = obeyed
+        .iter()
+        .filter(|c| c["command"] == "goal")
+        .map(|c| c["goal_id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        goals,
+        vec![base_goal_id],
+        "goals the robot obeyed: {obeyed:?}"
+    );
     assert!(
-        log.contains("new goal"),
-        "the base station's goal did not arrive"
+        obeyed.iter().all(|c| c["command"] != "stop"),
+        "the robot obeyed a stop: {obeyed:?}"
+    );
+    assert_eq!(
+        result["commands_obeyed_count"].as_u64(),
+        Some(obeyed.len() as u64),
+        "{result}"
     );
     let watched = seen.lock().unwrap().len();
     println!(

@@ -78,6 +78,8 @@ pub fn robot_status() -> RobotStatus {
         last_path_seq: Some(19),
         probes_completed: 1,
         maps_published: 70,
+        commands_obeyed: 4,
+        commands_refused: 1,
     }
 }
 
