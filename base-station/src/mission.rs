@@ -146,7 +146,7 @@ struct AgentOutcome {
 
 /// Loads and checks a scenario file (the contract's errors, before anything runs).
 pub fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
-    Scenario::load(path).map_err(|e| anyhow::anyhow!("{e}"))
+    Ok(Scenario::load(path)?)
 }
 
 /// The base station's configuration for a scenario: the global map covers the world and a
@@ -269,7 +269,7 @@ pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> 
     if let Some(addr) = options.console {
         api::check_access(addr, config.http.token.as_deref())?;
     }
-    let robot = RobotId::new(ROBOT_ID).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let robot = RobotId::new(ROBOT_ID)?;
     let endpoint = match &options.zenoh_listen {
         Some(e) => e.clone(),
         None => format!("tcp/127.0.0.1:{}", free_port()?),

@@ -10,7 +10,7 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::anyhow;
+use anyhow::Context;
 use protocol::{BaseHeartbeat, BaseTopic, Message, RobotId, RobotKey, Topic, encode};
 use tokio::sync::mpsc;
 use zenoh::Session;
@@ -40,12 +40,14 @@ pub const SUBSCRIBED: [Topic; 6] = [
 pub fn zenoh_config(config: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
     let mut c = match &config.config_file {
         Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow!("reading the Zenoh configuration {}: {e}", path.display()))?,
+            .map_err(anyhow::Error::from_boxed)
+            .with_context(|| format!("reading the Zenoh configuration {}", path.display()))?,
         None => zenoh::Config::default(),
     };
     let set = |c: &mut zenoh::Config, key: &str, value: String| {
         c.insert_json5(key, &value)
-            .map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
+            .map_err(anyhow::Error::from_boxed)
+            .with_context(|| format!("zenoh config {key} = {value}"))
     };
     set(&mut c, "mode", serde_json::to_string(&config.mode)?)?;
     // The endpoints always come from here (base.toml or the command line), never from a Zenoh
@@ -72,7 +74,8 @@ pub async fn open(config: &ZenohConfig) -> anyhow::Result<Session> {
     let c = zenoh_config(config)?;
     zenoh::open(c)
         .await
-        .map_err(|e| anyhow!("could not open the Zenoh session: {e}"))
+        .map_err(anyhow::Error::from_boxed)
+        .context("could not open the Zenoh session")
 }
 
 enum Input {
@@ -102,7 +105,7 @@ pub async fn run(
     mut to_robots: mpsc::UnboundedReceiver<(RobotId, ToRobot)>,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
-    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let z = |e: zenoh::Error| anyhow::Error::from_boxed(e).context("zenoh");
     let (tx, mut rx) = mpsc::unbounded_channel::<Input>();
 
     let mut subscribers = Vec::new();

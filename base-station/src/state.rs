@@ -1371,7 +1371,7 @@ impl Station {
                 file.resolution_m
             );
         }
-        let ignored = self.map.load(file).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let ignored = self.map.load(file)?;
         // The missions: each robot's goal and stop, sent to it when it (re)joins.
         let robots = file.extra.get("robots").and_then(Value::as_array);
         for saved in robots.into_iter().flatten() {

@@ -369,10 +369,7 @@ pub struct AnalyzeStats {
 
 /// Runs the pipeline; the map covers the points' bounding box.
 pub fn analyze(cloud: &Cloud, options: &AnalyzeOptions) -> anyhow::Result<(GridMap, AnalyzeStats)> {
-    options
-        .terrain
-        .validate()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    options.terrain.validate()?;
     let r = options.resolution_m;
     if !(r.is_finite() && r > 0.0) {
         anyhow::bail!("the resolution must be a positive number of metres, got {r}");

@@ -428,7 +428,7 @@ fn calibrate(common: &CommonArgs, probes: usize) -> Result<()> {
     // Calibration may create the configuration file: a missing one starts from the defaults.
     let existing = common.config.as_deref().filter(|p| p.exists());
     let mut file = FileConfig::load(existing)?;
-    let scenario = sim::scenario::Scenario::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let scenario = sim::scenario::Scenario::load(path)?;
     let mut sim = sim::Simulator::with_options(
         scenario,
         common.seed,

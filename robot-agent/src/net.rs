@@ -59,14 +59,15 @@ impl ZenohSettings {
     pub fn to_config(&self) -> Result<zenoh::Config> {
         let mut config = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow!("{e}"))
+                .map_err(anyhow::Error::from_boxed)
                 .with_context(|| format!("reading the Zenoh configuration {path}"))?,
             None => zenoh::Config::default(),
         };
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
             config
                 .insert_json5(key, &value)
-                .map_err(|e| anyhow!("zenoh configuration {key} = {value}: {e}"))
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("zenoh configuration {key} = {value}"))
         };
         if !["peer", "client", "router"].contains(&self.mode.as_str()) {
             anyhow::bail!(
@@ -145,7 +146,8 @@ impl Link {
     pub async fn open(robot_id: &RobotId, settings: &ZenohSettings) -> Result<Link> {
         let session = zenoh::open(settings.to_config()?)
             .await
-            .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
+            .map_err(anyhow::Error::from_boxed)
+            .context("opening the Zenoh session")?;
         let key = |topic: Topic| RobotKey::new(robot_id, topic).to_string();
         let publisher = |topic: Topic, block: bool| {
             let session = session.clone();
@@ -159,7 +161,8 @@ impl Link {
                         CongestionControl::Drop
                     })
                     .await
-                    .map_err(|e| anyhow!("declaring the publisher {key}: {e}"))
+                    .map_err(anyhow::Error::from_boxed)
+                    .with_context(|| format!("declaring the publisher {key}"))
             }
         };
         let subscriber = |key: String| {
@@ -168,7 +171,8 @@ impl Link {
                 session
                     .declare_subscriber(key.clone())
                     .await
-                    .map_err(|e| anyhow!("declaring the subscriber {key}: {e}"))
+                    .map_err(anyhow::Error::from_boxed)
+                    .with_context(|| format!("declaring the subscriber {key}"))
             }
         };
         let (pose, map, probe_request, probe_result, probe_unreachable, status) = (
@@ -187,7 +191,8 @@ impl Link {
             .liveliness()
             .declare_token(key(Topic::Alive))
             .await
-            .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+            .map_err(anyhow::Error::from_boxed)
+            .context("declaring the liveliness token")?;
         let publishers = Publishers {
             pose,
             map,
@@ -292,7 +297,8 @@ impl Link {
         self.session
             .close()
             .await
-            .map_err(|e| anyhow!("closing the Zenoh session: {e}"))
+            .map_err(anyhow::Error::from_boxed)
+            .context("closing the Zenoh session")
     }
 }
 

@@ -340,7 +340,7 @@ pub async fn run_sim(
     config: AgentConfig,
     options: &SimRunOptions,
 ) -> Result<SimOutcome> {
-    let mut scenario = Scenario::load(&options.scenario).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut scenario = Scenario::load(&options.scenario)?;
     if let Some([x, y, heading]) = options.start {
         let [w, h] = scenario.size_m;
         let inside = heading.is_finite() && (0.0..=w).contains(&x) && (0.0..=h).contains(&y);
