@@ -190,8 +190,31 @@ pub fn find_agent() -> anyhow::Result<PathBuf> {
     )
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
+/// A TCP port on 127.0.0.1 for a listener of ours, free when chosen: below the kernel's
+/// ephemeral range (so no outgoing connection takes it before the listener binds it), never the
+/// same twice in one process. Where there is no room below that range, one the kernel picks.
 pub fn free_port() -> anyhow::Result<u16> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    // The ports handed out so far by this process, counted on from a start that depends on
+    // the process id (so that two processes picking at once start far apart).
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    // Below the kernel's ephemeral range, which bind(0) and every outgoing connection draw
+    // from: a port chosen there can be taken by any connection before our listener binds it.
+    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|t| t.split_whitespace().next()?.parse::<u32>().ok())
+        .unwrap_or(32768);
+    let (low, high) = (10_000u32, ephemeral_low.min(65_536));
+    if high > low + 1000 {
+        let span = high - low;
+        let start = std::process::id().wrapping_mul(7919) % span;
+        for _ in 0..span {
+            let port = low + (start + NEXT.fetch_add(1, Ordering::Relaxed)) % span;
+            if std::net::TcpListener::bind(("127.0.0.1", port as u16)).is_ok() {
+                return Ok(port as u16);
+            }
+        }
+    }
     Ok(std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .context("finding a free port")?

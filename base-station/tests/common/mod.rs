@@ -18,13 +18,9 @@ use zenoh::Session;
 /// Every wait in these tests is bounded by this.
 pub const WAIT: Duration = Duration::from_secs(10);
 
-/// A free TCP port on loopback (bound and released; good enough for tests).
+/// A free TCP port on loopback (see [`base_station::mission::free_port`]).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    base_station::mission::free_port().expect("a free port on loopback")
 }
 
 /// A 10 x 10 m map from (0, 0) (small for debug builds), the given policy.
