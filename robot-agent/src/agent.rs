@@ -1228,7 +1228,11 @@ impl Agent {
         if planned == Planned::Nothing && tracing::enabled!(tracing::Level::DEBUG) {
             let refusals = self.driver.refusals(&self.constraints, pose);
             let search = self.driver.last_search();
-            debug!(?refusals, ?search, "no plan leaves the pose");
+            let dead_end = search
+                .last_pose
+                .filter(|p| *p != pose)
+                .map(|p| self.driver.refusals(&self.constraints, p));
+            debug!(?refusals, ?search, ?dead_end, "no plan leaves the pose");
         }
         planned
     }

@@ -204,6 +204,8 @@ pub struct Search {
     /// The cost-to-go at the start, and the least the search reached (infinite: none).
     pub h_start: f32,
     pub h_best: f32,
+    /// The last pose the search reached (the end of a dead end, when it found no way on).
+    pub last_pose: Option<Pose2>,
 }
 
 impl LocalPlanner {
@@ -295,6 +297,17 @@ impl LocalPlanner {
         let (w, h) = g.extent_m();
         let b = self.config.xy_bin_m.max(g.resolution_m);
         (w / b).ceil() as usize * (h / b).ceil() as usize * self.config.heading_bins.max(1)
+    }
+
+    /// The clearance (body centre to the nearest hard cell's centre) the body needs to turn in
+    /// place: its turning circle, grown by the planning margin and half a checking step, may
+    /// not meet that cell's square.
+    pub fn turn_room_m(&self, map: &ConstraintMap, body: &Body) -> f64 {
+        let sweep = self.config.sweep();
+        body.circumscribed_radius_m()
+            + sweep.margin_m
+            + sweep.step_m / 2.0
+            + map.geometry().resolution_m * std::f64::consts::FRAC_1_SQRT_2
     }
 
     fn is_target(&self, body: &Body, pose: Pose2, h: f32, target: &Target) -> bool {
@@ -390,6 +403,7 @@ impl LocalPlanner {
                 reached: 1,
                 h_start,
                 h_best: h_start,
+                last_pose: None,
             };
             self.open = open.into_vec();
             return Some(LocalPlan {
@@ -406,9 +420,7 @@ impl LocalPlanner {
         let circumscribed = body.circumscribed_radius_m();
         let grow = sweep.margin_m + sweep.step_m / 2.0;
         let res = map.geometry().resolution_m;
-        // The clearance (centre to the nearest hard cell's centre) below which the body's
-        // turning circle, grown by the margin, may meet that cell's square.
-        let turn_room = circumscribed + grow + res * std::f64::consts::FRAC_1_SQRT_2;
+        let turn_room = self.turn_room_m(map, body);
         let pinned = self.config.pinned_factor.max(0.0) as f32;
         let mut expansions = 0;
         let mut found = None;
@@ -517,6 +529,7 @@ impl LocalPlanner {
             reached: self.nodes.len(),
             h_start,
             h_best: nearest.map_or(f32::INFINITY, |(h, _)| h),
+            last_pose: self.nodes.last().map(|n| n.pose),
         };
         let (end, complete) = match found {
             Some(n) => (n, true),

@@ -465,11 +465,7 @@ fn plans_keep_turning_room_beside_a_bank_where_they_can() {
     let (field, _) = guidance(&map, [1.7, 0.5], goal);
     let b = body();
     let config = LocalPlannerConfig::default();
-    let sweep = config.sweep();
-    let turn_room = b.circumscribed_radius_m()
-        + sweep.margin_m
-        + sweep.step_m / 2.0
-        + map.geometry().resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    let turn_room = LocalPlanner::new(config.clone()).turn_room_m(&map, &b);
     // How far the plan walks with hard ground within its turning circle.
     let pinned_m = |pinned_factor: f64| {
         let mut planner = LocalPlanner::new(LocalPlannerConfig {
