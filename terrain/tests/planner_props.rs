@@ -43,6 +43,9 @@ fn case() -> impl Strategy<Value = Case> {
             Just(2.0),
             Just(2.3)
         ],
+        // How far the comfort radius lies beyond the footprint's, in cells, and its cost.
+        prop_oneof![Just(0.0), 0.0..4.0f64],
+        prop_oneof![Just(0.0), Just(1.0), 0.0..3.0f64],
     );
     (
         2usize..=40,
@@ -69,7 +72,7 @@ fn case() -> impl Strategy<Value = Case> {
                 prop::bool::weighted(0.6),
             )
                 .prop_map(move |(values, start, goal, snap, snap_start_free)| {
-                    let (k, threshold, unknown, radius_cells) = config;
+                    let (k, threshold, unknown, radius_cells, comfort_cells, comfort_cost) = config;
                     Case {
                         width,
                         height,
@@ -81,6 +84,8 @@ fn case() -> impl Strategy<Value = Case> {
                             impassable_threshold: threshold,
                             unknown_score: unknown,
                             inflation_radius_m: radius_cells * resolution_m,
+                            comfort_radius_m: (radius_cells + comfort_cells) * resolution_m,
+                            comfort_cost,
                         },
                         start: Index::new(start.0, start.1),
                         goal: Index::new(goal.0, goal.1),
@@ -194,7 +199,13 @@ impl<'a> Oracle<'a> {
         } else {
             1.0
         } * self.case.resolution_m;
-        d * (1.0 + self.case.config.cost_weight_k * (1.0 - self.score[self.id(b)]))
+        // The comfort cost of `b`'s clearance (none with no impassable cell anywhere).
+        let comfort = self.clearance_sq[self.id(b)].map_or(0.0, |sq| {
+            self.case
+                .config
+                .comfort_extra((sq as f64).sqrt() * self.case.resolution_m)
+        });
+        d * (1.0 + self.case.config.cost_weight_k * (1.0 - self.score[self.id(b)]) + comfort)
     }
 
     /// The first cell from `from` on, in scan order and wrapping around, that satisfies `usable`;

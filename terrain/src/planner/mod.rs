@@ -103,6 +103,24 @@ pub struct PlannerConfig {
     /// swinging onto an impassable cell. At 0.35 m the body centre may pass 0.35 m from a soft
     /// patch, and a turn there put a foot on it.
     pub inflation_radius_m: f64,
+    /// Paths keep this far from impassable cells where they can: entering a cell whose centre
+    /// lies nearer than this to an impassable cell's costs up to `comfort_cost` more per metre,
+    /// rising linearly from 0 here to all of it at `inflation_radius_m` (the way Nav2's
+    /// inflation layer decays cost beyond the inscribed radius). It closes no gap: it only
+    /// prefers the middle of one. Default 0.6 m: the room the robot needs to turn in place
+    /// beside a hazard on its own map (its half-diagonal 0.36 m, the local planner's margins,
+    /// and the 0.1 m hazard margin around questionable ground, which the global map does not
+    /// mark): a path along a bank at the inflation radius leaves a robot on it only straight
+    /// on or straight back. Must be finite and `>= 0`; at or below `inflation_radius_m`, no cost.
+    pub comfort_radius_m: f64,
+    /// The extra cost per metre of the cells nearest to impassable ground (see
+    /// `comfort_radius_m`), in metres of flat ground. Must be finite and `>= 0`; 0 turns it off.
+    /// Default 0 (off): at 1.0 it ended the two stalls beside a bank of the sweep's
+    /// `ditch-ford` + `long-stream` seeds 4-10 (13 of 14 as expected against 12), but over
+    /// every scenario with seed 1 `ditch-ford` fell (a foot 0.18 m from a touch that held just
+    /// inside the ford's hidden edge: the known weakness, met on the new route), where the
+    /// landed build has no fall unperturbed (RELIABILITY.md, stop 26).
+    pub comfort_cost: f64,
 }
 
 impl Default for PlannerConfig {
@@ -113,6 +131,8 @@ impl Default for PlannerConfig {
             impassable_threshold: 0.05,
             unknown_score: 0.9,
             inflation_radius_m: 0.4,
+            comfort_radius_m: 0.6,
+            comfort_cost: 0.0,
         }
     }
 }
@@ -158,7 +178,31 @@ impl PlannerConfig {
             r,
             r.is_finite() && r >= 0.0,
             "a finite number >= 0",
+        )?;
+        let c = self.comfort_radius_m;
+        check(
+            "comfort_radius_m",
+            c,
+            c.is_finite() && c >= 0.0,
+            "a finite number >= 0",
+        )?;
+        let c = self.comfort_cost;
+        check(
+            "comfort_cost",
+            c,
+            c.is_finite() && c >= 0.0,
+            "a finite number >= 0",
         )
+    }
+
+    /// The extra cost per metre of entering a passable cell whose centre lies `distance_m` from
+    /// the nearest impassable cell's centre (see [`PlannerConfig::comfort_radius_m`]).
+    pub fn comfort_extra(&self, distance_m: f64) -> f64 {
+        let (inner, outer) = (self.inflation_radius_m, self.comfort_radius_m);
+        if self.comfort_cost <= 0.0 || outer <= inner || distance_m >= outer {
+            return 0.0;
+        }
+        self.comfort_cost * ((outer - distance_m) / (outer - inner)).min(1.0)
     }
 }
 

@@ -96,14 +96,19 @@ pub struct PreparedGrid {
     pub(super) height: usize,
     pub(super) resolution_m: f64,
     pub(super) config: PlannerConfig,
-    /// Per cell, `1 + k * (1 - score)`: the cost of entering it per metre moved. Rounded to `f32`
-    /// (relative error below 6e-8) to halve the memory traffic of the search's inner loop.
+    /// Per cell, `1 + k * (1 - score)` plus the comfort cost of its clearance
+    /// ([`PlannerConfig::comfort_extra`]): the cost of entering it per metre moved. Rounded to
+    /// `f32` (relative error below 6e-8) to halve the memory traffic of the search's inner loop.
     pub(super) step_factor: Vec<f32>,
+    /// Per cell, `1 + k * (1 - score)` alone (what an update of the clearance starts from).
+    pub(super) score_factor: Vec<f32>,
     /// Per cell, the squared distance in cells² from its centre to the nearest impassable cell's
-    /// centre: 0 on impassable cells, exact up to `inflated_limit_sq`, and `FAR` beyond.
+    /// centre: 0 on impassable cells, exact up to `kept_limit_sq`, and `FAR` beyond.
     pub(super) clearance_sq: Vec<u32>,
     /// Passable cells with `clearance_sq <= inflated_limit_sq` are inflated.
     pub(super) inflated_limit_sq: u32,
+    /// Clearances are kept exact up to this (the larger of the inflation and comfort radii).
+    pub(super) kept_limit_sq: u32,
     /// Per cell, bit `d` is set if the move `MOVES[d]` leads to a free cell and, for a diagonal,
     /// both cells beside it are free. The search's inner loop reads only this and `step_factor`.
     pub(super) free_moves: Vec<u8>,
@@ -130,8 +135,10 @@ impl Clone for PreparedGrid {
             resolution_m: self.resolution_m,
             config: self.config,
             step_factor: self.step_factor.clone(),
+            score_factor: self.score_factor.clone(),
             clearance_sq: self.clearance_sq.clone(),
             inflated_limit_sq: self.inflated_limit_sq,
+            kept_limit_sq: self.kept_limit_sq,
             free_moves: self.free_moves.clone(),
             free_moves_in: self.free_moves_in.clone(),
             min_step_factor: self.min_step_factor,
@@ -152,6 +159,15 @@ fn score_of(value: f32, config: &PlannerConfig) -> (bool, f32) {
     };
     let blocked = score <= config.impassable_threshold;
     (blocked, (1.0 + config.cost_weight_k * (1.0 - score)) as f32)
+}
+
+/// The comfort cost per metre of a cell of clearance `sq` (cells²; see
+/// [`PlannerConfig::comfort_extra`]); none on impassable cells, which are never entered.
+fn comfort_of(sq: u32, resolution_m: f64, config: &PlannerConfig) -> f32 {
+    if sq == 0 || sq >= FAR || config.comfort_cost <= 0.0 {
+        return 0.0;
+    }
+    config.comfort_extra(f64::from(sq).sqrt() * resolution_m) as f32
 }
 
 impl PreparedGrid {
@@ -200,10 +216,26 @@ impl PreparedGrid {
         }
 
         let inflated_limit_sq = inflated_limit_sq(config.inflation_radius_m / resolution_m);
+        // Clearances beyond the inflation matter only to a comfort cost.
+        let kept_limit_sq = if config.comfort_cost > 0.0 {
+            inflated_limit_sq.max(self::inflated_limit_sq(
+                config.comfort_radius_m / resolution_m,
+            ))
+        } else {
+            inflated_limit_sq
+        };
         let mut clearance_sq = squared_distance_transform(width, height, &impassable);
         for sq in &mut clearance_sq {
-            if *sq > inflated_limit_sq {
+            if *sq > kept_limit_sq {
                 *sq = FAR;
+            }
+        }
+        let score_factor = step_factor.clone();
+        for (id, factor) in step_factor.iter_mut().enumerate() {
+            let extra = comfort_of(clearance_sq[id], resolution_m, config);
+            *factor += extra;
+            if extra > 0.0 {
+                max_step_factor = max_step_factor.max(f64::from(*factor));
             }
         }
         let mut prepared = Self {
@@ -212,8 +244,10 @@ impl PreparedGrid {
             resolution_m,
             config: *config,
             step_factor,
+            score_factor,
             clearance_sq,
             inflated_limit_sq,
+            kept_limit_sq,
             free_moves: Vec::new(),
             free_moves_in: Vec::new(),
             min_step_factor: if min_step_factor.is_finite() {
@@ -272,13 +306,14 @@ impl PreparedGrid {
                 self.max_step_factor = self.max_step_factor.max(f64::from(factor));
             }
             blocked_in_rect.push(blocked);
+            self.score_factor[y * width + x] = factor;
             self.step_factor[y * width + x] = factor;
         }
 
         // A cell's stored clearance depends only on the impassable cells within the footprint
         // radius, so the cells within it of the rectangle may change (`near`), and the distance
         // transform needs the impassable cells within it of those (`reach`).
-        let radius = f64::from(self.inflated_limit_sq).sqrt().ceil() as usize;
+        let radius = f64::from(self.kept_limit_sq).sqrt().ceil() as usize;
         let near = rect.grown(radius, width, height);
         let reach = near.grown(radius, width, height);
         let mut obstacle = Vec::with_capacity(reach.width * reach.height);
@@ -295,8 +330,15 @@ impl PreparedGrid {
         for y in near.y0..near.y1() {
             for x in near.x0..near.x1() {
                 let sq = local[(y - reach.y0) * reach.width + x - reach.x0];
-                self.clearance_sq[y * width + x] =
-                    if sq > self.inflated_limit_sq { FAR } else { sq };
+                let id = y * width + x;
+                let sq = if sq > self.kept_limit_sq { FAR } else { sq };
+                self.clearance_sq[id] = sq;
+                let extra = comfort_of(sq, self.resolution_m, &config);
+                self.step_factor[id] = self.score_factor[id] + extra;
+                if extra > 0.0 && sq != 0 {
+                    self.max_step_factor =
+                        self.max_step_factor.max(f64::from(self.step_factor[id]));
+                }
             }
         }
 
@@ -342,8 +384,8 @@ impl PreparedGrid {
     }
 
     /// The distance from the cell's centre to the nearest impassable cell's centre: 0 on an
-    /// impassable cell, exact up to the footprint radius, and infinite beyond it (the planner
-    /// needs no more); `None` outside the grid.
+    /// impassable cell, exact up to the larger of the footprint and comfort radii, and infinite
+    /// beyond (the planner needs no more); `None` outside the grid.
     pub fn clearance_m(&self, cell: Index) -> Option<f64> {
         self.id(cell).map(|id| match self.clearance_sq[id] {
             FAR => f64::INFINITY,
@@ -351,8 +393,8 @@ impl PreparedGrid {
         })
     }
 
-    /// The cost per metre of entering the cell, `1 + k * (1 - score)`, as the planner charges it;
-    /// `None` outside the grid.
+    /// The cost per metre of entering the cell, `1 + k * (1 - score)` plus its comfort cost, as
+    /// the planner charges it; `None` outside the grid.
     pub fn step_factor(&self, cell: Index) -> Option<f64> {
         self.id(cell).map(|id| f64::from(self.step_factor[id]))
     }

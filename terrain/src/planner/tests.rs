@@ -1146,3 +1146,57 @@ fn a_heuristic_that_knows_every_wall_still_searches_most_of_the_maze() {
         }
     }
 }
+
+#[test]
+fn paths_keep_turning_room_from_a_bank_where_there_is_some_and_still_pass_narrow_gaps() {
+    // A bank along the top; start and goal 0.5 m from it (outside the 0.4 m inflation, inside
+    // the 0.6 m comfort radius), 3 m apart. 0.1 m cells.
+    let mut rows = vec!["#".repeat(40)];
+    for _ in 0..4 {
+        rows.push(".".repeat(40));
+    }
+    rows.push(format!(
+        "{}S{}G{}",
+        ".".repeat(4),
+        ".".repeat(30),
+        ".".repeat(4)
+    ));
+    for _ in 0..8 {
+        rows.push(".".repeat(40));
+    }
+    let map = Map::parse(&rows.join("\n"));
+    let resolution_m = 0.1;
+    // The comfort cost is off by default (see `PlannerConfig::comfort_cost`).
+    let on_config = PlannerConfig {
+        comfort_cost: 1.0,
+        ..PlannerConfig::default()
+    };
+    // Clearances as the grid with the cost keeps them (exact out to the comfort radius).
+    let prepared = map.prepare(resolution_m, &on_config);
+    let farthest = |config: &PlannerConfig| {
+        let path = map.plan(resolution_m, config).unwrap();
+        path.cells
+            .iter()
+            .map(|&c| prepared.clearance_m(c).unwrap())
+            .fold(0.0, f64::max)
+    };
+    let off = farthest(&PlannerConfig {
+        comfort_cost: 0.0,
+        ..on_config
+    });
+    let on = farthest(&on_config);
+    // Without the comfort cost the path runs along the bank at 0.5 m; with it, it steps out to
+    // the comfort radius (0.6 m) on the way.
+    assert!(off < 0.55, "{off}");
+    assert!(on >= 0.6 - 1e-9, "{on}");
+
+    // A gap through a wall, 10 cells (1 m) wide: its middle lies 0.5 m from either side,
+    // inside the comfort radius and outside the inflation. It stays passable.
+    let mut rows = vec![".".repeat(20); 6];
+    rows[1] = format!("{}G{}", ".".repeat(9), ".".repeat(10));
+    rows[3] = format!("{}{}{}", "#".repeat(5), ".".repeat(10), "#".repeat(5));
+    rows[5] = format!("{}S{}", ".".repeat(9), ".".repeat(10));
+    let gap = Map::parse(&rows.join("\n"));
+    let through = gap.plan(resolution_m, &on_config).unwrap();
+    assert!(through.cells.iter().any(|c| c.y == 2), "{through:?}");
+}
