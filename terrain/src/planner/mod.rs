@@ -117,9 +117,9 @@ pub struct PlannerConfig {
     /// `comfort_radius_m`), in metres of flat ground. Must be finite and `>= 0`; 0 turns it off.
     /// Default 0 (off): at 1.0 it ended the two stalls beside a bank of the sweep's
     /// `ditch-ford` + `long-stream` seeds 4-10 (13 of 14 as expected against 12), but over
-    /// every scenario with seeds 1 and 2 `ditch-ford` fell (a foot 0.13-0.18 m from a touch that held just
-    /// inside the ford's hidden edge: the known weakness, met on the new route), where the
-    /// landed build has no fall unperturbed (RELIABILITY.md, stop 26).
+    /// every scenario with seeds 1 and 2 `ditch-ford` fell (a foot 0.13-0.18 m from a touch
+    /// that held just inside the ford's hidden edge: the known weakness, met on the new
+    /// routes), where the landed build has no fall unperturbed (RELIABILITY.md, stop 26).
     pub comfort_cost: f64,
 }
 
