@@ -9,7 +9,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // Test support: a failure is a failed test.
 
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -54,37 +54,11 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// A TCP port on 127.0.0.1 for a listener of the test's processes, free when chosen: below the
-/// kernel's ephemeral range (so no outgoing connection takes it before the process binds it),
-/// never the same twice in one test binary (tests run in parallel threads). The base station's
-/// `mission::free_port` picks its runs' ports the same way.
+/// A TCP port on 127.0.0.1 for a listener of the test's processes, free when chosen
+/// ([`base_station::mission::free_port`]: below the kernel's ephemeral range, never the same
+/// twice in one test binary).
 pub fn free_port() -> u16 {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    // The ports handed out so far by this process, counted on from a start that depends on
-    // the process id (so that two processes picking at once start far apart).
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    // Below the kernel's ephemeral range, which bind(0) and every outgoing connection draw
-    // from: a port chosen there can be taken by any connection before our listener binds it.
-    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
-        .ok()
-        .and_then(|t| t.split_whitespace().next()?.parse::<u32>().ok())
-        .unwrap_or(32768);
-    let (low, high) = (10_000u32, ephemeral_low.min(65_536));
-    if high > low + 1000 {
-        let span = high - low;
-        let start = std::process::id().wrapping_mul(7919) % span;
-        for _ in 0..span {
-            let port = low + (start + NEXT.fetch_add(1, Ordering::Relaxed)) % span;
-            if std::net::TcpListener::bind(("127.0.0.1", port as u16)).is_ok() {
-                return port as u16;
-            }
-        }
-    }
-    // No room below the ephemeral range: one the kernel picks.
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("binding an ephemeral port")
-        .port()
+    base_station::mission::free_port().expect("a free port on loopback")
 }
 
 /// A fresh, empty folder for one test's files (logs, results, screenshots) under `root`
