@@ -127,6 +127,9 @@ const PROBE_SPOT_SPREAD_M: f64 = 0.6;
 
 /// ... and the spots of a foothold's probe, within this of where the foot needs it.
 const FOOTHOLD_SPOT_SPREAD_M: f64 = 0.15;
+/// With feet only between touches: how far along a foot's way a foothold's probe is chosen to
+/// open (and how far from the spot the way needs it the probe may go).
+const FOOTHOLD_TRACK_M: f64 = 0.3;
 
 /// Where the robot's way first needs a verdict: the unprobed cell it meets (`contact`), where
 /// the verdict is needed most (`near`, a little past it along the way), and whether a foot,
@@ -1563,11 +1566,19 @@ impl Agent {
         // ground no verdict covers (at least a verdict's radius away from every spot, a foothold
         // beside two or three held probes had no spot left, and the robot waited beside it).
         let r = self.probing.config().verdict_radius_m;
-        let (inset, spread, separation) = if foothold {
+        let (inset, mut spread, separation) = if foothold {
             (0.0, FOOTHOLD_SPOT_SPREAD_M, r / 2.0)
         } else {
             (self.config.probe_inset_m, PROBE_SPOT_SPREAD_M, r)
         };
+        // With feet only between touches, a foothold is probed where a touch that holds would
+        // let the foot furthest along its way (a corner of a triangle with touches taken
+        // already), that spot and no other.
+        let mut near = near;
+        if foothold && let Some(best) = self.foothold_spot(index, contact, near, separation) {
+            near = best;
+            spread = self.perception.map().geometry().resolution_m;
+        }
         let spot = self.choose_spot(index, near, inset, separation, &|p| {
             p.distance_to(near) <= spread
         })?;
@@ -1583,6 +1594,55 @@ impl Agent {
             class,
             spot,
         })
+    }
+
+    /// With feet only between touches: the spot of the patch at `index` (within
+    /// [`FOOTHOLD_TRACK_M`] of `near`, at least `separation_m` from every spot tried) whose
+    /// touch, if it held, would open the most of the foot's track (from `foot` toward `near`
+    /// and [`FOOTHOLD_TRACK_M`] on), the one nearest `near` among equals; None when no spot
+    /// opens any of it (the first touches of a patch: the spot nearest `near` then).
+    fn foothold_spot(
+        &self,
+        index: terrain::grid_map::Index,
+        foot: Position,
+        near: Position,
+        separation_m: f64,
+    ) -> Option<Position> {
+        if self.probing.config().between_touches_m <= 0.0 {
+            return None;
+        }
+        let (class, cells) = self.probing.component_at(index)?;
+        let map = self.perception.map();
+        let res = map.geometry().resolution_m;
+        let (dx, dy) = (near.x - foot.x, near.y - foot.y);
+        let len = dx.hypot(dy).max(1e-9);
+        let steps = (FOOTHOLD_TRACK_M / res).ceil() as usize;
+        let track: Vec<Position> = (0..=steps)
+            .map(|k| {
+                let t = k as f64 * res;
+                Position::new(foot.x + t * dx / len, foot.y + t * dy / len)
+            })
+            .collect();
+        let c_max = self.perception.terrain().traversability.max_collapsibility;
+        let exclude = self.excluded_spots();
+        let candidates = crate::probing::probe_candidates(
+            class,
+            &cells,
+            map,
+            near,
+            0.0,
+            &exclude,
+            separation_m,
+            FOOTHOLD_TRACK_M,
+        );
+        let mut best: Option<(usize, Position)> = None;
+        for p in candidates {
+            let gain = self.probing.between_gain(class, p, &track, c_max, res);
+            if gain > 0 && best.is_none_or(|(g, _)| gain > g) {
+                best = Some((gain, p));
+            }
+        }
+        best.map(|(_, p)| p)
     }
 
     /// A probe spot in the patch around `index`, nearest `near` (see `choose_probe_spot`).

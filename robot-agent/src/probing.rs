@@ -57,6 +57,21 @@ pub struct ProbingConfig {
     /// A sliver is judged with a record that holds whose spot lies within this of every cell of
     /// it (with one that does not hold, within `soft_verdict_radius_m` plus this).
     pub sliver_reach_m: f64,
+
+    /// Feet only between touches (0: off). When on, a verdict that holds speaks for the ground
+    /// a foot may take only within `touch_radius_m` of its spot, and, within
+    /// `verdict_radius_m`, inside a triangle (or on a segment) of touches of its class that
+    /// held whose sides are at most this long: a hiker steps where the stick went and between
+    /// such places, not beside them. A disc around one touch reaches across a hidden edge (the
+    /// deep ditch beside a ford 2 cm from a touch on the ford's rim); ground enclosed by
+    /// touches that held can hide an edge only where it curls in between them. The rest of the
+    /// disc stays unprobed, for no foot (the body may reach over it, `overhang_radius_m`).
+    /// Default 0.6 m: under perturbed rates and noise ditch-ford fell 5 times in 20 runs with
+    /// the disc and never with this; sides of 0.45 m took so many probes that shallow-water
+    /// ran out of time (RELIABILITY.md, stop 27).
+    pub between_touches_m: f64,
+    /// With `between_touches_m` on: the ground of a lone touch, the cell it hit.
+    pub touch_radius_m: f64,
 }
 
 impl Default for ProbingConfig {
@@ -71,6 +86,9 @@ impl Default for ProbingConfig {
 
             sliver_area_m2: 0.1,
             sliver_reach_m: 0.45,
+
+            between_touches_m: 0.6,
+            touch_radius_m: 0.03,
         }
     }
 }
@@ -219,6 +237,62 @@ impl ProbingMap {
             .map(|r| r.spot)
     }
 
+    /// With feet only between touches ([`ProbingConfig::between_touches_m`]): how many of
+    /// `track`'s points a probe at `candidate` that held would newly let a foot take (points
+    /// that neither lie between touches of `class` that held nor on a lone touch's cell now,
+    /// and would with `candidate` as one more such touch). The probing planner puts a
+    /// foothold's probe where it opens most of the foot's way.
+    pub fn between_gain(
+        &self,
+        class: SemanticClass,
+        candidate: Position,
+        track: &[Position],
+        c_max: f64,
+        resolution_m: f64,
+    ) -> usize {
+        let max_side = self.config.between_touches_m;
+        if max_side <= 0.0 {
+            return 0;
+        }
+        let spots: Vec<Position> = self
+            .records
+            .iter()
+            .filter(|r| {
+                r.class == class
+                    && r.kind == RecordKind::Probed
+                    && r.collapsibility <= c_max
+                    // A triangle that encloses a point has every corner within a side of it.
+                    && track.iter().any(|t| t.distance_to(r.spot) <= max_side)
+            })
+            .map(|r| r.spot)
+            .collect();
+        let tol = resolution_m * 0.25;
+        let lone = self.config.touch_radius_m.max(resolution_m / 2.0);
+        let enclosed = |p: Position, extra: Option<Position>| {
+            let all: Vec<Position> = spots.iter().copied().chain(extra).collect();
+            all.iter().any(|s| s.distance_to(p) <= lone)
+                || (0..all.len()).any(|a| {
+                    (a + 1..all.len()).any(|b| {
+                        let (pa, pb) = (all[a], all[b]);
+                        if pa.distance_to(pb) > max_side {
+                            return false;
+                        }
+                        segment_distance(p, pa, pb) <= tol
+                            || (b + 1..all.len()).any(|c| {
+                                let pc = all[c];
+                                pa.distance_to(pc) <= max_side
+                                    && pb.distance_to(pc) <= max_side
+                                    && inside_triangle(p, pa, pb, pc)
+                            })
+                    })
+                })
+        };
+        track
+            .iter()
+            .filter(|&&p| !enclosed(p, None) && enclosed(p, Some(candidate)))
+            .count()
+    }
+
     pub fn regions(&self) -> &[(u64, Region)] {
         &self.regions
     }
@@ -284,6 +358,47 @@ impl ProbingMap {
         // new probe nearby took it back) is questionable again at once, not plain ground for a
         // frame.
         let mut classes = questionable_cells(map, known);
+        // With feet only between touches: the cells of each class enclosed by touches of that
+        // class that held.
+        let between_on = self.config.between_touches_m > 0.0;
+        let mut between = vec![false; g.width * g.height];
+        if between_on {
+            let spots: Vec<(SemanticClass, Position)> = self
+                .records
+                .iter()
+                .filter(|r| r.kind == RecordKind::Probed && r.collapsibility <= c_max)
+                .map(|r| (r.class, r.spot))
+                .collect();
+            for class in SemanticClass::ALL {
+                let of_class: Vec<Position> = spots
+                    .iter()
+                    .filter(|(c, _)| *c == class)
+                    .map(|(_, p)| *p)
+                    .collect();
+                mark_between(&g, &of_class, self.config.between_touches_m, |index| {
+                    let i = g.linear(index);
+                    if classes[i] == Some(class) {
+                        between[i] = true;
+                    }
+                });
+            }
+        }
+        let touch_radius = self.config.touch_radius_m;
+        let max_side = self.config.between_touches_m;
+        // Whether `record` speaks for cell `index` (at `p`): within its radius, not past its
+        // spot; and a verdict that holds, with feet only between touches, only for the cell it
+        // hit (or its touch radius) and for ground enclosed by touches (a triangle's inside is
+        // not past its corners, and lies within a side of each of them).
+        let covers = |record: &ProbeRecord, index: Index, p: Position, radius: f64, holds: bool| {
+            if !(between_on && holds && record.kind == RecordKind::Probed) {
+                return record.reaches(p, radius, ahead, holds);
+            }
+            if between[g.linear(index)] {
+                return record.reaches(p, radius.max(max_side), f64::INFINITY, true);
+            }
+            (p.distance_to(record.spot) <= touch_radius || g.index_of(record.spot) == Some(index))
+                && record.reaches(p, radius, ahead, true)
+        };
         // Which record each cell belongs to (for the slivers).
         let mut owner = vec![usize::MAX; g.width * g.height];
         // Where probes found collapsing ground (and denials): a verdict that the ground holds
@@ -325,6 +440,23 @@ impl ProbingMap {
             let record = &mut self.records[k];
             let radius = radius_of(record);
             let holds = record.collapsibility <= c_max;
+            let speaks_to_feet = holds && record.kind == RecordKind::Probed;
+            if speaks_to_feet && between_on {
+                // Ground no longer enclosed (an override took a corner back) is unprobed again.
+                let stale: Vec<[i64; 2]> = record
+                    .cells
+                    .iter()
+                    .copied()
+                    .filter(|&cell| {
+                        g.index_of_lattice(cell).is_some_and(|index| {
+                            !covers(record, index, g.position_of(index), radius, holds)
+                        })
+                    })
+                    .collect();
+                for cell in stale {
+                    record.cells.remove(&cell);
+                }
+            }
             let mut queue = VecDeque::new();
             for &cell in &record.cells {
                 if let Some(index) = g.index_of_lattice(cell) {
@@ -335,6 +467,28 @@ impl ProbingMap {
                     classes[g.linear(index)] = None;
                     owner[g.linear(index)] = k;
                     queue.push_back(index);
+                }
+            }
+            if speaks_to_feet && between_on {
+                // Ground between touches, connected to the spot or not (near a sharp corner no
+                // cell's centre lies inside the triangle).
+                for index in g.circle_indices(record.spot, radius.max(max_side)) {
+                    let i = g.linear(index);
+                    let p = g.position_of(index);
+                    if between[i]
+                        && classes[i] == Some(record.class)
+                        && covers(record, index, p, radius, holds)
+                        && !shadowed(record, p)
+                    {
+                        map.set(c_id, index, record.collapsibility as f32);
+                        classes[i] = None;
+                        owner[i] = k;
+                        record.cells.insert([
+                            g.origin_cell[0] + index.x as i64,
+                            g.origin_cell[1] + index.y as i64,
+                        ]);
+                        queue.push_back(index);
+                    }
                 }
             }
             while let Some(at) = queue.pop_front() {
@@ -349,7 +503,7 @@ impl ProbingMap {
                     // speaks for the ground beside it across the edge as well.
                     let p = g.position_of(n);
                     if classes[i] == Some(record.class)
-                        && record.reaches(p, radius, ahead, holds)
+                        && covers(record, n, p, radius, holds)
                         && !shadowed(record, p)
                     {
                         classes[i] = None;
@@ -384,6 +538,11 @@ impl ProbingMap {
             let Some(k) = touching else {
                 continue;
             };
+            // With feet only between touches, a verdict that holds judges no sliver: what it
+            // does not enclose stays unprobed (the body reaches over it, a foot needs a probe).
+            if between_on && self.records[k].collapsibility <= c_max {
+                continue;
+            }
             let reach = reach + radius_of(&self.records[k]) - self.config.verdict_radius_m;
             let holds = self.records[k].collapsibility <= c_max;
             let record = &mut self.records[k];
@@ -623,6 +782,81 @@ pub struct Touch {
     pub disqualified: Option<String>,
 }
 
+/// Calls `mark` for every cell of `g` whose centre lies inside a triangle of `spots` whose
+/// sides are all at most `max_side_m`, or within a quarter of a cell of a segment between two
+/// spots at most that far apart (ground between touches, see
+/// [`ProbingConfig::between_touches_m`]). A cell may be marked more than once.
+pub fn mark_between(
+    g: &terrain::grid_map::Geometry,
+    spots: &[Position],
+    max_side_m: f64,
+    mut mark: impl FnMut(Index),
+) {
+    let tol = g.resolution_m * 0.25;
+    let near: Vec<Vec<usize>> = (0..spots.len())
+        .map(|a| {
+            (a + 1..spots.len())
+                .filter(|&b| spots[a].distance_to(spots[b]) <= max_side_m)
+                .collect()
+        })
+        .collect();
+    let bbox = |pts: &[Position], grow: f64| {
+        let (mut lo, mut hi) = (pts[0], pts[0]);
+        for p in pts {
+            lo = Position::new(lo.x.min(p.x), lo.y.min(p.y));
+            hi = Position::new(hi.x.max(p.x), hi.y.max(p.y));
+        }
+        (
+            Position::new(lo.x - grow, lo.y - grow),
+            Position::new(hi.x + grow, hi.y + grow),
+        )
+    };
+    for a in 0..spots.len() {
+        for (j, &b) in near[a].iter().enumerate() {
+            let (pa, pb) = (spots[a], spots[b]);
+            let (lo, hi) = bbox(&[pa, pb], tol);
+            for index in g.rect_indices(lo, hi) {
+                if segment_distance(g.position_of(index), pa, pb) <= tol {
+                    mark(index);
+                }
+            }
+            for &c in &near[a][j + 1..] {
+                let pc = spots[c];
+                if pb.distance_to(pc) > max_side_m {
+                    continue;
+                }
+                let (lo, hi) = bbox(&[pa, pb, pc], 0.0);
+                for index in g.rect_indices(lo, hi) {
+                    if inside_triangle(g.position_of(index), pa, pb, pc) {
+                        mark(index);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Whether `p` lies inside the triangle `a b c` (either winding; its border included).
+pub fn inside_triangle(p: Position, a: Position, b: Position, c: Position) -> bool {
+    let side = |u: Position, v: Position| (v.x - u.x) * (p.y - u.y) - (v.y - u.y) * (p.x - u.x);
+    let (d1, d2, d3) = (side(a, b), side(b, c), side(c, a));
+    let negative = d1 < 0.0 || d2 < 0.0 || d3 < 0.0;
+    let positive = d1 > 0.0 || d2 > 0.0 || d3 > 0.0;
+    !(negative && positive)
+}
+
+/// The distance from `p` to the segment `a b`.
+pub fn segment_distance(p: Position, a: Position, b: Position) -> f64 {
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 < 1e-18 {
+        0.0
+    } else {
+        (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
+    };
+    p.distance_to(Position::new(a.x + t * dx, a.y + t * dy))
+}
+
 /// Judges a probe's touch: `tip` is where the tip stopped (world, metres; `None` when the arm
 /// does not report it), `surface_z` the surface the camera saw around the aim. A touch more
 /// than [`MAX_TOUCH_OFFSET_M`] from the aim tested other ground; in water, a bottom met deeper
@@ -797,7 +1031,7 @@ mod tests {
             verdict_radius_m: 2.0,
             verdict_ahead_m: 2.0,
             soft_verdict_radius_m: 2.0,
-            ..ProbingConfig::default()
+            ..disc()
         });
         probing.update(&mut map, &config, 0.7);
         assert_eq!(probing.regions().len(), 1);
@@ -874,14 +1108,41 @@ mod tests {
 
     /// A plant strip from `x0` to `x1` with the given probes recorded in turn: each is
     /// (spot, collapsibility, where the robot stood), as the agent records them.
+    /// The strip is probed with feet only between touches; [`disc_strip`] with a verdict's
+    /// whole disc for feet.
     fn probed_strip(
+        x0: f64,
+        x1: f64,
+        probes: &[([f64; 2], f64, [f64; 2])],
+    ) -> (GridMap, ProbingMap, TerrainConfig) {
+        probed_strip_with(ProbingConfig::default(), x0, x1, probes)
+    }
+
+    /// A verdict's whole disc for feet (`between_touches_m` off).
+    fn disc() -> ProbingConfig {
+        ProbingConfig {
+            between_touches_m: 0.0,
+            ..ProbingConfig::default()
+        }
+    }
+
+    fn disc_strip(
+        x0: f64,
+        x1: f64,
+        probes: &[([f64; 2], f64, [f64; 2])],
+    ) -> (GridMap, ProbingMap, TerrainConfig) {
+        probed_strip_with(disc(), x0, x1, probes)
+    }
+
+    fn probed_strip_with(
+        probing: ProbingConfig,
         x0: f64,
         x1: f64,
         probes: &[([f64; 2], f64, [f64; 2])],
     ) -> (GridMap, ProbingMap, TerrainConfig) {
         let config = TerrainConfig::default();
         let mut map = plants_map(x0, x1);
-        let mut probing = ProbingMap::new();
+        let mut probing = ProbingMap::with_config(probing);
         probing.update(&mut map, &config, 0.7);
         for &(at, c, from) in probes {
             probe(&mut probing, &map, at, c, from);
@@ -891,9 +1152,107 @@ mod tests {
     }
 
     #[test]
+    fn with_feet_only_between_touches_a_foot_may_not_stand_beside_a_lone_touch_or_past_a_row() {
+        use crate::motion::constraints::{ConstraintConfig, ConstraintMap, Fence, reason};
+        // A plant strip from x = 1 to 3.5 m, probed from the west: a row of touches along
+        // y = 1.0 (the rim of a ford, say, with a hidden edge just south of it) and two touches
+        // north of it, 0.25 m apart. Every probe held.
+        let config = ProbingConfig::default();
+        assert!(config.between_touches_m >= 0.4);
+        let (map, probing, terrain) = probed_strip(
+            1.0,
+            3.5,
+            &[
+                ([1.525, 1.025], 0.0, [0.8, 1.0]),
+                ([1.775, 1.025], 0.0, [1.1, 1.0]),
+                ([1.625, 1.225], 0.0, [1.0, 1.2]),
+                ([2.025, 1.025], 0.0, [1.3, 1.0]),
+                ([1.875, 1.225], 0.0, [1.2, 1.2]),
+                ([2.975, 1.025], 0.0, [2.3, 1.0]),
+            ],
+        );
+        let constraints = ConstraintConfig {
+            max_collapsibility: terrain.traversability.max_collapsibility,
+            ..ConstraintConfig::default()
+        };
+        let m = ConstraintMap::build(&map, Some(&probing), &Fence::default(), &constraints);
+        // Inside the triangles and on the row's segments: a foot may stand there.
+        for (x, y) in [
+            (1.625, 1.125),
+            (1.775, 1.175),
+            (1.675, 1.025),
+            (1.925, 1.075),
+        ] {
+            assert_eq!(c_at(&map, x, y), 0.0, "({x}, {y}) lies between touches");
+            assert_eq!(m.flags_at(x, y), 0, "({x}, {y}) lies between touches");
+        }
+        // A cell south of the row, 0.05 m from a touch (inside the old disc of 0.2 m), and
+        // beside the lone touch at x = 2.975: the body may reach over them, a foot may not.
+        for (x, y) in [
+            (1.675, 0.975),
+            (1.525, 0.925),
+            (2.975, 1.125),
+            (2.875, 1.025),
+        ] {
+            assert!(
+                c_at(&map, x, y).is_nan(),
+                "({x}, {y}) is not between touches"
+            );
+            assert_eq!(m.flags_at(x, y), reason::FOOTHOLD, "({x}, {y})");
+        }
+        // The lone touch's own cell is ground a foot may take.
+        assert_eq!(c_at(&map, 2.975, 1.025), 0.0);
+        // A probe that opens the foot's way: on the track west of the lone touch, a spot
+        // beside the row's end closes a triangle over the track; one far off opens nothing.
+        let track: Vec<Position> = (0..6)
+            .map(|k| Position::new(2.05 + 0.05 * k as f64, 1.1))
+            .collect();
+        let c_max = terrain.traversability.max_collapsibility;
+        let class = SemanticClass::Plants;
+        assert!(c_at(&map, 2.075, 1.125).is_nan());
+        let opens = probing.between_gain(class, Position::new(2.175, 1.225), &track, c_max, 0.05);
+        assert!(
+            opens >= 1,
+            "a corner over the track opens {opens} of its points"
+        );
+        assert_eq!(
+            probing.between_gain(class, Position::new(3.3, 1.8), &track, c_max, 0.05),
+            0
+        );
+    }
+
+    #[test]
+    fn ground_between_touches_is_what_their_triangles_and_segments_enclose() {
+        let g = Geometry::new(0.05, 40, 40, Position::new(0.0, 0.0)).unwrap();
+        let (a, b, c) = (
+            Position::new(0.525, 0.525),
+            Position::new(0.925, 0.525),
+            Position::new(0.725, 0.875),
+        );
+        let mut marked = HashSet::new();
+        mark_between(&g, &[a, b, c], 0.45, |i| {
+            marked.insert(i);
+        });
+        let at = |x: f64, y: f64| marked.contains(&g.index_of(Position::new(x, y)).unwrap());
+        assert!(at(0.725, 0.675), "the centroid");
+        assert!(at(0.625, 0.525), "on a side");
+        assert!(!at(0.725, 0.475), "below the base");
+        assert!(!at(0.975, 0.875), "outside");
+        // Sides longer than the limit enclose nothing.
+        marked.clear();
+        mark_between(&g, &[a, b, c], 0.3, |i| {
+            marked.insert(i);
+        });
+        assert!(marked.is_empty());
+        assert!(inside_triangle(Position::new(0.7, 0.6), a, b, c));
+        assert!(inside_triangle(Position::new(0.7, 0.6), c, b, a));
+        assert!((segment_distance(Position::new(0.7, 0.625), a, b) - 0.1).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_verdict_speaks_for_a_small_disc_and_not_past_the_spot() {
         // A plant strip from x = 1 to 3.5 m; the robot probed (1.5, 1.0) from (0.8, 1.0).
-        let (map, probing, _) = probed_strip(1.0, 3.5, &[([1.5, 1.0], 0.0, [0.8, 1.0])]);
+        let (map, probing, _) = disc_strip(1.0, 3.5, &[([1.5, 1.0], 0.0, [0.8, 1.0])]);
         let r = probing.config().verdict_radius_m;
         let ahead = probing.config().verdict_ahead_m;
         // Behind and beside the spot, within the radius: the verdict speaks.
@@ -915,7 +1274,7 @@ mod tests {
         use crate::motion::shield::Motion;
         use hardware::{ArmGeometry, BaseLimits, Body, Pose2};
         // A plant strip from x = 1.3 to 3.5 m; two probes along y = 1.0 held.
-        let (map, probing, config) = probed_strip(
+        let (map, probing, config) = disc_strip(
             1.3,
             3.5,
             &[
@@ -968,7 +1327,7 @@ mod tests {
         // first disc nearer the second spot is the second verdict's at once: the frame the
         // verdict arrives, not one frame later (for that frame it was plain ground, which
         // constrains no foot).
-        let (map, probing, config) = probed_strip(
+        let (map, probing, config) = disc_strip(
             1.0,
             3.5,
             &[
@@ -991,7 +1350,7 @@ mod tests {
     fn a_verdict_that_holds_yields_to_a_collapsing_one_nearer_the_ground() {
         // Two probes 0.4 m apart on one strip: the first held, the second did not. Ground
         // nearer the second spot is not the first's to speak for.
-        let (mut map, probing, config) = probed_strip(
+        let (mut map, probing, config) = disc_strip(
             1.0,
             3.5,
             &[
@@ -1050,7 +1409,7 @@ mod tests {
             verdict_radius_m: 0.2,
             verdict_ahead_m: 1.0,
             sliver_reach_m: 0.5,
-            ..ProbingConfig::default()
+            ..disc()
         });
         probing.update(&mut map, &config, 0.7);
         let sliver_area = probing.config().sliver_area_m2;
@@ -1085,6 +1444,33 @@ mod tests {
         assert_eq!(after.len(), 3, "{after:?}");
         assert!(after.iter().all(|c| (c.y - 0.75).abs() > 0.3), "{after:?}");
         assert_eq!(c_at(&map, 1.525, 0.75), 0.0);
+
+        // With feet only between touches, a lone touch that held judges no sliver: the one
+        // beside the spot stays unprobed.
+        let mut map = plants_map(1.0, 1.55);
+        let mut probing = ProbingMap::with_config(ProbingConfig {
+            verdict_radius_m: 0.2,
+            verdict_ahead_m: 1.0,
+            sliver_reach_m: 0.5,
+            ..ProbingConfig::default()
+        });
+        probing.update(&mut map, &config, 0.7);
+        let region_id = probing.region_at(index).unwrap();
+        assert!(probing.record(
+            &map,
+            &config,
+            RegionVerdict {
+                probe_id: 1,
+                region_id,
+                kind: RecordKind::Probed,
+                spot: Position::new(1.3, 0.75),
+                collapsibility: 0.0,
+                from: Some(Position::new(1.3, 0.05)),
+            },
+        ));
+        probing.update(&mut map, &config, 0.7);
+        assert!(c_at(&map, 1.525, 0.75).is_nan());
+        assert_eq!(c_at(&map, 1.3, 0.75), 0.0);
     }
 
     #[test]
