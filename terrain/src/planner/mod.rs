@@ -115,11 +115,11 @@ pub struct PlannerConfig {
     pub comfort_radius_m: f64,
     /// The extra cost per metre of the cells nearest to impassable ground (see
     /// `comfort_radius_m`), in metres of flat ground. Must be finite and `>= 0`; 0 turns it off.
-    /// Default 0 (off): at 1.0 it ended the two stalls beside a bank of the sweep's
-    /// `ditch-ford` + `long-stream` seeds 4-10 (13 of 14 as expected against 12), but over
-    /// every scenario with seeds 1 and 2 `ditch-ford` fell (a foot 0.13-0.18 m from a touch
-    /// that held just inside the ford's hidden edge: the known weakness, met on the new
-    /// routes), where the landed build has no fall unperturbed (RELIABILITY.md, stop 26).
+    /// Default 1.0: it ends the stalls beside a bank of the sweep (`long-stream` seeds 2 and 8
+    /// stood pinned beside the stream without it). Alone it led `ditch-ford` along the ford's
+    /// hidden edge, where a foot fell beside a touch that held (stop 26); with feet only
+    /// between touches (the agent's `ProbingConfig::between_touches_m`) those feet are refused
+    /// (RELIABILITY.md, stop 27).
     pub comfort_cost: f64,
 }
 
@@ -132,7 +132,7 @@ impl Default for PlannerConfig {
             unknown_score: 0.9,
             inflation_radius_m: 0.4,
             comfort_radius_m: 0.6,
-            comfort_cost: 0.0,
+            comfort_cost: 1.0,
         }
     }
 }

@@ -1166,7 +1166,7 @@ fn paths_keep_turning_room_from_a_bank_where_there_is_some_and_still_pass_narrow
     }
     let map = Map::parse(&rows.join("\n"));
     let resolution_m = 0.1;
-    // The comfort cost is off by default (see `PlannerConfig::comfort_cost`).
+    // The cost on and off, whatever the default (see `PlannerConfig::comfort_cost`).
     let on_config = PlannerConfig {
         comfort_cost: 1.0,
         ..PlannerConfig::default()
