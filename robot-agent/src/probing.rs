@@ -1426,19 +1426,22 @@ mod tests {
         // beside the spot, within 0.5 m of it.
         let g = *map.geometry();
         let index = g.index_of(Position::new(1.3, 0.75)).unwrap();
-        let region_id = probing.region_at(index).unwrap();
-        assert!(probing.record(
-            &map,
-            &config,
-            RegionVerdict {
-                probe_id: 1,
-                region_id,
-                kind: RecordKind::Probed,
-                spot: Position::new(1.3, 0.75),
-                collapsibility: 0.0,
-                from: Some(Position::new(1.3, 0.05)),
-            },
-        ));
+        let probe_south = |probing: &mut ProbingMap, map: &GridMap| {
+            let region_id = probing.region_at(index).unwrap();
+            assert!(probing.record(
+                map,
+                &config,
+                RegionVerdict {
+                    probe_id: 1,
+                    region_id,
+                    kind: RecordKind::Probed,
+                    spot: Position::new(1.3, 0.75),
+                    collapsibility: 0.0,
+                    from: Some(Position::new(1.3, 0.05)),
+                },
+            ));
+        };
+        probe_south(&mut probing, &map);
         probing.update(&mut map, &config, 0.7);
         let after = slivers(&probing);
         assert_eq!(after.len(), 3, "{after:?}");
@@ -1455,19 +1458,7 @@ mod tests {
             ..ProbingConfig::default()
         });
         probing.update(&mut map, &config, 0.7);
-        let region_id = probing.region_at(index).unwrap();
-        assert!(probing.record(
-            &map,
-            &config,
-            RegionVerdict {
-                probe_id: 1,
-                region_id,
-                kind: RecordKind::Probed,
-                spot: Position::new(1.3, 0.75),
-                collapsibility: 0.0,
-                from: Some(Position::new(1.3, 0.05)),
-            },
-        ));
+        probe_south(&mut probing, &map);
         probing.update(&mut map, &config, 0.7);
         assert!(c_at(&map, 1.525, 0.75).is_nan());
         assert_eq!(c_at(&map, 1.3, 0.75), 0.0);
