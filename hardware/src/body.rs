@@ -105,6 +105,28 @@ impl OrientedBox {
         along.abs() <= self.half_length_m + sq_along && across.abs() <= self.half_width_m + sq_along
     }
 
+    /// How far the box would have to grow on every side to overlap the axis-aligned square of
+    /// side `side_m` centred at `c` (negative where they overlap): the largest separating-axis
+    /// gap, each axis's gap in units of the growth it takes to close it, so that the box grown
+    /// by `g` overlaps the square exactly when this is at most `g` (see
+    /// [`OrientedBox::overlaps_square`]). It changes by at most as much as the body's points
+    /// move.
+    pub fn clearance_to_square(&self, c: [f64; 2], side_m: f64) -> f64 {
+        let h = side_m / 2.0;
+        let (dx, dy) = (c[0] - self.centre[0], c[1] - self.centre[1]);
+        let [ax, ay] = self.axis;
+        let k = ax.abs() + ay.abs();
+        let ex = self.half_length_m * ax.abs() + self.half_width_m * ay.abs();
+        let ey = self.half_length_m * ay.abs() + self.half_width_m * ax.abs();
+        let along = dx * ax + dy * ay;
+        let across = -dx * ay + dy * ax;
+        let sq_along = h * k;
+        ((dx.abs() - ex - h) / k)
+            .max((dy.abs() - ey - h) / k)
+            .max(along.abs() - self.half_length_m - sq_along)
+            .max(across.abs() - self.half_width_m - sq_along)
+    }
+
     /// The four corners, counter-clockwise from front-left.
     pub fn corners(&self) -> [[f64; 2]; 4] {
         let [ax, ay] = self.axis;
@@ -246,6 +268,35 @@ mod tests {
 
     fn body() -> Body {
         Body::new(BaseLimits::default(), ArmGeometry::default())
+    }
+
+    #[test]
+    fn a_box_grown_by_its_clearance_to_a_square_just_touches_it() {
+        // Over a spread of headings and squares round the body: the box grown by a little less
+        // than the clearance misses the square, grown by a little more overlaps it.
+        let b = body();
+        let mut checked = 0;
+        for k in 0..40 {
+            let pose = Pose2::new(1.0, 2.0, -3.1 + 0.155 * f64::from(k));
+            let plain = b.box_at(pose, 0.0);
+            for i in 0..30 {
+                for j in 0..30 {
+                    let c = [0.2 + 0.055 * f64::from(i), 1.2 + 0.055 * f64::from(j)];
+                    let s = plain.clearance_to_square(c, 0.05);
+                    if s > -0.5 {
+                        assert!(
+                            b.box_at(pose, (s + 1e-6).max(0.0)).overlaps_square(c, 0.05) || s < 0.0
+                        );
+                        if s > 1e-6 {
+                            assert!(!b.box_at(pose, s - 1e-6).overlaps_square(c, 0.05));
+                        }
+                        assert_eq!(s <= 0.0, plain.overlaps_square(c, 0.05), "{c:?} {pose:?}");
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 10_000);
     }
 
     #[test]

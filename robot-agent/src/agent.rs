@@ -1235,7 +1235,40 @@ impl Agent {
                 .last_pose
                 .filter(|p| *p != pose)
                 .map(|p| self.driver.refusals(&self.constraints, p));
-            debug!(?refusals, ?search, ?dead_end, "no plan leaves the pose");
+            // Around the robot: F a foot (X on a cell that refuses one), t a trodden cell
+            // that refuses a foot, : a trodden free cell, b the body over a hard cell.
+            let g = *self.constraints.geometry();
+            let feet: Vec<[i64; 2]> = self
+                .body
+                .feet_at(pose)
+                .iter()
+                .map(|f| g.lattice_cell(Position::new(f[0], f[1])))
+                .collect();
+            let body_box = self.body.box_at(pose, 0.0);
+            let trail = self.driver.trail();
+            let around = self
+                .constraints
+                .picture([pose.x_m, pose.y_m], 1.0, |cell, flags| {
+                    let centre = [
+                        (cell[0] as f64 + 0.5) * g.resolution_m,
+                        (cell[1] as f64 + 0.5) * g.resolution_m,
+                    ];
+                    if feet.contains(&cell) {
+                        Some(if flags == 0 { 'F' } else { 'X' })
+                    } else if trail.contains(cell) {
+                        Some(if flags == 0 { ':' } else { 't' })
+                    } else if flags & reason::BOX != 0 && body_box.overlaps_square(centre, 0.0) {
+                        Some('b')
+                    } else {
+                        None
+                    }
+                });
+            debug!(
+                ?refusals,
+                ?search,
+                ?dead_end,
+                "no plan leaves the pose\n{around}"
+            );
         }
         planned
     }

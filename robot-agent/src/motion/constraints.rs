@@ -392,6 +392,40 @@ impl ConstraintMap {
         }
     }
 
+    /// The cells within `half_m` of `centre` as a picture for people (a debug aid), top row
+    /// first, one character a cell: `#` hard for the body, `f` for no foot, `.` free; `mark`
+    /// may draw over a cell (given its lattice cell and its flags).
+    pub fn picture(
+        &self,
+        centre: [f64; 2],
+        half_m: f64,
+        mark: impl Fn([i64; 2], u8) -> Option<char>,
+    ) -> String {
+        let res = self.geometry.resolution_m;
+        let cell = |v: f64| (v / res).floor() as i64;
+        let (x0, x1) = (cell(centre[0] - half_m), cell(centre[0] + half_m));
+        let (y0, y1) = (cell(centre[1] - half_m), cell(centre[1] + half_m));
+        let mut out = String::new();
+        for y in (y0..=y1).rev() {
+            for x in x0..=x1 {
+                let flags = self
+                    .geometry
+                    .index_of_lattice([x, y])
+                    .map_or(reason::UNKNOWN, |i| self.flags(i));
+                let c = mark([x, y], flags).unwrap_or(if flags & reason::BOX != 0 {
+                    '#'
+                } else if flags != 0 {
+                    'f'
+                } else {
+                    '.'
+                });
+                out.push(c);
+            }
+            out.push('\n');
+        }
+        out
+    }
+
     /// Whether the box lies wholly on the map.
     pub fn on_map(&self, b: &OrientedBox) -> bool {
         let g = &self.geometry;

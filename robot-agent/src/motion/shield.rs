@@ -7,8 +7,9 @@
 //! - where the robot stands clear of every hard cell (the normal case), no pose of the sweep may
 //!   touch one;
 //! - where the robot stands near or on hard cells already (the map changed under it), no pose
-//!   may bring the body into contact with a hard cell it does not overlap now, nor its margin
-//!   over one it is not near now, and no foot may stand on a hard cell unless a foot has stood
+//!   may bring the body into contact with a hard cell it does not overlap now, nor nearer one
+//!   that lies beside it now than it stands (it may slide along it or move away), nor its
+//!   margin over one it is not near now, and no foot may stand on a hard cell unless a foot has stood
 //!   there before ([`FootTrail`]): ground that held a foot is known to hold one. The robot may
 //!   move off bad ground, never onto more of it.
 
@@ -164,14 +165,24 @@ pub struct Allowance {
     pub contact_slack_m: f64,
     /// Half the side of the square of cells each foot is checked on (0: the foot's own cell).
     pub foot_reach_m: f64,
+    /// A hard cell the body does not overlap at the start but comes within this of (0: the
+    /// sweep's half step plus `contact_slack_m`) may stay that near, and no nearer than it was
+    /// (less `contact_tol_m`): the robot may slide along, or away from, a hard cell beside it.
+    pub near_contact_m: f64,
+    /// How much nearer than at the start such a cell may come (a shield behind a coarser
+    /// planner: the body between the planner's poses).
+    pub contact_tol_m: f64,
 }
 
 impl Allowance {
-    /// What a planner that plans with `planner` allows at the start (the shield behind it).
-    pub fn of_planner(planner: Sweep) -> Allowance {
+    /// What a planner that plans with `planner` allows at the start, for the shield behind it
+    /// whose step is `shield_step_m`.
+    pub fn of_planner(planner: Sweep, shield_step_m: f64) -> Allowance {
         Allowance {
             near_m: planner.margin_m + planner.step_m / 2.0,
             foot_m: planner.step_m / 2.0,
+            near_contact_m: planner.step_m / 2.0 + (shield_step_m / 2.0).max(0.0),
+            contact_tol_m: planner.step_m / 2.0,
             ..Allowance::default()
         }
     }
@@ -182,7 +193,8 @@ impl Allowance {
         Allowance {
             contact_slack_m: (shield_step_m / 2.0).max(0.0),
             foot_reach_m: planner.step_m / 2.0,
-            ..Allowance::of_planner(planner)
+            contact_tol_m: 0.0,
+            ..Allowance::of_planner(planner, shield_step_m)
         }
     }
 }
@@ -195,6 +207,10 @@ pub struct Motion<'a> {
     start_near: Vec<Touch>,
     /// Hard cells the body itself overlaps at the start (sorted).
     start_contact: Vec<Touch>,
+    /// The body's box at the start.
+    start_box: hardware::OrientedBox,
+    near_contact_m: f64,
+    contact_tol_m: f64,
     /// The cells under the feet at the start (each foot's square of the allowance).
     start_feet: Vec<[i64; 2]>,
     trail: Option<&'a FootTrail>,
@@ -253,6 +269,9 @@ impl<'a> Motion<'a> {
             sweep,
             start_near: Vec::new(),
             start_contact: Vec::new(),
+            start_box: body.box_at(start, 0.0),
+            near_contact_m: allowance.near_contact_m.max(0.0),
+            contact_tol_m: allowance.contact_tol_m.max(0.0),
             start_feet,
             trail,
             scratch: Vec::new(),
@@ -289,8 +308,9 @@ impl<'a> Motion<'a> {
     /// A pose is allowed when its box, grown by the sweep's margin, touches no hard cell; or,
     /// for a robot that starts near or on hard cells, when the grown box touches none it did
     /// not touch at the start, the box grown by half a step (what the body can reach before the
-    /// next pose is checked) touches none the body did not already overlap, and no foot stands
-    /// on a hard cell where no foot has stood.
+    /// next pose is checked) touches none the body did not already overlap except those it lay
+    /// as near at the start, each no nearer than then ([`Allowance::near_contact_m`]), and no
+    /// foot stands on a hard cell where no foot has stood.
     pub fn allowed(&mut self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
         let b = self.sweep.box_at(body, pose);
         if map.box_touches_hard(&b) {
@@ -350,14 +370,32 @@ impl<'a> Motion<'a> {
         {
             return Err(*t);
         }
-        let body_box = body.box_at(pose, self.sweep.step_m / 2.0 + self.contact_slack_m);
+        // New contact: a hard cell the body, grown by what it reaches before the next pose,
+        // touches here and did not overlap at the start. One that lay as near at the start may
+        // stay, no nearer (the robot slides along or away from the hard cell beside it: a check
+        // of the grown box against the body's own outline at the start refused every motion,
+        // away too, beside a cell that had just turned hard, and hemmed the robot in a ford).
+        let grow = self.sweep.step_m / 2.0 + self.contact_slack_m;
+        let near = self.near_contact_m.max(grow);
+        let body_box = body.box_at(pose, grow);
+        let plain = body.box_at(pose, 0.0);
         self.scratch.clear();
         map.box_touches(&body_box, &mut self.scratch);
-        if let Some(t) = self
-            .scratch
-            .iter()
-            .find(|t| self.start_contact.binary_search(t).is_err())
-        {
+        let g = map.geometry();
+        let res = g.resolution_m;
+        let centre = |t: &Touch| {
+            [
+                (t.cell[0] as f64 + 0.5) * res,
+                (t.cell[1] as f64 + 0.5) * res,
+            ]
+        };
+        if let Some(t) = self.scratch.iter().find(|t| {
+            self.start_contact.binary_search(t).is_err() && {
+                let c = centre(t);
+                let s0 = self.start_box.clearance_to_square(c, res);
+                s0 >= near || plain.clearance_to_square(c, res) < s0 - self.contact_tol_m - 1e-9
+            }
+        }) {
             return Err(*t);
         }
         Ok(())
@@ -387,7 +425,7 @@ impl Shield {
     /// allows what that planner's rule allows from the same start (see [`Motion::allowing`]).
     pub fn behind_planner(config: ShieldConfig, planner: Sweep) -> Shield {
         Shield {
-            allowance: Allowance::of_planner(planner),
+            allowance: Allowance::of_planner(planner, config.step_m),
             ..Shield::new(config)
         }
     }

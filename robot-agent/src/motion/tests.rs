@@ -354,6 +354,50 @@ fn a_robot_whose_map_changed_under_it_may_move_off_the_bad_ground_but_not_onto_m
     );
 }
 
+#[test]
+fn a_robot_beside_a_cell_that_turned_hard_may_slide_along_it_or_away_but_not_nearer() {
+    // A probe found deep water beside the robot: cells 1.5 cm off its right side, alongside
+    // its front, turned hard under it (ditch-ford seed 2: every motion, back too, was
+    // refused, and the robot stood in the ford until the time ran out).
+    let map = super::constraints::tests::free_map(60, 40, |x, y| y == 16 && (22..26).contains(&x));
+    let b = body();
+    let start = Pose2::new(1.0, 0.85 + b.half_width_m() + 0.015, 0.0);
+    assert!(!touches(&map, start, 0.0) && touches(&map, start, 0.0175));
+    let planner = LocalPlannerConfig::default();
+    let sweep = planner.sweep();
+    let shield_config = ShieldConfig::default();
+    let allowance = shield::Allowance::for_planner(sweep, shield_config.step_m);
+    let cmd = |forward_mps, yaw_rate_radps| VelocityCommand {
+        forward_mps,
+        yaw_rate_radps,
+    };
+    let allowed = |c: VelocityCommand| {
+        let mut motion = shield::Motion::allowing(&map, &b, start, sweep, allowance, None);
+        let mut poses = Vec::new();
+        sweep.poses(&b, start, c, 0.25, &mut poses);
+        poses.iter().all(|p| motion.allowed(&map, &b, *p).is_ok())
+    };
+    // Along it (ahead or back), and turning away from it, the body comes no nearer.
+    assert!(allowed(cmd(0.2, 0.0)));
+    assert!(allowed(cmd(-0.2, 0.0)));
+    assert!(allowed(cmd(0.0, 0.4)));
+    // Turning toward it brings the front-right corner nearer: refused.
+    assert!(!allowed(cmd(0.0, -0.4)));
+    assert!(!allowed(cmd(0.2, -0.8)));
+    // The shield behind the planner passes what the planner allows, and stops the rest.
+    let mut shield = Shield::behind_planner(shield_config, sweep);
+    assert!(shield.check(cmd(-0.2, 0.0), start, &b, &map, None).is_ok());
+    assert!(shield.check(cmd(0.0, -0.4), start, &b, &map, None).is_err());
+    // What the shield lets through never touches the hard cells.
+    for c in [cmd(0.2, 0.0), cmd(-0.2, 0.0), cmd(0.0, 0.4)] {
+        let h = shield.config().horizon_s;
+        for k in 1..=100 {
+            let p = start.advance(c, h * f64::from(k) / 100.0);
+            assert!(!touches(&map, p, 0.0), "{c:?} touches at {p:?}");
+        }
+    }
+}
+
 /// A random map of 3 x 3 m: a few rectangles and discs of hard cells of random kinds.
 fn random_map(blobs: &[(u8, f64, f64, f64)]) -> ConstraintMap {
     random_map_of(blobs, b"#? ")
