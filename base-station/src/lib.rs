@@ -12,6 +12,7 @@
 //! - [`hub`]: the shared core between the adapters, and the console's update fan-out.
 //! - [`record`]: the Rerun recording.
 //! - [`persist`]: the global map on disk (`.npz` and a ROS map), written atomically.
+//! - [`saved`]: each robot's mission as saved beside the map, read back checked field by field.
 //! - [`mission`]: simulated missions end to end (`demo`, `run`, `suite`): the base station here,
 //!   a simulated robot agent as a separate process.
 //! - [`sweep`]: robustness sweeps (`suite`): every scenario over many seeds, judged against its
@@ -27,6 +28,7 @@ pub mod net;
 pub mod persist;
 pub mod planning;
 pub mod record;
+pub mod saved;
 pub mod state;
 pub mod sweep;
 

@@ -22,6 +22,7 @@ use terrain::grid_map::Position;
 use crate::config::{BaseConfig, MAX_TIMEOUT_S, PolicyMode};
 use crate::global_map::{CellRect, GlobalMap, MapRefused};
 use crate::planning::{RobotPlanner, changed_under_path};
+use crate::saved::{self, SavedRobot};
 
 /// A robot whose last sign of life is older than this shows as offline, even while its
 /// liveliness token lingers (a crashed robot's token lives until the transport lease expires).
@@ -1326,23 +1327,7 @@ impl Station {
     /// time, the planner's settings, and each robot's pose, goal and current path (with the
     /// start and map `seq` it was planned from).
     pub fn map_file(&self) -> protocol::mapfile::MapFile {
-        let robots: Vec<Value> = self
-            .robots
-            .values()
-            .map(|r| {
-                json!({
-                    "id": r.id.as_str(),
-                    "pose": r.pose.as_ref().map(|p| json!({"x_m": p.x_m, "y_m": p.y_m, "heading_rad": p.heading_rad, "stamp_s": p.stamp_s})),
-                    "goal": r.goal.as_ref().map(|g| json!({"x_m": g.x_m, "y_m": g.y_m, "tolerance_m": g.tolerance_m})),
-                    "path": r.path.as_ref().map(|p| json!({
-                        "start": p.start, "waypoints": p.waypoints, "cost": p.cost,
-                        "length_m": p.length_m, "map_seq": p.map_seq,
-                    })),
-                    "no_path": r.no_path,
-                    "stopped": r.stopped,
-                })
-            })
-            .collect();
+        let robots: Vec<SavedRobot> = self.robots.values().map(SavedRobot::of).collect();
         let mut extra = serde_json::Map::new();
         extra.insert("time_s".into(), self.time_s().into());
         extra.insert(
@@ -1357,12 +1342,14 @@ impl Station {
             "max_collapsibility".into(),
             self.config.terrain.traversability.max_collapsibility.into(),
         );
-        extra.insert("robots".into(), Value::Array(robots));
+        extra.insert(saved::ROBOTS_KEY.into(), saved::to_value(&robots));
         extra.insert("overrides".into(), Value::from(self.overrides.len()));
         self.map.to_mapfile(extra)
     }
 
-    /// Takes over a saved global map (see [`GlobalMap::load`]); returns the layers ignored.
+    /// Takes over a saved global map (see [`GlobalMap::load`]) and each robot's mission saved
+    /// with it (see [`saved`]); returns the layers ignored. A malformed mission refuses the whole
+    /// file, with its field path ([`saved::SavedMapError`]), and leaves the station as it was.
     pub fn load_map(&mut self, file: &protocol::mapfile::MapFile) -> anyhow::Result<Vec<String>> {
         let r = self.config.map.resolution_m;
         if (file.resolution_m - r).abs() > 1e-9 * r {
@@ -1371,37 +1358,23 @@ impl Station {
                 file.resolution_m
             );
         }
+        // The missions: each robot's goal and stop, sent to it when it (re)joins. Read and
+        // checked before anything changes, so that a refused file leaves the station as it was.
+        let missions = saved::read(&file.extra)?;
         let ignored = self.map.load(file)?;
-        // The missions: each robot's goal and stop, sent to it when it (re)joins.
-        let robots = file.extra.get("robots").and_then(Value::as_array);
-        for saved in robots.into_iter().flatten() {
-            let Some(id) = saved
-                .get("id")
-                .and_then(Value::as_str)
-                .and_then(|s| s.parse::<RobotId>().ok())
-            else {
-                continue;
-            };
-            let goal = saved.get("goal").and_then(|g| {
-                let f = |k: &str| g.get(k).and_then(Value::as_f64);
-                Some((f("x_m")?, f("y_m")?, f("tolerance_m")?))
-            });
-            let stopped = saved
-                .get("stopped")
-                .and_then(Value::as_bool)
-                .unwrap_or(false);
+        for mission in missions {
             let goal_id = GoalId(self.next_goal_id);
             self.next_goal_id += 1;
-            let robot = self.robot_entry(&id);
-            robot.goal = goal.map(|(x_m, y_m, tolerance_m)| Goal {
+            let robot = self.robot_entry(&mission.id);
+            robot.goal = mission.goal.map(|g| Goal {
                 goal_id,
-                x_m,
-                y_m,
-                tolerance_m,
+                x_m: g.x_m,
+                y_m: g.y_m,
+                tolerance_m: g.tolerance_m,
             });
-            robot.stopped = stopped;
+            robot.stopped = mission.stopped;
             if let Some(g) = &robot.goal {
-                tracing::info!(robot = %id, x = g.x_m, y = g.y_m, stopped, "restored the saved goal");
+                tracing::info!(robot = %mission.id, x = g.x_m, y = g.y_m, stopped = mission.stopped, "restored the saved goal");
             }
         }
         Ok(ignored)
