@@ -169,8 +169,8 @@ pub struct Allowance {
     /// sweep's half step plus `contact_slack_m`) may stay that near, and no nearer than it was
     /// (less `contact_tol_m`): the robot may slide along, or away from, a hard cell beside it.
     pub near_contact_m: f64,
-    /// How much nearer than at the start such a cell may come (a shield behind a coarser
-    /// planner: the body between the planner's poses).
+    /// How much nearer than at the start such a cell may come (a shield behind a planner
+    /// that checks it at coarser poses).
     pub contact_tol_m: f64,
 }
 
@@ -182,7 +182,9 @@ impl Allowance {
             near_m: planner.margin_m + planner.step_m / 2.0,
             foot_m: planner.step_m / 2.0,
             near_contact_m: planner.step_m / 2.0 + (shield_step_m / 2.0).max(0.0),
-            contact_tol_m: planner.step_m / 2.0,
+            // The planner checks such a cell at its own poses only: between two, the body may
+            // pass nearer it by up to about half a step.
+            contact_tol_m: 0.6 * planner.step_m,
             ..Allowance::default()
         }
     }
@@ -312,9 +314,34 @@ impl<'a> Motion<'a> {
     /// as near at the start, each no nearer than then ([`Allowance::near_contact_m`]), and no
     /// foot stands on a hard cell where no foot has stood.
     pub fn allowed(&mut self, map: &ConstraintMap, body: &Body, pose: Pose2) -> Result<(), Touch> {
+        self.check_pose(map, body, None, pose)
+    }
+
+    /// [`Motion::allowed`] for the pose that follows `prev` along the motion: a hard cell that
+    /// lay beside the body at the start is also checked between the two (the body between
+    /// checked poses may pass nearer it than at either). The shield checks so; the planner,
+    /// which checks thousands of poses a plan, at its poses only, and the shield behind it
+    /// allows for that ([`Allowance::contact_tol_m`]).
+    pub fn allowed_from(
+        &mut self,
+        map: &ConstraintMap,
+        body: &Body,
+        prev: Pose2,
+        pose: Pose2,
+    ) -> Result<(), Touch> {
+        self.check_pose(map, body, Some(prev), pose)
+    }
+
+    fn check_pose(
+        &mut self,
+        map: &ConstraintMap,
+        body: &Body,
+        prev: Option<Pose2>,
+        pose: Pose2,
+    ) -> Result<(), Touch> {
         let b = self.sweep.box_at(body, pose);
         if map.box_touches_hard(&b) {
-            self.allowed_near_hard(map, body, pose, &b)?;
+            self.allowed_near_hard(map, body, prev, pose, &b)?;
         }
         self.feet_allowed(map, body, pose)
     }
@@ -349,6 +376,7 @@ impl<'a> Motion<'a> {
         &mut self,
         map: &ConstraintMap,
         body: &Body,
+        prev: Option<Pose2>,
         pose: Pose2,
         b: &hardware::OrientedBox,
     ) -> Result<(), Touch> {
@@ -389,17 +417,57 @@ impl<'a> Motion<'a> {
                 (t.cell[1] as f64 + 0.5) * res,
             ]
         };
+        let circumscribed = body.circumscribed_radius_m();
         if let Some(t) = self.scratch.iter().find(|t| {
-            self.start_contact.binary_search(t).is_err() && {
-                let c = centre(t);
-                let s0 = self.start_box.clearance_to_square(c, res);
-                s0 >= near || plain.clearance_to_square(c, res) < s0 - self.contact_tol_m - 1e-9
+            if self.start_contact.binary_search(t).is_ok() {
+                return false;
             }
+            let c = centre(t);
+            let s0 = self.start_box.clearance_to_square(c, res);
+            let floor = s0 - self.contact_tol_m - 1e-9;
+            if s0 >= near || plain.clearance_to_square(c, res) < floor {
+                return true;
+            }
+            // Between the checked poses: the clearance changes by at most about as much as
+            // the body's points move (a little more for the box's corners as it turns), so
+            // poses checked `substep` apart keep it within `dip` of the start's, and off the
+            // cell: half the start's clearance, at most 1 mm.
+            let Some(prev) = prev else {
+                return false;
+            };
+            let travel = (pose.x_m - prev.x_m).hypot(pose.y_m - prev.y_m)
+                + angle_between(prev.heading_rad, pose.heading_rad).abs() * circumscribed;
+            let dip = (s0 / 2.0).min(1e-3);
+            let substep = (2.0 * dip / 1.2).max(5e-5);
+            let n = (travel / substep).ceil() as usize;
+            (1..n).any(|k| {
+                let q = interpolate(prev, pose, k as f64 / n as f64);
+                body.box_at(q, 0.0).clearance_to_square(c, res) < floor - dip
+            })
         }) {
             return Err(*t);
         }
         Ok(())
     }
+}
+
+/// The heading from `a` to `b`, the short way round (radians).
+fn angle_between(a: f64, b: f64) -> f64 {
+    let d = (b - a).rem_euclid(std::f64::consts::TAU);
+    if d > std::f64::consts::PI {
+        d - std::f64::consts::TAU
+    } else {
+        d
+    }
+}
+
+/// The pose a fraction `t` of the way from `a` to `b` (position and heading, the short way).
+fn interpolate(a: Pose2, b: Pose2, t: f64) -> Pose2 {
+    Pose2::new(
+        a.x_m + t * (b.x_m - a.x_m),
+        a.y_m + t * (b.y_m - a.y_m),
+        a.heading_rad + t * angle_between(a.heading_rad, b.heading_rad),
+    )
 }
 
 /// The shield (see the module documentation).
@@ -464,8 +532,11 @@ impl Shield {
         self.poses.clear();
         sweep.poses(body, pose, cmd, self.config.horizon_s, &mut self.poses);
         let n = self.poses.len();
+        let mut prev = pose;
         for (k, p) in self.poses.iter().enumerate() {
-            if let Err(t) = motion.allowed(map, body, *p) {
+            let checked = motion.allowed_from(map, body, prev, *p);
+            prev = *p;
+            if let Err(t) = checked {
                 let res = map.geometry().resolution_m;
                 return Err(Blocked {
                     after_s: self.config.horizon_s * (k + 1) as f64 / n as f64,

@@ -458,6 +458,47 @@ proptest! {
 }
 
 proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// The same beside a hard patch, the robot's side or end a few millimetres to 5 cm from
+    /// it (where the shield lets the body slide along, or turn away from, cells it stands
+    /// near, no nearer): still nothing that passes touches a hard cell.
+    #[test]
+    fn nothing_that_passes_the_shield_beside_hard_ground_touches_it(
+        r in 0.1f64..0.5,
+        bearing in -3.2f64..3.2,
+        heading in -3.2f64..3.2,
+        gap in 0.0f64..0.05,
+        forward in -0.3f64..0.5,
+        yaw in -1.0f64..1.0,
+    ) {
+        let map = random_map(&[(0, 1.5, 1.5, r)]);
+        let b = body();
+        // The body's outline `gap` beyond the disc's rim, along the bearing from its centre.
+        let (sb, cb) = bearing.sin_cos();
+        let probe = |d: f64| Pose2::new(1.5 + d * cb, 1.5 + d * sb, heading);
+        let mut d = r;
+        while touches(&map, probe(d), gap) && d < 1.4 {
+            d += 0.002;
+        }
+        let start = probe(d);
+        prop_assume!(!touches(&map, start, 0.0));
+        let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
+        let mut shield = Shield::new(ShieldConfig::default());
+        if shield.check(cmd, start, &b, &map, None).is_ok() {
+            let cmd = b.clamp(cmd);
+            let h = shield.config().horizon_s;
+            let speed = cmd.forward_mps.abs() + cmd.yaw_rate_radps.abs() * b.circumscribed_radius_m();
+            let n = ((speed * h / 0.0005).ceil() as usize).max(1);
+            for k in 1..=n {
+                let p = start.advance(cmd, h * k as f64 / n as f64);
+                prop_assert!(!touches(&map, p, 0.0), "passed {cmd:?} from {start:?} touches at {p:?}");
+            }
+        }
+    }
+}
+
+proptest! {
     #![proptest_config(ProptestConfig::with_cases(600))]
 
     /// What the local planner's rule allows from a start, the shield behind it passes from that
