@@ -1,9 +1,8 @@
 // Headless Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`:
-// Chromium reads commands on fd 3 and answers on fd 4, each message NUL-terminated), for the dev
-// scripts smoke.mjs, live_check.mjs, two_robots.mjs and probe_labels.mjs. No debugging port, no
+// Chromium reads commands on fd 3 and answers on fd 4, each message NUL-terminated): the one
+// driver of the dev scripts, console_e2e.mjs (the browser half of tests/tests/console_browser.rs),
+// smoke.mjs, live_check.mjs, two_robots.mjs and probe_labels.mjs. No debugging port, no
 // WebSocket client and no npm package: works on Node 18 (Debian 12's), which has no WebSocket.
-// console_e2e.mjs (run by the Rust test) keeps its own copy of this plumbing, so that it stands
-// alone.
 //
 //   const page = await openPage({ width: 1366, height: 768 });
 //   await page.navigate(url); await page.js('1 + 1'); await page.shot('/tmp/x.png'); await page.close();
@@ -80,12 +79,18 @@ export async function runChecks({ what, page, server, check, failures, shot, sho
   process.exit(failures() ? 1 : 0);
 }
 
-/// Starts Chromium ($CHROMIUM, default /usr/bin/chromium) with one page. `errors` collects the
-/// page's exceptions and console errors.
-export async function openPage({ width = 1366, height = 768 } = {}) {
-  const chromium = process.env.CHROMIUM || '/usr/bin/chromium';
+/// The Chromium openPage starts: $CHROMIUM, default /usr/bin/chromium.
+export const chromiumPath = () => process.env.CHROMIUM || '/usr/bin/chromium';
+
+/// Starts Chromium (chromiumPath()) with one page of `width` x `height` px, its profile in a new
+/// folder named `profilePrefix` and six random characters (removed by `close()`). `errors`
+/// collects the page's exceptions and console errors, `exceptions` its exceptions only. If the
+/// page cannot be set up, the browser is killed and its profile removed before the error is
+/// thrown.
+export async function openPage({ width = 1366, height = 768, profilePrefix = path.join(os.tmpdir(), 'tp-chrome-') } = {}) {
+  const chromium = chromiumPath();
   if (!fs.existsSync(chromium)) throw new Error(`no Chromium at ${chromium} (apt-get install chromium, or set $CHROMIUM)`);
-  const profile = fs.mkdtempSync(path.join(os.tmpdir(), 'tp-chrome-'));
+  const profile = fs.mkdtempSync(profilePrefix);
   const browser = spawn(chromium, ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
     '--disable-background-networking', '--disable-component-update', '--disable-sync', `--user-data-dir=${profile}`,
     `--window-size=${width},${height}`, '--remote-debugging-pipe', 'about:blank'], { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'] });
@@ -102,6 +107,7 @@ export async function openPage({ width = 1366, height = 768 } = {}) {
   const fromBrowser = browser.stdio[4];
   toBrowser.on('error', () => { /* Chromium gone: the calls report it */ });
   const errors = [];
+  const exceptions = [];
   let nextId = 0;
   let session = null;
   let inbox = '';
@@ -118,7 +124,9 @@ export async function openPage({ width = 1366, height = 768 } = {}) {
         if (m.error) reject(new Error(m.error.message));
         else resolve(m.result);
       } else if (m.method === 'Runtime.exceptionThrown') {
-        errors.push(m.params.exceptionDetails.exception?.description || m.params.exceptionDetails.text);
+        const text = m.params.exceptionDetails.exception?.description || m.params.exceptionDetails.text;
+        errors.push(text);
+        exceptions.push(text);
       } else if (m.method === 'Runtime.consoleAPICalled' && m.params.type === 'error') {
         errors.push(m.params.args.map((a) => a.value ?? a.description).join(' '));
       }
@@ -135,12 +143,28 @@ export async function openPage({ width = 1366, height = 768 } = {}) {
   });
   const send = (method, params = {}) => call(method, params, session);
 
-  const { targetId } = await Promise.race([call('Target.createTarget', { url: 'about:blank' }),
-    sleep(20000).then(() => { throw new Error(`Chromium did not answer on its DevTools pipe within 20 s:\n${stderr}`); })]);
-  session = (await call('Target.attachToTarget', { targetId, flatten: true })).sessionId;
-  await send('Runtime.enable');
-  await send('Page.enable');
-  await send('Emulation.setDeviceMetricsOverride', { width, height, deviceScaleFactor: 1, mobile: false });
+  /// Closes the browser (over the pipe, then by signal) and removes its profile.
+  const close = async () => {
+    const gone = new Promise((r) => (exited ? r() : browser.once('exit', r)));
+    call('Browser.close').catch(() => { /* gone already */ });
+    if (await Promise.race([gone.then(() => true), sleep(5000)]) !== true) {
+      browser.kill('SIGKILL');
+      await Promise.race([gone, sleep(2000)]);
+    }
+    try { fs.rmSync(profile, { recursive: true, force: true }); } catch { /* Chromium may still hold files */ }
+  };
+
+  try {
+    const { targetId } = await Promise.race([call('Target.createTarget', { url: 'about:blank' }),
+      sleep(20000).then(() => { throw new Error(`Chromium did not answer on its DevTools pipe within 20 s:\n${stderr}`); })]);
+    session = (await call('Target.attachToTarget', { targetId, flatten: true })).sessionId;
+    await send('Runtime.enable');
+    await send('Page.enable');
+    await send('Emulation.setDeviceMetricsOverride', { width, height, deviceScaleFactor: 1, mobile: false });
+  } catch (e) {
+    await close();
+    throw e;
+  }
 
   const js = async (expression) => {
     const r = await send('Runtime.evaluate', { expression, awaitPromise: true, returnByValue: true });
@@ -151,22 +175,29 @@ export async function openPage({ width = 1366, height = 768 } = {}) {
   /// The centre of the element `selector` (scrolled into view), or null.
   const centreOf = (selector) => js(`(() => { const e = document.querySelector(${JSON.stringify(selector)}); if (!e) return null;
     e.scrollIntoView({ block: 'center' }); const r = e.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()`);
+  /// A left click at (`x`, `y`) px in the viewport; `holdMs` between press and release (a
+  /// person's click takes about 100 ms).
+  const clickAt = async (x, y, holdMs = 0) => {
+    await mouse('mouseMoved', x, y);
+    await mouse('mousePressed', x, y, { buttons: 1 });
+    if (holdMs) await sleep(holdMs);
+    await mouse('mouseReleased', x, y);
+  };
   return {
     send,
     js,
     errors,
+    exceptions,
     mouse,
     centreOf,
+    clickAt,
+    close,
     navigate: (url) => send('Page.navigate', { url }),
-    /// A click on the element `selector`; `holdMs` between press and release (a person's click
-    /// takes about 100 ms).
+    /// A click on the element `selector` (at its centre, scrolled into view), as clickAt.
     async click(selector, holdMs = 0) {
       const box = await centreOf(selector);
       if (!box) throw new Error(`no element ${selector} to click`);
-      await mouse('mouseMoved', box[0], box[1]);
-      await mouse('mousePressed', box[0], box[1], { buttons: 1 });
-      if (holdMs) await sleep(holdMs);
-      await mouse('mouseReleased', box[0], box[1]);
+      await clickAt(box[0], box[1], holdMs);
     },
     /// A key press (`key` as in KeyboardEvent.key, e.g. 'Tab', 'Enter', ' ').
     async key(key, code = key, keyCode = 0, shift = false) {
@@ -175,19 +206,10 @@ export async function openPage({ width = 1366, height = 768 } = {}) {
       await send('Input.dispatchKeyEvent', { type: 'keyDown', key, code, windowsVirtualKeyCode: keyCode, text, modifiers });
       await send('Input.dispatchKeyEvent', { type: 'keyUp', key, code, windowsVirtualKeyCode: keyCode, modifiers });
     },
+    /// A PNG screenshot of the viewport into `file`.
     async shot(file) {
       const r = await send('Page.captureScreenshot', { format: 'png' });
       fs.writeFileSync(file, Buffer.from(r.data, 'base64'));
-    },
-    /// Closes the browser (over the pipe, then by signal) and removes its profile.
-    async close() {
-      const gone = new Promise((r) => (exited ? r() : browser.once('exit', r)));
-      call('Browser.close').catch(() => { /* gone already */ });
-      if (await Promise.race([gone.then(() => true), sleep(5000)]) !== true) {
-        browser.kill('SIGKILL');
-        await Promise.race([gone, sleep(2000)]);
-      }
-      try { fs.rmSync(profile, { recursive: true, force: true }); } catch { /* Chromium may still hold files */ }
     },
   };
 }

@@ -15,13 +15,14 @@
 // it leave the queue and the robot's probe result arrive; click Save map and see the console name
 // the saved files (the Rust side checks they exist). Screenshots (PNG) go to DIR: console-loaded.png,
 // probe-pending.png, console.png (the end), failure.png (on a failure); a summary goes to
-// DIR/console_e2e.json. Exits non-zero with a message naming the failed step. Node 18 or later
-// (it talks to Chromium over a pipe, no WebSocket needed); $CHROMIUM chooses the browser
-// (default /usr/bin/chromium).
+// DIR/console_e2e.json. Exits non-zero with a message naming the failed step: 1 a failed step,
+// 2 no Chromium, 3 the whole run over --timeout-s. Node 18 or later (it talks to Chromium over a
+// pipe through cdp.mjs, no WebSocket needed); $CHROMIUM chooses the browser (default
+// /usr/bin/chromium).
 
-import { spawn } from 'node:child_process';
 import fs from 'node:fs';
 import path from 'node:path';
+import { chromiumPath, openPage, sleep } from './cdp.mjs';
 
 function args() {
   const out = { robot: 'robot-1', timeoutS: 100 };
@@ -49,7 +50,6 @@ function args() {
 const opt = args();
 fs.mkdirSync(opt.dir, { recursive: true });
 const t0 = Date.now();
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const log = (text) => console.log(`[${((Date.now() - t0) / 1000).toFixed(1)} s] ${text}`);
 // Exit whatever happens: a hung browser must not hang the test.
 const watchdog = setTimeout(() => {
@@ -58,69 +58,12 @@ const watchdog = setTimeout(() => {
 }, opt.timeoutS * 1000);
 watchdog.unref();
 
-const chromium = process.env.CHROMIUM || '/usr/bin/chromium';
-if (!fs.existsSync(chromium)) {
-  console.error(`FAIL: no Chromium at ${chromium} (scripts/test.sh installs it: apt-get install chromium; or set $CHROMIUM)`);
+if (!fs.existsSync(chromiumPath())) {
+  console.error(`FAIL: no Chromium at ${chromiumPath()} (scripts/test.sh installs it: apt-get install chromium; or set $CHROMIUM)`);
   process.exit(2);
 }
-// The browser's profile lives in DIR, so that a run killed midway leaves nothing elsewhere.
-const profile = fs.mkdtempSync(path.join(opt.dir, 'chrome-profile-'));
-// The DevTools protocol over a pipe (Chromium reads commands on fd 3, answers on fd 4, each
-// message NUL-terminated): no debugging port to find, and no WebSocket client (Debian's Node 18
-// has none).
-const browser = spawn(chromium, ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-  '--disable-background-networking', '--disable-component-update', '--disable-sync', `--user-data-dir=${profile}`,
-  '--window-size=1366,768', '--remote-debugging-pipe', 'about:blank'], { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'] });
-let browserErr = '';
-browser.stderr.on('data', (d) => { browserErr = (browserErr + d).slice(-4000); });
-let browserExited = false;
-const toBrowser = browser.stdio[3];
-const fromBrowser = browser.stdio[4];
-toBrowser.on('error', () => { /* Chromium gone: the waits below report it */ });
-
-let nextId = 0;
-let session = null; // the page's session (flat mode: its commands carry its sessionId)
-const waiting = new Map();
-const pageErrors = [];
-browser.once('exit', (code, signal) => {
-  browserExited = true;
-  for (const { reject } of waiting.values()) reject(new Error(`Chromium exited (${code ?? signal}):\n${browserErr}`));
-  waiting.clear();
-});
-let inbox = '';
-fromBrowser.setEncoding('utf8');
-fromBrowser.on('data', (chunk) => {
-  inbox += chunk;
-  let end;
-  while ((end = inbox.indexOf('\0')) >= 0) {
-    const m = JSON.parse(inbox.slice(0, end));
-    inbox = inbox.slice(end + 1);
-    if (m.id && waiting.has(m.id)) {
-      const { resolve, reject } = waiting.get(m.id);
-      waiting.delete(m.id);
-      if (m.error) reject(new Error(m.error.message));
-      else resolve(m.result);
-    } else if (m.method === 'Runtime.exceptionThrown') {
-      pageErrors.push(m.params.exceptionDetails.exception?.description || m.params.exceptionDetails.text);
-    }
-  }
-});
-const call = (method, params, sessionId) => new Promise((resolve, reject) => {
-  if (browserExited) {
-    reject(new Error(`Chromium is not running:\n${browserErr}`));
-    return;
-  }
-  const id = ++nextId;
-  waiting.set(id, { resolve, reject });
-  toBrowser.write(`${JSON.stringify(sessionId ? { id, method, params, sessionId } : { id, method, params })}\0`);
-});
-/// A command to the page.
-const send = (method, params = {}) => call(method, params, session);
-const js = async (expression) => {
-  const r = await send('Runtime.evaluate', { expression, awaitPromise: true, returnByValue: true });
-  if (r.exceptionDetails) throw new Error(`${expression}: ${r.exceptionDetails.exception?.description || r.exceptionDetails.text}`);
-  return r.result.value;
-};
+let page = null; // set once Chromium is up with the page (cdp.mjs)
+const js = (expression) => page.js(expression);
 /// Polls `expression` until it is truthy (returns its value), or fails the step `what`.
 const until = async (expression, what, ms, every = 100) => {
   const start = Date.now();
@@ -135,36 +78,20 @@ const until = async (expression, what, ms, every = 100) => {
   }
 };
 const shot = async (name) => {
-  const r = await send('Page.captureScreenshot', { format: 'png' });
   const file = path.join(opt.dir, `${name}.png`);
-  fs.writeFileSync(file, Buffer.from(r.data, 'base64'));
+  await page.shot(file);
   log(`     screenshot ${file}`);
-};
-const mouse = (type, x, y) => send('Input.dispatchMouseEvent', { type, x, y, button: 'left', buttons: type === 'mousePressed' ? 1 : 0, clickCount: 1 });
-const clickAt = async (x, y) => {
-  await mouse('mouseMoved', x, y);
-  await mouse('mousePressed', x, y);
-  await mouse('mouseReleased', x, y);
-};
-const click = async (selector) => {
-  const box = await js(`(() => { const e = document.querySelector(${JSON.stringify(selector)}); if (!e) return null;
-    e.scrollIntoView({ block: 'center' }); const r = e.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()`);
-  if (!box) throw new Error(`no element ${selector} to click`);
-  await clickAt(box[0], box[1]);
 };
 const robot = JSON.stringify(opt.robot);
 const summary = { url: opt.url, robot: opt.robot, goal_target: { x_m: opt.goal[0], y_m: opt.goal[1] } };
 
 let failure = null;
 try {
-  const { targetId } = await Promise.race([call('Target.createTarget', { url: 'about:blank' }),
-    sleep(20000).then(() => { throw new Error(`Chromium did not answer on its DevTools pipe within 20 s:\n${browserErr}`); })]);
-  session = (await call('Target.attachToTarget', { targetId, flatten: true })).sessionId;
-  await send('Runtime.enable');
-  await send('Page.enable');
-  await send('Emulation.setDeviceMetricsOverride', { width: 1366, height: 768, deviceScaleFactor: 1, mobile: false });
+  // The browser's profile lives in DIR, so that a run killed midway leaves nothing elsewhere.
+  page = await openPage({ width: 1366, height: 768, profilePrefix: path.join(opt.dir, 'chrome-profile-') });
+  const { send, mouse } = page;
   log(`Chromium up; loading ${opt.url}`);
-  await send('Page.navigate', { url: opt.url });
+  await page.navigate(opt.url);
 
   // 1. The console loads, its WebSocket opens, its map canvas is drawn.
   await until('!!(window.terraprobe && window.terraprobe.ready)', 'the console loaded (window.terraprobe)', 15000);
@@ -185,7 +112,7 @@ try {
   // the robot's first maps are about to grow, so the view the goal click is aimed with holds.
   const centre = await js(`(() => { const r = document.getElementById('map').getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()`);
   await mouse('mouseMoved', centre[0], centre[1]);
-  await mouse('mousePressed', centre[0], centre[1]);
+  await mouse('mousePressed', centre[0], centre[1], { buttons: 1 });
   for (let k = 1; k <= 4; k++) await send('Input.dispatchMouseEvent', { type: 'mouseMoved', x: centre[0] - 10 * k, y: centre[1], button: 'left', buttons: 1 });
   await mouse('mouseReleased', centre[0] - 40, centre[1]);
   await until(`window.terraprobe.lastDrawStats().view.autoFit === false`, 'a pan by hand holds the view (auto-fit off)', 3000);
@@ -201,7 +128,7 @@ try {
   await until(`(() => { const r = window.terraprobe.state.robots.get(${robot}); return !!(r && r.online); })()`,
     `robot ${opt.robot} online in the console`, 45000, 20);
   await js(`(() => { const s = document.getElementById('robot-select'); if (s.value !== ${robot}) { s.value = ${robot}; s.dispatchEvent(new Event('change')); } })()`);
-  await clickAt(target.x, target.y);
+  await page.clickAt(target.x, target.y);
   log(`     clicked the map at (${target.x.toFixed(1)}, ${target.y.toFixed(1)}) px for the goal (${opt.goal}) at ${target.scale.toFixed(1)} px/m`);
   const goal = await until(`(() => { const g = window.terraprobe.state.robots.get(${robot}).goal;
       return g && Math.hypot(g.x_m - ${opt.goal[0]}, g.y_m - ${opt.goal[1]}) < 0.15 ? g : null; })()`,
@@ -243,7 +170,7 @@ try {
     throw new Error(`the queue entry ${probeKey} holds another probe: ${JSON.stringify(summary.probe_request)}`);
   }
   await shot('probe-pending');
-  await click(`${byKey('#pending-list .pending')} .approve`);
+  await page.click(`${byKey('#pending-list .pending')} .approve`);
   log(`     clicked Approve of probe ${probeId} of ${opt.robot}`);
   await until(`!document.querySelector(${JSON.stringify(byKey('#pending-list '))})`, `probe ${probeId} leaves the queue (approved)`, 10000);
   const result = await until(`window.terraprobe.state.results.get(${JSON.stringify(probeKey)}) || null`, `the robot's result of probe ${probeId}`, 30000);
@@ -252,31 +179,28 @@ try {
   await until(`!!document.querySelector(${JSON.stringify(byKey('#result-list .result'))})`, 'the result shows in the console', 5000);
 
   // 4. Save map: the base station writes the map files and the console names them.
-  await click('#save-map');
+  await page.click('#save-map');
   log('     clicked Save map');
   const saved = await until(`(() => { const t = [...document.querySelectorAll('#toasts .toast')].map((e) => e.textContent).find((x) => /global_map\.npz/.test(x)); return t || null; })()`,
     'the console names the saved map files', 15000);
   summary.saved_toast = saved;
   await sleep(300);
   await shot('console');
-  if (pageErrors.length) throw new Error(`page errors: ${pageErrors.join(' | ')}`);
+  // Uncaught exceptions only (console.error calls do not fail the run).
+  if (page.exceptions.length) throw new Error(`page errors: ${page.exceptions.join(' | ')}`);
 } catch (e) {
   failure = e;
-  try { await shot('failure'); } catch { /* the browser may be gone */ }
+  if (page) {
+    try { await shot('failure'); } catch { /* the browser may be gone */ }
+  }
 }
 summary.ok = !failure;
 summary.error = failure ? failure.message : null;
-summary.page_errors = pageErrors;
+summary.page_errors = page ? page.exceptions : [];
 summary.elapsed_s = (Date.now() - t0) / 1000;
 fs.writeFileSync(path.join(opt.dir, 'console_e2e.json'), `${JSON.stringify(summary, null, 2)}\n`);
-// Close the browser (over the pipe, then by signal), so that its profile can be removed.
-const exited = new Promise((r) => (browserExited ? r() : browser.once('exit', r)));
-call('Browser.close', {}).catch(() => { /* gone already */ });
-if (await Promise.race([exited.then(() => true), sleep(5000)]) !== true) {
-  browser.kill('SIGKILL');
-  await Promise.race([exited, sleep(2000)]);
-}
-try { fs.rmSync(profile, { recursive: true, force: true }); } catch { /* Chromium may still hold files */ }
+// Close the browser, so that its profile can be removed (openPage did so if it failed).
+if (page) await page.close();
 if (failure) {
   console.error(`FAIL: ${failure.message}`);
   process.exit(1);
