@@ -1,5 +1,5 @@
 //! Shared helpers of the integration tests: a base station on real Zenoh sessions over loopback
-//! (multicast scouting off, one port per test), a fake robot, and a minimal HTTP client.
+//! (multicast scouting off, one port per test), a fake robot, and an HTTP helper.
 
 #![allow(dead_code)]
 
@@ -11,7 +11,6 @@ use base_station::hub::Hub;
 use base_station::net;
 use base_station::state::Station;
 use protocol::{Message, RobotId, RobotKey, RobotMessage, Topic, decode, encode};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::{mpsc, oneshot};
 use zenoh::Session;
 
@@ -173,7 +172,7 @@ pub async fn until(what: &str, mut f: impl FnMut() -> bool) {
     }
 }
 
-/// A response: status and body.
+/// A response: status, head (status line and headers, one per line) and body.
 #[derive(Debug)]
 pub struct Reply {
     pub status: u16,
@@ -188,8 +187,9 @@ impl Reply {
     }
 }
 
-/// One HTTP/1.1 request over a fresh connection (`Connection: close`), so that the tests need
-/// no HTTP client crate.
+/// One HTTP/1.1 request over a fresh connection, through the tests' HTTP client (`ureq`, on a
+/// blocking thread): error statuses are replies too; a failure to connect or a reply not
+/// complete within [`WAIT`] panics.
 pub async fn http(
     addr: std::net::SocketAddr,
     method: &str,
@@ -197,55 +197,43 @@ pub async fn http(
     headers: &[(&str, &str)],
     body: &[u8],
 ) -> Reply {
-    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let mut request = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
+    let mut request = ureq::http::Request::builder()
+        .method(method)
+        .uri(format!("http://{addr}{path}"));
     for (k, v) in headers {
-        request.push_str(&format!("{k}: {v}\r\n"));
+        request = request.header(*k, *v);
     }
-    request.push_str("\r\n");
-    stream.write_all(request.as_bytes()).await.unwrap();
-    // A server may answer (413) before reading the whole body, then close: ignore write errors.
-    let _ = stream.write_all(body).await;
-    let mut raw = Vec::new();
-    tokio::time::timeout(WAIT, stream.read_to_end(&mut raw))
-        .await
-        .expect("reply in time")
-        .unwrap_or_default();
-    let split = raw
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("a complete reply");
-    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
-    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-    let mut body = raw[split + 4..].to_vec();
-    if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        body = dechunk(&body);
-    }
-    Reply {
-        status,
-        headers: head,
-        body,
-    }
-}
-
-fn dechunk(mut data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    while let Some(line_end) = data.windows(2).position(|w| w == b"\r\n") {
-        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..line_end]).trim(), 16)
-            .unwrap_or(0);
-        if size == 0 {
-            break;
+    let request = request.body(body.to_vec()).expect("a valid request");
+    let what = format!("{method} {path}");
+    tokio::task::spawn_blocking(move || {
+        let agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .proxy(None)
+            .timeout_global(Some(WAIT))
+            .build()
+            .new_agent();
+        let mut response = agent.run(request).unwrap_or_else(|e| panic!("{what}: {e}"));
+        let mut head = format!("{:?} {}\r\n", response.version(), response.status());
+        for (k, v) in response.headers() {
+            head.push_str(&format!(
+                "{k}: {}\r\n",
+                String::from_utf8_lossy(v.as_bytes())
+            ));
         }
-        out.extend_from_slice(&data[line_end + 2..line_end + 2 + size]);
-        data = &data[line_end + 2 + size + 2..];
-    }
-    out
+        let body = response
+            .body_mut()
+            .with_config()
+            .limit(64 << 20)
+            .read_to_vec()
+            .unwrap_or_else(|e| panic!("{what}: reading the body: {e}"));
+        Reply {
+            status: response.status().as_u16(),
+            headers: head,
+            body,
+        }
+    })
+    .await
+    .unwrap_or_else(|e| std::panic::resume_unwind(e.into_panic()))
 }
 
 /// `POST path` with a JSON body.
