@@ -678,6 +678,7 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
                 "cost": path.cost,
                 "length_m": path.length_m,
                 "through_likely_collapse": path.through_likely_collapse,
+                "narrow": path.narrow,
                 "expanded": path.expanded,
                 "window": path.window,
             }),

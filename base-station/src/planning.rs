@@ -18,7 +18,10 @@
 //!
 //! Two tiers: a plan is first sought on the map's preferred scores (`GlobalMap::preferred`:
 //! unprobed ground that nearby probes found collapsing is impassable there), and only when none
-//! exists on the planning scores themselves. Each tier keeps its own prepared window and memory.
+//! exists on the planning scores themselves; and when none exists there either, on the planning
+//! scores with the narrow footprint (`PlannerConfig::narrow_inflation_radius_m`: a way the body
+//! fits through lengthwise; the robot's local planner decides how it goes there). Each tier keeps
+//! its own prepared window and memory.
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{
@@ -40,6 +43,8 @@ pub struct PlannedPath {
     /// The path crosses ground that nearby probes found collapsing: no way around it exists
     /// (the second tier's plan).
     pub through_likely_collapse: bool,
+    /// The path passes where only the narrow footprint fits (the third tier's plan).
+    pub narrow: bool,
     /// The cells the search expanded and the window it searched.
     pub expanded: usize,
     pub window: CellRect,
@@ -60,6 +65,8 @@ pub struct RobotPlanner {
     preferred: Tier,
     /// On the planning scores, when the preferred ones have no path.
     fallback: Tier,
+    /// On the planning scores with the narrow footprint, when the conservative one has none.
+    narrow: Tier,
 }
 
 /// What one tier keeps between plans.
@@ -84,7 +91,8 @@ impl RobotPlanner {
     pub fn memory_stats(&self) -> (u64, u64) {
         let (a, b) = self.preferred.memory.stats();
         let (c, d) = self.fallback.memory.stats();
-        (a + c, b + d)
+        let (e, f) = self.narrow.memory.stats();
+        (a + c + e, b + d + f)
     }
 
     /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
@@ -123,8 +131,9 @@ impl RobotPlanner {
             window_values,
             preferred,
             fallback,
+            narrow: narrow_tier,
         } = self;
-        let mut plan_on = |tier: &mut Tier, values: &[f32]| {
+        let mut plan_on = |tier: &mut Tier, values: &[f32], config: &PlannerConfig| {
             prepare(tier, window_values, map, values, config, window)?;
             let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
             Ok::<_, String>(match config.algorithm {
@@ -133,11 +142,20 @@ impl RobotPlanner {
             })
         };
         let mut through_likely_collapse = false;
-        let path = match plan_on(preferred, map.preferred())? {
+        let mut narrow = false;
+        let path = match plan_on(preferred, map.preferred(), config)? {
             Ok(path) => path,
             Err(_) => {
                 through_likely_collapse = true;
-                plan_on(fallback, map.planning())?.map_err(|e| explain(e, start, goal))?
+                match (plan_on(fallback, map.planning(), config)?, config.narrow()) {
+                    (Ok(path), _) => path,
+                    (Err(e), None) => return Err(explain(e, start, goal)),
+                    (Err(e), Some(narrow_config)) => {
+                        narrow = true;
+                        plan_on(narrow_tier, map.planning(), &narrow_config)?
+                            .map_err(|_| explain(e, start, goal))?
+                    }
+                }
             }
         };
         let lower_left = Position::new(
@@ -166,6 +184,7 @@ impl RobotPlanner {
             length_m: path.length_m,
             cells,
             through_likely_collapse,
+            narrow,
             expanded: path.expanded,
             window,
         })
@@ -301,6 +320,69 @@ pub fn changed_under_path(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 10 x 6 m field with a wall across it at x = 5 m, open along a gap of `gap_m` centred
+    /// on y = 3 m (set as operator overrides of T = 0).
+    fn walled(gap_m: f64) -> GlobalMap {
+        let config = crate::config::BaseConfig::default();
+        let map_config = crate::config::MapConfig {
+            origin_m: [0.0, 0.0],
+            size_m: [10.0, 6.0],
+            ..config.map.clone()
+        };
+        let fusion = map_config.fusion(&config.terrain);
+        let mut map = GlobalMap::new(&map_config, fusion, 0.5).expect("map");
+        // Every cell seen, free (T = 1), then the wall.
+        map.set_override(&[], Position::new(0.0, 0.0), Position::new(10.0, 6.0), 1.0);
+        let (lo, hi) = (3.0 - gap_m / 2.0, 3.0 + gap_m / 2.0);
+        map.set_override(&[], Position::new(4.8, 0.0), Position::new(5.2, lo), 0.0);
+        map.set_override(&[], Position::new(4.8, hi), Position::new(5.2, 6.0), 0.0);
+        map
+    }
+
+    #[test]
+    fn a_gap_too_narrow_to_turn_in_is_taken_lengthwise_only_when_no_other_way_exists() {
+        let config = PlannerConfig::default();
+        let plan = |gap_m: f64| {
+            RobotPlanner::default().plan(
+                &walled(gap_m),
+                &config,
+                3.0,
+                Position::new(1.0, 3.0),
+                Position::new(9.0, 3.0),
+            )
+        };
+        // Wide enough for the conservative disc: the usual plan.
+        let wide = plan(1.4).expect("a path through a 1.4 m gap");
+        assert!(!wide.narrow);
+        // 0.75 m: too narrow for the 0.4 m disc, wide enough for the body lengthwise (0.3 m).
+        let narrow = plan(0.75).expect("a path through a 0.75 m gap");
+        assert!(narrow.narrow);
+        assert!(
+            narrow
+                .waypoints
+                .iter()
+                .all(|w| w[0] < 4.8 || w[0] > 5.2 || (w[1] - 3.0).abs() < 0.1)
+        );
+        // 0.45 m: not even lengthwise; and with the narrow search off, 0.75 m is no way either.
+        let closed = plan(0.45).expect_err("no path through a 0.45 m gap");
+        assert!(closed.contains("impassable"), "{closed}");
+        let off = PlannerConfig {
+            narrow_inflation_radius_m: config.inflation_radius_m,
+            ..config
+        };
+        assert!(
+            RobotPlanner::default()
+                .plan(
+                    &walled(0.75),
+                    &off,
+                    3.0,
+                    Position::new(1.0, 3.0),
+                    Position::new(9.0, 3.0)
+                )
+                .is_err()
+        );
+    }
 
     #[test]
     fn simplify_keeps_corners() {

@@ -172,6 +172,8 @@ pub struct Robot {
     pub no_path: Option<String>,
     /// The current path crosses ground that nearby probes found collapsing (no way round it).
     pub through_likely_collapse: bool,
+    /// Its path passes where only the narrow footprint fits (see `PlannedPath::narrow`).
+    pub narrow_path: bool,
     pub stopped: bool,
     /// The newest mission time heard from this robot.
     pub time_s: f64,
@@ -207,6 +209,7 @@ impl Robot {
             path: None,
             no_path: None,
             through_likely_collapse: false,
+            narrow_path: false,
             stopped: false,
             time_s: 0.0,
             last_map_seq: None,
@@ -1213,6 +1216,24 @@ impl Station {
                                 "robot {id}: the path keeps off ground that nearby probes found \
                                  collapsing again"
                             )
+                        },
+                    );
+                    self.event(out, time_s, "info", text);
+                }
+                let Some(robot) = self.robots.get_mut(id) else {
+                    return;
+                };
+                if path.narrow != robot.narrow_path {
+                    robot.narrow_path = path.narrow;
+                    let (time_s, text) = (
+                        robot.time_s,
+                        if path.narrow {
+                            format!(
+                                "robot {id}: no way wide enough to turn in; the path takes a \
+                                 narrow one the body fits through lengthwise"
+                            )
+                        } else {
+                            format!("robot {id}: the path is wide enough to turn in again")
                         },
                     );
                     self.event(out, time_s, "info", text);

@@ -84,6 +84,7 @@ fn case() -> impl Strategy<Value = Case> {
                             impassable_threshold: threshold,
                             unknown_score: unknown,
                             inflation_radius_m: radius_cells * resolution_m,
+                            narrow_inflation_radius_m: radius_cells * resolution_m,
                             comfort_radius_m: (radius_cells + comfort_cells) * resolution_m,
                             comfort_cost,
                         },

@@ -103,6 +103,15 @@ pub struct PlannerConfig {
     /// swinging onto an impassable cell. At 0.35 m the body centre may pass 0.35 m from a soft
     /// patch, and a turn there put a foot on it.
     pub inflation_radius_m: f64,
+    /// When no path exists with `inflation_radius_m`, one is sought with this radius instead: a
+    /// way the body fits through lengthwise (half its width, the local map's hazard margin and
+    /// the local planner's margins), where it cannot turn in place. The robot's own local
+    /// planner and shield, which sweep the exact box, decide whether and how it goes there; the
+    /// conservative disc stays the rule wherever it finds a path. Must be finite and `>= 0`; at
+    /// or above `inflation_radius_m` there is no such second search. Default 0.3 m: a ford
+    /// narrowed to about 1.1 m by collapsing verdicts at both rims (`ditch-ford`, camera noise
+    /// doubled, seed 8) had no path at 0.4 m and ended a false `no_path`.
+    pub narrow_inflation_radius_m: f64,
     /// Paths keep this far from impassable cells where they can: entering a cell whose centre
     /// lies nearer than this to an impassable cell's costs up to `comfort_cost` more per metre,
     /// rising linearly from 0 here to all of it at `inflation_radius_m` (the way Nav2's
@@ -131,6 +140,7 @@ impl Default for PlannerConfig {
             impassable_threshold: 0.05,
             unknown_score: 0.9,
             inflation_radius_m: 0.4,
+            narrow_inflation_radius_m: 0.3,
             comfort_radius_m: 0.6,
             comfort_cost: 1.0,
         }
@@ -179,6 +189,13 @@ impl PlannerConfig {
             r.is_finite() && r >= 0.0,
             "a finite number >= 0",
         )?;
+        let r = self.narrow_inflation_radius_m;
+        check(
+            "narrow_inflation_radius_m",
+            r,
+            r.is_finite() && r >= 0.0,
+            "a finite number >= 0",
+        )?;
         let c = self.comfort_radius_m;
         check(
             "comfort_radius_m",
@@ -193,6 +210,15 @@ impl PlannerConfig {
             c.is_finite() && c >= 0.0,
             "a finite number >= 0",
         )
+    }
+
+    /// The settings of the second search through narrow ways (see
+    /// [`PlannerConfig::narrow_inflation_radius_m`]); None when there is none.
+    pub fn narrow(&self) -> Option<PlannerConfig> {
+        (self.narrow_inflation_radius_m < self.inflation_radius_m).then_some(PlannerConfig {
+            inflation_radius_m: self.narrow_inflation_radius_m,
+            ..*self
+        })
     }
 
     /// The extra cost per metre of entering a passable cell whose centre lies `distance_m` from
