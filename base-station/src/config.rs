@@ -11,7 +11,6 @@
 
 use std::net::SocketAddr;
 
-use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use terrain::config::TerrainConfig;
 use terrain::registration::LayerFusion;
@@ -27,16 +26,33 @@ pub struct BaseConfig {
     pub persist: PersistConfig,
 }
 
+/// What is wrong with a base-station configuration; every variant names the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Not TOML, or a field of the wrong type or name (the TOML error says which, and where).
+    #[error("invalid base-station configuration: {0}")]
+    Parse(toml::de::Error),
+    /// A `[terrain]` constant out of its range.
+    #[error(transparent)]
+    Terrain(#[from] terrain::config::ConfigError),
+    /// A field outside `[terrain]` out of its range.
+    #[error("{field} {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+fn invalid(field: &'static str, reason: String) -> ConfigError {
+    ConfigError::Invalid { field, reason }
+}
+
 impl BaseConfig {
     /// Parses and validates a TOML text; errors name the field.
-    pub fn from_toml_str(text: &str) -> anyhow::Result<Self> {
-        let config: BaseConfig =
-            toml::from_str(text).context("invalid base-station configuration")?;
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let config: BaseConfig = toml::from_str(text).map_err(ConfigError::Parse)?;
         config.validate()?;
         Ok(config)
     }
 
-    pub fn validate(&self) -> anyhow::Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.terrain.validate()?;
         self.map.validate()?;
         self.mission.validate()?;
@@ -87,37 +103,52 @@ impl Default for MapConfig {
 }
 
 impl MapConfig {
-    pub fn validate(&self) -> anyhow::Result<()> {
-        let positive = |field: &str, v: f64| {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = |field: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                anyhow::bail!("map.{field} must be a positive number, got {v}")
+                Err(invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ))
             }
         };
-        positive("resolution_m", self.resolution_m)?;
-        positive("size_m[0]", self.size_m[0])?;
-        positive("size_m[1]", self.size_m[1])?;
+        positive("map.resolution_m", self.resolution_m)?;
+        positive("map.size_m[0]", self.size_m[0])?;
+        positive("map.size_m[1]", self.size_m[1])?;
         if !(self.origin_m[0].is_finite() && self.origin_m[1].is_finite()) {
-            anyhow::bail!("map.origin_m must be finite, got {:?}", self.origin_m);
+            return Err(invalid(
+                "map.origin_m",
+                format!("must be finite, got {:?}", self.origin_m),
+            ));
         }
         if !(self.planning_margin_m.is_finite() && self.planning_margin_m >= 0.0) {
-            anyhow::bail!(
-                "map.planning_margin_m must be >= 0, got {}",
-                self.planning_margin_m
-            );
+            return Err(invalid(
+                "map.planning_margin_m",
+                format!("must be >= 0, got {}", self.planning_margin_m),
+            ));
         }
         if !(self.likely_collapse_radius_m.is_finite()
             && (0.0..=20.0).contains(&self.likely_collapse_radius_m))
         {
-            anyhow::bail!(
-                "map.likely_collapse_radius_m must be in [0, 20] m, got {}",
-                self.likely_collapse_radius_m
-            );
+            return Err(invalid(
+                "map.likely_collapse_radius_m",
+                format!(
+                    "must be in [0, 20] m, got {}",
+                    self.likely_collapse_radius_m
+                ),
+            ));
         }
         let cells = (self.size_m[0] / self.resolution_m) * (self.size_m[1] / self.resolution_m);
         if cells > 16.0e6 {
-            anyhow::bail!("map is {cells} cells; at most 16 million (4000 x 4000) are supported");
+            return Err(invalid(
+                "map.size_m",
+                format!(
+                    "makes {cells} cells at map.resolution_m; at most 16 million (4000 x 4000) \
+                     are supported"
+                ),
+            ));
         }
         Ok(())
     }
@@ -212,13 +243,13 @@ impl Default for MissionConfig {
 pub const MAX_TIMEOUT_S: f64 = 86_400.0;
 
 impl MissionConfig {
-    pub fn validate(&self) -> anyhow::Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if !(self.timeout_s.is_finite() && self.timeout_s >= 0.0 && self.timeout_s <= MAX_TIMEOUT_S)
         {
-            anyhow::bail!(
-                "mission.timeout_s must be in [0, {MAX_TIMEOUT_S}] s, got {}",
-                self.timeout_s
-            );
+            return Err(invalid(
+                "mission.timeout_s",
+                format!("must be in [0, {MAX_TIMEOUT_S}] s, got {}", self.timeout_s),
+            ));
         }
         Ok(())
     }
@@ -292,16 +323,60 @@ impl Default for PersistConfig {
 }
 
 impl PersistConfig {
-    pub fn validate(&self) -> anyhow::Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if !(self.snapshot_interval_s.is_finite() && self.snapshot_interval_s >= 0.0) {
-            anyhow::bail!(
-                "persist.snapshot_interval_s must be >= 0 s, got {}",
-                self.snapshot_interval_s
-            );
+            return Err(invalid(
+                "persist.snapshot_interval_s",
+                format!("must be >= 0 s, got {}", self.snapshot_interval_s),
+            ));
         }
         if self.dir.as_os_str().is_empty() {
-            anyhow::bail!("persist.dir must not be empty");
+            return Err(invalid("persist.dir", "must not be empty".to_owned()));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_configuration_error_names_its_field_and_keeps_its_kind() {
+        let err = BaseConfig::from_toml_str("[map]\nresolution_m = 0.0\n").unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ConfigError::Invalid {
+                    field: "map.resolution_m",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert_eq!(
+            err.to_string(),
+            "map.resolution_m must be a positive number, got 0"
+        );
+        // A terrain constant: the terrain crate's own error, unchanged.
+        let err = BaseConfig::from_toml_str("[terrain.planner]\ninflation_radius_m = -1.0\n")
+            .unwrap_err();
+        assert!(matches!(err, ConfigError::Terrain(_)), "{err:?}");
+        assert!(err.to_string().contains("inflation_radius_m"), "{err}");
+        // Not TOML: the TOML error, with its line, is the message.
+        let err = BaseConfig::from_toml_str("[mission]\ntimeout_s = \"soon\"\n").unwrap_err();
+        let ConfigError::Parse(toml) = &err else {
+            panic!("{err:?}")
+        };
+        assert!(toml.span().is_some(), "{err}");
+        assert!(err.to_string().contains("timeout_s"), "{err}");
+    }
+
+    #[test]
+    fn a_station_is_not_made_from_an_invalid_configuration() {
+        let mut config = BaseConfig::default();
+        config.persist.dir = "".into();
+        let err = crate::state::Station::new(config).err().expect("refused");
+        assert_eq!(err.to_string(), "persist.dir must not be empty");
     }
 }

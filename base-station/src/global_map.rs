@@ -24,7 +24,7 @@ use std::collections::VecDeque;
 
 use protocol::LocalMap;
 use protocol::mapfile::MapFile;
-use terrain::grid_map::{Geometry, GridMap, Index, Position};
+use terrain::grid_map::{Geometry, GridMap, GridMapError, Index, Position};
 use terrain::planner::{NO_OBSTACLE, squared_distance_transform};
 use terrain::registration::{LayerFusion, RegistrationStats, register};
 use terrain::semantics::{PLANTS, WATER};
@@ -48,8 +48,10 @@ pub enum MapRefused {
     TooLarge { width: u32, height: u32, max: usize },
     #[error("lies entirely outside the global map")]
     Outside,
-    #[error("{0}")]
-    Map(String),
+    #[error(transparent)]
+    Map(#[from] GridMapError),
+    #[error(transparent)]
+    Registration(#[from] terrain::registration::RegistrationError),
 }
 
 /// What one registration did.
@@ -128,7 +130,7 @@ impl GlobalMap {
         config: &MapConfig,
         fusion: Vec<LayerFusion>,
         max_collapsibility: f64,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, GridMapError> {
         let r = config.resolution_m;
         let width = (config.size_m[0] / r).round() as usize;
         let height = (config.size_m[1] / r).round() as usize;
@@ -258,22 +260,21 @@ impl GlobalMap {
             local.height as usize,
             Position::new(local.origin_x_m, local.origin_y_m),
         )
-        .map_err(|e| MapRefused::Map(e.to_string()))?;
+        .map_err(MapRefused::from)?;
         let rect = overlap(&g, &lg).ok_or(MapRefused::Outside)?;
         let layers = local
             .layers
             .into_iter()
             .map(|l| (l.name, l.values))
             .collect();
-        let local_map =
-            GridMap::from_row_major(lg, layers).map_err(|e| MapRefused::Map(e.to_string()))?;
+        let local_map = GridMap::from_row_major(lg, layers).map_err(MapRefused::from)?;
         let stats = register(
             &mut self.map,
             &local_map,
             &self.fusion,
             self.change_threshold,
         )
-        .map_err(|e| MapRefused::Map(e.to_string()))?;
+        .map_err(MapRefused::from)?;
         self.seq += 1;
         self.known = self.known.union(rect);
         let planning_changed = self.refresh_planning(rect);
@@ -355,10 +356,10 @@ impl GlobalMap {
             file.height,
             Position::new(file.origin_x_m, file.origin_y_m),
         )
-        .map_err(|e| MapRefused::Map(e.to_string()))?;
+        .map_err(MapRefused::from)?;
         let names: Vec<String> = self.map.layer_names().map(str::to_owned).collect();
         let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-        let mut map = GridMap::new(geometry, &refs).map_err(|e| MapRefused::Map(e.to_string()))?;
+        let mut map = GridMap::new(geometry, &refs).map_err(MapRefused::from)?;
         let mut ignored = Vec::new();
         let mut known: Option<(usize, usize, usize, usize)> = None;
         for (name, values) in &file.layers {

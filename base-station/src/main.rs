@@ -650,7 +650,7 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
         .terrain
         .planner
         .validate()
-        .map_err(|e| anyhow::anyhow!("planner settings: {e}"))?;
+        .context("planner settings")?;
     let mut station = Station::new(config.clone())?;
     station.load_map(&file)?;
     let started = std::time::Instant::now();

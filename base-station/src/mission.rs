@@ -516,7 +516,7 @@ async fn drive(
     let [gx, gy] = scenario.robot.goal_m;
     let tolerance = scenario.robot.goal_tolerance_m;
     hub.apply(|s| s.set_goal(robot, gx, gy, tolerance))
-        .map_err(|e| anyhow::anyhow!("setting the goal: {e}"))?;
+        .context("setting the goal")?;
     // The agent ends on its own at the run's outcome (the scenario's time limit bounds it in
     // simulated time); Ctrl-C ends it early.
     tokio::select! {

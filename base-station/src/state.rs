@@ -19,7 +19,7 @@ use protocol::{
 use serde_json::{Value, json};
 use terrain::grid_map::Position;
 
-use crate::config::{BaseConfig, MAX_TIMEOUT_S, PolicyMode};
+use crate::config::{BaseConfig, ConfigError, MAX_TIMEOUT_S, PolicyMode};
 use crate::global_map::{CellRect, GlobalMap, MapRefused};
 use crate::planning::{RobotPlanner, changed_under_path};
 use crate::saved::{self, SavedRobot};
@@ -257,8 +257,18 @@ pub struct Station {
     bounds: Option<[[f64; 2]; 2]>,
 }
 
+/// Why a [`Station`] could not be made from a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum StationError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The `[map]` section validates but its grid cannot be laid out.
+    #[error("the global map of the [map] section cannot be laid out")]
+    Map(#[from] terrain::grid_map::GridMapError),
+}
+
 impl Station {
-    pub fn new(config: BaseConfig) -> anyhow::Result<Self> {
+    pub fn new(config: BaseConfig) -> Result<Self, StationError> {
         config.validate()?;
         let fusion = config.map.fusion(&config.terrain);
         let mut map = GlobalMap::new(

@@ -173,12 +173,12 @@ impl FileConfig {
         };
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading the configuration {}", path.display()))?;
-        let config: FileConfig =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let config: FileConfig = toml::from_str(&text)
+            .with_context(|| format!("in the configuration {}", path.display()))?;
         config
             .terrain
             .validate()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            .with_context(|| format!("in the configuration {}", path.display()))?;
         Ok(config)
     }
 }
@@ -323,8 +323,8 @@ fn run_agent(args: RunArgs) -> Result<()> {
         .robot_id
         .or(file.robot_id.clone())
         .unwrap_or_else(|| "robot-1".into());
-    let robot_id = RobotId::new(robot_id.clone())
-        .map_err(|e| anyhow::anyhow!("robot id {robot_id:?}: {e}"))?;
+    let robot_id =
+        RobotId::new(robot_id.clone()).with_context(|| format!("robot id {robot_id:?}"))?;
     let mut zenoh = file.zenoh.clone();
     if !args.connect.is_empty() {
         zenoh.connect = args.connect.clone();
@@ -460,9 +460,9 @@ fn calibrate(common: &CommonArgs, probes: usize) -> Result<()> {
         let joints = hw
             .geometry()
             .joints_for_target(target)
-            .map_err(|e| anyhow::anyhow!("probe {k}: {e}"))?;
+            .with_context(|| format!("probe {k}"))?;
         hw.start_probe(joints)
-            .map_err(|e| anyhow::anyhow!("probe {k}: the arm refused: {e}"))?;
+            .with_context(|| format!("probe {k}: the arm refused"))?;
         let reading = loop {
             sim.step(0.05);
             if let ProbeStatus::Done(reading) = sim.hardware().poll() {

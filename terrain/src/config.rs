@@ -29,17 +29,20 @@ pub struct TerrainConfig {
 
 #[derive(Debug, Error)]
 pub enum ConfigError {
+    /// Not TOML, or a field of the wrong type or name (the TOML error says which, and where).
     #[error("invalid terrain configuration: {0}")]
-    Parse(String),
+    Parse(toml::de::Error),
     #[error("invalid terrain configuration: {field}: {reason}")]
     Invalid { field: String, reason: String },
+    /// A `[planner]` constant out of its range (the planner's own check).
+    #[error("invalid terrain configuration: planner: {0}")]
+    Planner(crate::planner::PrepareError),
 }
 
 impl TerrainConfig {
     /// Parses and validates a TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let config: TerrainConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let config: TerrainConfig = toml::from_str(text).map_err(ConfigError::Parse)?;
         config.validate()?;
         Ok(config)
     }
@@ -123,9 +126,7 @@ impl TerrainConfig {
             "regions.candidate_spacing_m",
             self.regions.candidate_spacing_m,
         )?;
-        self.planner
-            .validate()
-            .map_err(|e| invalid("planner", e.to_string()))?;
+        self.planner.validate().map_err(ConfigError::Planner)?;
         Ok(())
     }
 }
