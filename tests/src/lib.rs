@@ -290,9 +290,23 @@ pub fn set_goal(http_port: u16, goal: [f64; 2]) {
 /// `robot-agent --sim scenarios/seed-lab.toml --outcome DIR/NAME-outcome.json ARGS...`; returns
 /// the process and the outcome file's path.
 pub fn seed_lab_agent(dir: &Path, name: &str, args: &[&str]) -> (Proc, PathBuf) {
+    sim_agent(&scenario("seed-lab"), dir, name, args)
+}
+
+/// The known-safe route of the fault, security and soak tests: `tests/fixtures/open-route.toml`,
+/// seed-lab's world (so [`seed_lab_base_config`] fits it) with nothing but firm, level soil. A
+/// test that measures a fault drives the robot here, so that it fails for its fault only, never
+/// because the autonomy took a wrong turn over questionable ground.
+pub fn route_agent(dir: &Path, name: &str, args: &[&str]) -> (Proc, PathBuf) {
+    let route = workspace().join("tests/fixtures/open-route.toml");
+    sim_agent(&route, dir, name, args)
+}
+
+/// A simulated robot agent on `scenario`, writing its outcome to `<dir>/<name>-outcome.json`.
+fn sim_agent(scenario: &Path, dir: &Path, name: &str, args: &[&str]) -> (Proc, PathBuf) {
     let outcome = dir.join(format!("{name}-outcome.json"));
     let (sim, out) = (
-        scenario("seed-lab").display().to_string(),
+        scenario.display().to_string(),
         outcome.display().to_string(),
     );
     let mut all = vec!["--sim", sim.as_str(), "--outcome", out.as_str()];

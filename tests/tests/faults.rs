@@ -4,6 +4,8 @@
 //!
 //! The robot runs in real time here (not lockstep): a fault is about wall-clock behaviour. A
 //! Zenoh session of the test's own watches the robot's poses while the base station is down.
+//! The robot walks the tests' open route (`tests/fixtures/open-route.toml`), so that a fault
+//! test fails for its fault, not because the autonomy did.
 
 // Tests may unwrap: a panic is the failure report.
 #![allow(clippy::unwrap_used)]
@@ -15,7 +17,7 @@ use std::time::{Duration, Instant};
 use protocol::{RobotKey, RobotPose, Topic, decode};
 use serde_json::Value;
 use tests::{
-    Proc, free_port, http, out_dir, read_json, robot, seed_lab_agent, seed_lab_base_config, serve,
+    Proc, free_port, http, out_dir, read_json, robot, route_agent, seed_lab_base_config, serve,
     set_goal, wait_for, wait_online,
 };
 
@@ -85,7 +87,7 @@ fn start_base(dir: &Path, name: &str, config: &Path, http_port: u16, agent: &str
 fn start_agent(dir: &Path, name: &str, listen: &str, extra: &[&str]) -> Proc {
     let mut args = vec!["--listen", listen, "--realtime-factor", "1.5"];
     args.extend_from_slice(extra);
-    seed_lab_agent(dir, name, &args).0
+    route_agent(dir, name, &args).0
 }
 
 /// Waits until the robot stands at x >= `x_m` (it is walking the mission).
@@ -117,7 +119,7 @@ fn killing_the_base_station_stops_the_robot_and_a_restart_finishes_the_mission()
     set_goal(http_port, [9.3, 2.0]);
     walked_to(http_port, 2.0);
     // Let a snapshot or two be written, and crash the base station while the robot walks (not
-    // while it stands probing): the stop is what is measured. Note the map's seq just before.
+    // while it stands): the stop is what is measured. Note the map's seq just before.
     std::thread::sleep(Duration::from_millis(1500));
     wait_for("the robot walking", Duration::from_secs(60), || {
         let log = poses.lock().unwrap();
@@ -187,15 +189,10 @@ fn killing_the_base_station_stops_the_robot_and_a_restart_finishes_the_mission()
         lost <= 10,
         "{lost} updates lost with 1 s snapshots at 5 maps/s"
     );
-    let restarted_log = std::fs::read_to_string(dir.join("base-restarted.log")).unwrap();
-    assert!(
-        restarted_log.contains("loaded the global map"),
-        "{restarted_log}"
-    );
-    assert!(
-        restarted_log.contains("restored the saved goal"),
-        "{restarted_log}"
-    );
+    // The saved goal is back, the one the operator set before the crash.
+    let restored = robot(http_port).expect("the saved robot is back");
+    assert_eq!(restored["goal"]["x_m"].as_f64(), Some(9.3), "{restored}");
+    assert_eq!(restored["goal"]["y_m"].as_f64(), Some(2.0), "{restored}");
     let outcome = finished(&mut agent, &dir.join("agent-outcome.json"));
     assert_eq!(outcome["outcome"], "reached_goal", "{outcome}");
     assert_eq!(outcome["falls"], 0);
@@ -250,9 +247,22 @@ fn a_killed_agent_shows_offline_and_a_restarted_one_rejoins_and_finishes() {
     let outcome = finished(&mut again, &dir.join("agent-restarted-outcome.json"));
     assert_eq!(outcome["outcome"], "reached_goal", "{outcome}");
     assert_eq!(outcome["falls"], 0);
-    let log = std::fs::read_to_string(dir.join("agent-restarted.log")).unwrap();
-    assert!(log.contains("new goal"), "the goal was not re-sent:\n{log}");
-    assert!(log.contains("starting where the robot stands"), "{log}");
+    // The restarted agent got its goal from the base station (its own record of the commands
+    // it obeyed), and started where the robot stood.
+    let goals: Vec<&Value> = outcome["commands_obeyed"]
+        .as_array()
+        .expect("commands_obeyed in the outcome")
+        .iter()
+        .filter(|c| c["command"] == "goal")
+        .collect();
+    assert_eq!(goals.len(), 1, "the goal was not re-sent: {outcome}");
+    assert_eq!(goals[0]["goal_id"], at_kill["goal"]["goal_id"], "{outcome}");
+    let rest = 9.3 - pose["x_m"].as_f64().unwrap();
+    let walked = outcome["path_length_m"].as_f64().unwrap();
+    assert!(
+        walked < rest + 1.0,
+        "walked {walked} m for the {rest} m left: not from where the robot stood"
+    );
 }
 
 /// Garbage on every key the two processes subscribe to, for a whole mission.
@@ -319,7 +329,7 @@ fn garbage_on_every_key_is_dropped_counted_and_the_mission_completes() {
         http_port,
         &["--zenoh-listen", &base_zenoh],
     );
-    let (mut agent, outcome_path) = seed_lab_agent(
+    let (mut agent, outcome_path) = route_agent(
         &dir,
         "agent",
         &[

@@ -14,8 +14,8 @@ use std::time::Duration;
 
 use protocol::{Goal, GoalId, RobotKey, RobotPose, StopCommand, Topic, decode, encode};
 use tests::{
-    free_port, out_dir, read_json, seed_lab_agent, seed_lab_base_config, serve, set_goal,
-    wait_online, workspace,
+    free_port, out_dir, read_json, route_agent, seed_lab_base_config, serve, set_goal, wait_online,
+    workspace,
 };
 
 /// A config file of the repository with its certificate paths pointed at `certs`.
@@ -74,7 +74,7 @@ fn only_the_base_station_drives_the_robot_over_the_secured_link() {
     let base_json5 = config("base.json5", &certs, &dir, "base-secret");
     let endpoint = format!("tls/127.0.0.1:{}", free_port());
     let robot_config = robot_json5.display().to_string();
-    let (mut agent, outcome) = seed_lab_agent(
+    let (mut agent, outcome) = route_agent(
         &dir,
         "agent",
         &[
@@ -181,8 +181,8 @@ fn only_the_base_station_drives_the_robot_over_the_secured_link() {
     assert!(status.success(), "{}", agent.log_tail(30));
     let result = read_json(&outcome);
     // The base station's goal moved the robot (towards x = 9.3 m; the forged goal is behind it),
-    // and nothing stopped it but the mission itself. (How far it gets in the minute is the
-    // autonomy's business: it walks the 1.2 m to the first patch, then probes its way across.)
+    // and nothing stopped it but the mission itself (on the tests' open route it walks
+    // straight to the goal).
     assert_eq!(result["falls"], 0, "{result}");
     assert!(
         result["path_length_m"].as_f64().unwrap() > 1.0,

@@ -1,4 +1,5 @@
-//! A soak: one base station and one agent, the robot sent back and forth across seed-lab for
+//! A soak: one base station and one agent, the robot sent back and forth along the tests' open
+//! route (`tests/fixtures/open-route.toml`: seed-lab's world, nothing on it) for
 //! `TERRAPROBE_SOAK_S` simulated seconds (default 360; the figures in RELIABILITY.md come from
 //! 1800), in lockstep. Memory (VmRSS) and open file counts of both processes are sampled, 40
 //! times spread over simulated time, from `/proc` (a test that cannot read them fails), and the
@@ -18,8 +19,8 @@
 use std::time::{Duration, Instant};
 
 use tests::{
-    free_port, http, out_dir, read_json, robot, seed_lab_agent, seed_lab_base_config, serve,
-    set_goal, wait_online,
+    free_port, http, out_dir, read_json, robot, route_agent, seed_lab_base_config, serve, set_goal,
+    wait_online,
 };
 
 /// VmRSS in KiB and the number of open file descriptors of a process.
@@ -67,7 +68,7 @@ fn back_and_forth_for_a_long_time_memory_and_files_stay_flat() {
         &["--zenoh-listen", &zenoh],
     );
     let soak_limit = soak_s.to_string();
-    let (mut agent, outcome_path) = seed_lab_agent(
+    let (mut agent, outcome_path) = route_agent(
         &dir,
         "agent",
         &[
