@@ -355,7 +355,7 @@ mod tests {
         // Wide enough for the conservative disc: the usual plan.
         let wide = plan(1.4).expect("a path through a 1.4 m gap");
         assert!(!wide.narrow);
-        // 0.75 m: too narrow for the 0.4 m disc, wide enough for the body lengthwise (0.3 m).
+        // 0.75 m: too narrow for the 0.4 m disc, wide enough for the body lengthwise (0.25 m).
         let narrow = plan(0.75).expect("a path through a 0.75 m gap");
         assert!(narrow.narrow);
         assert!(
@@ -364,8 +364,9 @@ mod tests {
                 .iter()
                 .all(|w| w[0] < 4.8 || w[0] > 5.2 || (w[1] - 3.0).abs() < 0.1)
         );
-        // 0.45 m: not even lengthwise; and with the narrow search off, 0.75 m is no way either.
-        let closed = plan(0.45).expect_err("no path through a 0.45 m gap");
+        // 0.35 m: not even lengthwise (the body is 0.31 m wide); and with the narrow search
+        // off, 0.75 m is no way either.
+        let closed = plan(0.35).expect_err("no path through a 0.35 m gap");
         assert!(closed.contains("impassable"), "{closed}");
         let off = PlannerConfig {
             narrow_inflation_radius_m: config.inflation_radius_m,

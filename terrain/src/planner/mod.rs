@@ -104,13 +104,15 @@ pub struct PlannerConfig {
     /// patch, and a turn there put a foot on it.
     pub inflation_radius_m: f64,
     /// When no path exists with `inflation_radius_m`, one is sought with this radius instead: a
-    /// way the body fits through lengthwise (half its width, the local map's hazard margin and
-    /// the local planner's margins), where it cannot turn in place. The robot's own local
+    /// way the body fits through lengthwise, where it cannot turn in place. The robot's own local
     /// planner and shield, which sweep the exact box, decide whether and how it goes there; the
     /// conservative disc stays the rule wherever it finds a path. Must be finite and `>= 0`; at
-    /// or above `inflation_radius_m` there is no such second search. Default 0.3 m: a ford
-    /// narrowed to about 1.1 m by collapsing verdicts at both rims (`ditch-ford`, camera noise
-    /// doubled, seed 8) had no path at 0.4 m and ended a false `no_path`.
+    /// or above `inflation_radius_m` there is no such second search. Default 0.25 m: half the
+    /// default body's width (0.155 m), the local planner's margin (0.03 m), one 5 cm cell of the
+    /// map's rasterisation and the shield's margin (0.015 m). A ford narrowed to about 1.1 m by
+    /// collapsing verdicts at both rims (`ditch-ford`, camera noise doubled, seed 8) had no path
+    /// at 0.4 m, and a field of boulders 0.5-1.3 m apart (`boulder-forest`) none at 0.3 m: both
+    /// ended a false `no_path`.
     pub narrow_inflation_radius_m: f64,
     /// Paths keep this far from impassable cells where they can: entering a cell whose centre
     /// lies nearer than this to an impassable cell's costs up to `comfort_cost` more per metre,
@@ -140,7 +142,7 @@ impl Default for PlannerConfig {
             impassable_threshold: 0.05,
             unknown_score: 0.9,
             inflation_radius_m: 0.4,
-            narrow_inflation_radius_m: 0.3,
+            narrow_inflation_radius_m: 0.25,
             comfort_radius_m: 0.6,
             comfort_cost: 1.0,
         }
