@@ -364,8 +364,9 @@ mod tests {
                 .iter()
                 .all(|w| w[0] < 4.8 || w[0] > 5.2 || (w[1] - 3.0).abs() < 0.1)
         );
-        // 0.35 m: not even lengthwise (the body is 0.31 m wide); and with the narrow search
-        // off, 0.75 m is no way either.
+        // 0.35 m: narrower than twice the narrow radius (0.25 m: the body's half-width and
+        // the local margins), so no way even lengthwise; and with the narrow search off,
+        // 0.75 m is no way either.
         let closed = plan(0.35).expect_err("no path through a 0.35 m gap");
         assert!(closed.contains("impassable"), "{closed}");
         let off = PlannerConfig {

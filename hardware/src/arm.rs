@@ -198,12 +198,20 @@ pub enum ProbeStatus {
 /// Why the arm refused a probe.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ArmError {
+    /// The message carries the reach error's own (not as a source, so that a chain prints it
+    /// once).
     #[error("joints outside the arm's limits: {0}")]
-    OutOfReach(#[from] ReachError),
+    OutOfReach(ReachError),
     #[error("the base is moving; command zero velocity and wait until it stands still")]
     BaseMoving,
     #[error("another probe is running")]
     Busy,
+}
+
+impl From<ReachError> for ArmError {
+    fn from(e: ReachError) -> Self {
+        Self::OutOfReach(e)
+    }
 }
 
 /// A force-sensing probing arm driver.

@@ -259,8 +259,11 @@ fn a_killed_agent_shows_offline_and_a_restarted_one_rejoins_and_finishes() {
     assert_eq!(goals[0]["goal_id"], at_kill["goal"]["goal_id"], "{outcome}");
     let rest = 9.3 - pose["x_m"].as_f64().unwrap();
     let walked = outcome["path_length_m"].as_f64().unwrap();
+    // From where it stood it walks the rest less the goal's 0.3 m tolerance; from the
+    // scenario's start it would walk 8.2 m, more than this bound once it stood past x = 1.3 m
+    // (it is killed past 2 m).
     assert!(
-        walked < rest + 1.0,
+        walked < rest + 0.2,
         "walked {walked} m for the {rest} m left: not from where the robot stood"
     );
 }

@@ -177,6 +177,10 @@ fn only_the_base_station_drives_the_robot_over_the_secured_link() {
         attempts += 1;
         std::thread::sleep(Duration::from_millis(100));
     }
+    assert!(
+        attempts >= 20,
+        "only {attempts} rounds of forgery before the mission ended: the test tried too little"
+    );
     let status = agent.wait(Duration::from_secs(180));
     assert!(status.success(), "{}", agent.log_tail(30));
     let result = read_json(&outcome);
