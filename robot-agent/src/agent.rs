@@ -1249,10 +1249,7 @@ impl Agent {
             let around = self
                 .constraints
                 .picture([pose.x_m, pose.y_m], 1.0, |cell, flags| {
-                    let centre = [
-                        (cell[0] as f64 + 0.5) * g.resolution_m,
-                        (cell[1] as f64 + 0.5) * g.resolution_m,
-                    ];
+                    let centre = g.lattice_centre(cell);
                     if feet.contains(&cell) {
                         Some(if flags == 0 { 'F' } else { 'X' })
                     } else if trail.contains(cell) {
@@ -1526,12 +1523,9 @@ impl Agent {
             self.driver
                 .first_touch(&self.constraints, &plan, self.config.shield.sweep())?;
         let g = self.constraints.geometry();
-        let res = g.resolution_m;
         let centre = |t: &crate::motion::constraints::Touch| {
-            Position::new(
-                (t.cell[0] as f64 + 0.5) * res,
-                (t.cell[1] as f64 + 0.5) * res,
-            )
+            let [x, y] = g.lattice_centre(t.cell);
+            Position::new(x, y)
         };
         let here = Position::new(at.x_m, at.y_m);
         // A foot on unprobed ground the body may reach over: the probe goes on the foot's
@@ -1563,7 +1557,10 @@ impl Agent {
                     .iter()
                     .filter(|t| t.reasons & reason::NEAR_HAZARD != 0)
                     .flat_map(|t| {
-                        g.circle_indices(centre(t), self.config.constraints.hazard_margin_m + res)
+                        g.circle_indices(
+                            centre(t),
+                            self.config.constraints.hazard_margin_m + g.resolution_m,
+                        )
                     })
                     .filter(|&i| self.constraints.flags(i) & reason::UNPROBED != 0)
                     .map(|i| g.position_of(i))

@@ -169,6 +169,14 @@ impl Geometry {
         ]
     }
 
+    /// The centre of world lattice cell `cell`, in metres (`[x, y]`).
+    pub fn lattice_centre(&self, cell: [i64; 2]) -> [f64; 2] {
+        [
+            (cell[0] as f64 + 0.5) * self.resolution_m,
+            (cell[1] as f64 + 0.5) * self.resolution_m,
+        ]
+    }
+
     fn origin_cell_for_center(&self, center: Position) -> [i64; 2] {
         let c = self.lattice_cell(center);
         [

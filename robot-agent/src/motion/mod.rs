@@ -322,7 +322,6 @@ impl Driver {
     /// Why no primitive leaves `pose` (see [`LocalPlanner::refusals`]), for people: one entry
     /// per refused primitive, "v/w: reasons at (x, y) after d m".
     pub fn refusals(&mut self, map: &ConstraintMap, pose: Pose2) -> Vec<String> {
-        let res = map.geometry().resolution_m;
         self.planner
             .refusals(map, &self.body, pose, Some(&self.trail))
             .into_iter()
@@ -331,15 +330,16 @@ impl Driver {
                     "{:+.2}/{:+.2}: allowed",
                     cmd.forward_mps, cmd.yaw_rate_radps
                 ),
-                Some((p, t)) => format!(
-                    "{:+.2}/{:+.2}: {} at ({:.3}, {:.3}) after {:.3} m",
-                    cmd.forward_mps,
-                    cmd.yaw_rate_radps,
-                    reason::describe(t.reasons),
-                    (t.cell[0] as f64 + 0.5) * res,
-                    (t.cell[1] as f64 + 0.5) * res,
-                    (p.x_m - pose.x_m).hypot(p.y_m - pose.y_m)
-                ),
+                Some((p, t)) => {
+                    let [x, y] = map.geometry().lattice_centre(t.cell);
+                    format!(
+                        "{:+.2}/{:+.2}: {} at ({x:.3}, {y:.3}) after {:.3} m",
+                        cmd.forward_mps,
+                        cmd.yaw_rate_radps,
+                        reason::describe(t.reasons),
+                        p.distance_to(pose)
+                    )
+                }
             })
             .collect()
     }

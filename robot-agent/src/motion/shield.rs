@@ -15,7 +15,7 @@
 
 use std::collections::{HashSet, VecDeque};
 
-use hardware::{Body, Pose2, VelocityCommand};
+use hardware::{Body, Pose2, VelocityCommand, wrap_angle};
 use serde::{Deserialize, Serialize};
 
 use super::constraints::{ConstraintMap, Sweep, Touch, reason};
@@ -411,18 +411,12 @@ impl<'a> Motion<'a> {
         map.box_touches(&body_box, &mut self.scratch);
         let g = map.geometry();
         let res = g.resolution_m;
-        let centre = |t: &Touch| {
-            [
-                (t.cell[0] as f64 + 0.5) * res,
-                (t.cell[1] as f64 + 0.5) * res,
-            ]
-        };
         let circumscribed = body.circumscribed_radius_m();
         if let Some(t) = self.scratch.iter().find(|t| {
             if self.start_contact.binary_search(t).is_ok() {
                 return false;
             }
-            let c = centre(t);
+            let c = g.lattice_centre(t.cell);
             let s0 = self.start_box.clearance_to_square(c, res);
             let floor = s0 - self.contact_tol_m - 1e-9;
             if s0 >= near || plain.clearance_to_square(c, res) < floor {
@@ -435,8 +429,8 @@ impl<'a> Motion<'a> {
             let Some(prev) = prev else {
                 return false;
             };
-            let travel = (pose.x_m - prev.x_m).hypot(pose.y_m - prev.y_m)
-                + angle_between(prev.heading_rad, pose.heading_rad).abs() * circumscribed;
+            let travel = pose.distance_to(prev)
+                + wrap_angle(pose.heading_rad - prev.heading_rad).abs() * circumscribed;
             let dip = (s0 / 2.0).min(1e-3);
             let substep = (2.0 * dip / 1.2).max(5e-5);
             let n = (travel / substep).ceil() as usize;
@@ -451,22 +445,12 @@ impl<'a> Motion<'a> {
     }
 }
 
-/// The heading from `a` to `b`, the short way round (radians).
-fn angle_between(a: f64, b: f64) -> f64 {
-    let d = (b - a).rem_euclid(std::f64::consts::TAU);
-    if d > std::f64::consts::PI {
-        d - std::f64::consts::TAU
-    } else {
-        d
-    }
-}
-
 /// The pose a fraction `t` of the way from `a` to `b` (position and heading, the short way).
 fn interpolate(a: Pose2, b: Pose2, t: f64) -> Pose2 {
     Pose2::new(
         a.x_m + t * (b.x_m - a.x_m),
         a.y_m + t * (b.y_m - a.y_m),
-        a.heading_rad + t * angle_between(a.heading_rad, b.heading_rad),
+        a.heading_rad + t * wrap_angle(b.heading_rad - a.heading_rad),
     )
 }
 
@@ -537,13 +521,9 @@ impl Shield {
             let checked = motion.allowed_from(map, body, prev, *p);
             prev = *p;
             if let Err(t) = checked {
-                let res = map.geometry().resolution_m;
                 return Err(Blocked {
                     after_s: self.config.horizon_s * (k + 1) as f64 / n as f64,
-                    at_m: [
-                        (t.cell[0] as f64 + 0.5) * res,
-                        (t.cell[1] as f64 + 0.5) * res,
-                    ],
+                    at_m: map.geometry().lattice_centre(t.cell),
                     reasons: t.reasons,
                 });
             }

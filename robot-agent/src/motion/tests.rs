@@ -424,6 +424,27 @@ fn random_map_of(blobs: &[(u8, f64, f64, f64)], kinds: &[u8]) -> ConstraintMap {
     from_ascii(&text, 0.05, Position::new(0.0, 0.0))
 }
 
+/// The oracle of the shield's properties: if the default shield passes `cmd` from `start`, the
+/// first pose within its horizon, tested every `step_m` of motion, at which the body touches a
+/// hard cell.
+fn passed_and_touched(
+    map: &ConstraintMap,
+    b: &Body,
+    start: Pose2,
+    cmd: VelocityCommand,
+    step_m: f64,
+) -> Option<Pose2> {
+    let mut shield = Shield::new(ShieldConfig::default());
+    shield.check(cmd, start, b, map, None).ok()?;
+    let cmd = b.clamp(cmd);
+    let h = shield.config().horizon_s;
+    let speed = cmd.forward_mps.abs() + cmd.yaw_rate_radps.abs() * b.circumscribed_radius_m();
+    let n = ((speed * h / step_m).ceil() as usize).max(1);
+    (1..=n)
+        .map(|k| start.advance(cmd, h * k as f64 / n as f64))
+        .find(|p| touches(map, *p, 0.0))
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(400))]
 
@@ -443,17 +464,8 @@ proptest! {
         let start = Pose2::new(x, y, heading);
         prop_assume!(!touches(&map, start, 0.0));
         let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
-        let mut shield = Shield::new(ShieldConfig::default());
-        if shield.check(cmd, start, &b, &map, None).is_ok() {
-            let cmd = b.clamp(cmd);
-            let h = shield.config().horizon_s;
-            let speed = cmd.forward_mps.abs() + cmd.yaw_rate_radps.abs() * b.circumscribed_radius_m();
-            let n = ((speed * h / 0.002).ceil() as usize).max(1);
-            for k in 1..=n {
-                let p = start.advance(cmd, h * k as f64 / n as f64);
-                prop_assert!(!touches(&map, p, 0.0), "passed {cmd:?} from {start:?} touches at {p:?}");
-            }
-        }
+        let touched = passed_and_touched(&map, &b, start, cmd, 0.002);
+        prop_assert!(touched.is_none(), "passed {cmd:?} from {start:?} touches at {touched:?}");
     }
 }
 
@@ -484,17 +496,8 @@ proptest! {
         let start = probe(d);
         prop_assume!(!touches(&map, start, 0.0));
         let cmd = VelocityCommand { forward_mps: forward, yaw_rate_radps: yaw };
-        let mut shield = Shield::new(ShieldConfig::default());
-        if shield.check(cmd, start, &b, &map, None).is_ok() {
-            let cmd = b.clamp(cmd);
-            let h = shield.config().horizon_s;
-            let speed = cmd.forward_mps.abs() + cmd.yaw_rate_radps.abs() * b.circumscribed_radius_m();
-            let n = ((speed * h / 0.0005).ceil() as usize).max(1);
-            for k in 1..=n {
-                let p = start.advance(cmd, h * k as f64 / n as f64);
-                prop_assert!(!touches(&map, p, 0.0), "passed {cmd:?} from {start:?} touches at {p:?}");
-            }
-        }
+        let touched = passed_and_touched(&map, &b, start, cmd, 0.0005);
+        prop_assert!(touched.is_none(), "passed {cmd:?} from {start:?} touches at {touched:?}");
     }
 }
 
