@@ -166,7 +166,13 @@ impl RobotPlanner {
             .cells
             .iter()
             .map(|c| (c.y + y0) * g.width + c.x + x0)
-            .collect();
+            .collect::<Vec<usize>>();
+        if narrow {
+            // The narrow tier plans on the planning scores, so it may or may not cross ground
+            // that the preferred scores close: say which, from the path's own cells.
+            let (planning, preferred) = (map.planning(), map.preferred());
+            through_likely_collapse = cells.iter().any(|&i| preferred[i] < planning[i]);
+        }
         let mut waypoints = simplify(&path.cells)
             .into_iter()
             .map(|c| {
@@ -358,6 +364,8 @@ mod tests {
         // 0.75 m: too narrow for the 0.4 m disc, wide enough for the body lengthwise (0.25 m).
         let narrow = plan(0.75).expect("a path through a 0.75 m gap");
         assert!(narrow.narrow);
+        // Nothing here was found collapsing: the narrow path crosses no such ground.
+        assert!(!narrow.through_likely_collapse);
         assert!(
             narrow
                 .waypoints
