@@ -22,6 +22,10 @@
 //! scores with the narrow footprint (`PlannerConfig::narrow_inflation_radius_m`: a way the body
 //! fits through lengthwise; the robot's local planner decides how it goes there). Each tier keeps
 //! its own prepared window and memory.
+//!
+//! A robot's planner also keeps its [`Impasse`]s: discs where that robot could not get on along
+//! its path although the map shows a way (its body did not fit where perception smeared an
+//! obstacle, say). Every tier takes them as impassable for that robot, until its goal changes.
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{
@@ -50,6 +54,20 @@ pub struct PlannedPath {
     pub window: CellRect,
 }
 
+/// A disc of ground one robot could not pass: its planner takes every cell whose centre lies
+/// inside as impassable (T = 0).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Impasse {
+    pub centre: [f64; 2],
+    pub radius_m: f64,
+}
+
+impl Impasse {
+    fn contains(&self, p: Position) -> bool {
+        (p.x - self.centre[0]).hypot(p.y - self.centre[1]) <= self.radius_m
+    }
+}
+
 /// One robot's planner: the search's scratch buffers, the prepared window and what the
 /// searches learned about the cost to the goal, kept between plans.
 ///
@@ -67,6 +85,10 @@ pub struct RobotPlanner {
     fallback: Tier,
     /// On the planning scores with the narrow footprint, when the conservative one has none.
     narrow: Tier,
+    /// Where this robot could not pass, and a count of their changes (a change prepares every
+    /// tier anew).
+    impasses: Vec<Impasse>,
+    impasses_version: u64,
 }
 
 /// What one tier keeps between plans.
@@ -83,6 +105,7 @@ struct Prepared {
     config: PlannerConfig,
     generation: u64,
     seq: u64,
+    impasses_version: u64,
 }
 
 impl RobotPlanner {
@@ -93,6 +116,27 @@ impl RobotPlanner {
         let (c, d) = self.fallback.memory.stats();
         let (e, f) = self.narrow.memory.stats();
         (a + c + e, b + d + f)
+    }
+
+    /// Where this robot could not pass (see [`Impasse`]).
+    pub fn impasses(&self) -> &[Impasse] {
+        &self.impasses
+    }
+
+    /// Takes `impasse` as impassable from the next plan on.
+    pub fn close(&mut self, impasse: Impasse) {
+        self.impasses.push(impasse);
+        self.impasses_version += 1;
+    }
+
+    /// Forgets every impasse (a new goal: the operator may know better); whether there were any.
+    pub fn reopen(&mut self) -> bool {
+        if self.impasses.is_empty() {
+            return false;
+        }
+        self.impasses.clear();
+        self.impasses_version += 1;
+        true
     }
 
     /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
@@ -132,9 +176,12 @@ impl RobotPlanner {
             preferred,
             fallback,
             narrow: narrow_tier,
+            impasses,
+            impasses_version,
         } = self;
+        let closed = (&impasses[..], *impasses_version);
         let mut plan_on = |tier: &mut Tier, values: &[f32], config: &PlannerConfig| {
-            prepare(tier, window_values, map, values, config, window)?;
+            prepare(tier, window_values, map, values, config, window, closed)?;
             let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
             Ok::<_, String>(match config.algorithm {
                 Algorithm::AStar => planner.plan_remembering(prepared, from, to, &mut tier.memory),
@@ -198,8 +245,8 @@ impl RobotPlanner {
 }
 
 /// Makes `tier.prepared` the planning grid of `window` on `values` (a layer of `map`) as it is
-/// now: updated over the cells rewritten since it was prepared if it can be, prepared anew
-/// otherwise.
+/// now, with the `closed` impasses (and their version) impassable: updated over the cells
+/// rewritten since it was prepared if it can be, prepared anew otherwise.
 fn prepare(
     tier: &mut Tier,
     window_values: &mut Vec<f32>,
@@ -207,17 +254,21 @@ fn prepare(
     planning: &[f32],
     config: &PlannerConfig,
     window: CellRect,
+    closed: (&[Impasse], u64),
 ) -> Result<(), String> {
     let width = map.geometry().width;
     let (generation, seq) = (map.generation(), map.seq());
+    let (impasses, impasses_version) = closed;
     if let Some(p) = tier.prepared.as_mut()
         && p.window == window
         && p.config == *config
+        && p.impasses_version == impasses_version
         && let Some(rewritten) = map.rewritten_since(p.generation, p.seq)
     {
         let rect = rewritten.intersection(window);
         if !rect.is_empty() {
             copy_rect(planning, width, rect, window_values);
+            close_impasses(map, rect, impasses, window_values);
             let in_window = CellRect::new(
                 rect.x0 - window.x0,
                 rect.y0 - window.y0,
@@ -232,6 +283,7 @@ fn prepare(
         return Ok(());
     }
     copy_rect(planning, width, window, window_values);
+    close_impasses(map, window, impasses, window_values);
     let grid = TraversabilityGrid {
         width: window.width,
         height: window.height,
@@ -245,8 +297,34 @@ fn prepare(
         config: *config,
         generation,
         seq,
+        impasses_version,
     });
     Ok(())
+}
+
+/// Sets the cells of `rect` (copied into `values` row by row) that lie in an impasse to 0.
+fn close_impasses(map: &GlobalMap, rect: CellRect, impasses: &[Impasse], values: &mut [f32]) {
+    if rect.is_empty() {
+        return;
+    }
+    let g = map.geometry();
+    for impasse in impasses {
+        let r = impasse.radius_m;
+        let (lo, hi) = (
+            map.index_of(Position::new(impasse.centre[0] - r, impasse.centre[1] - r)),
+            map.index_of(Position::new(impasse.centre[0] + r, impasse.centre[1] + r)),
+        );
+        // Clamp the disc's box to the map (an index off the map is the map's edge).
+        let (x0, y0) = lo.map_or((0, 0), |i| (i.x, i.y));
+        let (x1, y1) = hi.map_or((g.width - 1, g.height - 1), |i| (i.x, i.y));
+        for y in y0.max(rect.y0)..=y1.min(rect.y1() - 1) {
+            for x in x0.max(rect.x0)..=x1.min(rect.x1() - 1) {
+                if impasse.contains(g.position_of(Index::new(x, y))) {
+                    values[(y - rect.y0) * rect.width + (x - rect.x0)] = 0.0;
+                }
+            }
+        }
+    }
 }
 
 /// The cells of `rect` of a row-major layer `width` cells wide, row by row, into `out`.
@@ -392,6 +470,58 @@ mod tests {
                 )
                 .is_err()
         );
+    }
+
+    /// An impasse on a gap closes it for that robot's planner (every tier), the next way is
+    /// taken, and reopening restores the first; a plan kept between calls matches a fresh one.
+    #[test]
+    fn an_impasse_closes_the_way_the_robot_could_not_pass_until_reopened() {
+        let config = PlannerConfig::default();
+        // Two narrow gaps (0.75 m: the narrow tier's), at y = 3 and y = 5.
+        let mut map = walled(0.75);
+        map.set_override(&[], Position::new(4.8, 4.6), Position::new(5.2, 5.4), 1.0);
+        let (start, goal) = (Position::new(4.0, 3.0), Position::new(9.0, 3.0));
+        let mut planner = RobotPlanner::default();
+        let crosses_at = |p: &PlannedPath| {
+            let w = &p.waypoints;
+            w.windows(2)
+                .find(|s| s[0][0] <= 5.0 && s[1][0] >= 5.0)
+                .map(|s| {
+                    let u = (5.0 - s[0][0]) / (s[1][0] - s[0][0]).max(1e-9);
+                    s[0][1] + u * (s[1][1] - s[0][1])
+                })
+                .expect("the path crosses the wall")
+        };
+        let first = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        assert!((crosses_at(&first) - 3.0).abs() < 0.2, "{first:?}");
+        planner.close(Impasse {
+            centre: [5.0, 3.0],
+            radius_m: 0.3,
+        });
+        let round = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        assert!((crosses_at(&round) - 5.0).abs() < 0.2, "{round:?}");
+        let mut fresh = RobotPlanner::default();
+        fresh.close(Impasse {
+            centre: [5.0, 3.0],
+            radius_m: 0.3,
+        });
+        assert_eq!(
+            fresh
+                .plan(&map, &config, 3.0, start, goal)
+                .unwrap()
+                .waypoints,
+            round.waypoints
+        );
+        planner.close(Impasse {
+            centre: [5.0, 5.0],
+            radius_m: 0.3,
+        });
+        assert!(planner.plan(&map, &config, 3.0, start, goal).is_err());
+        assert_eq!(planner.impasses().len(), 2);
+        assert!(planner.reopen());
+        assert!(!planner.reopen());
+        let again = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        assert_eq!(again.waypoints, first.waypoints);
     }
 
     #[test]

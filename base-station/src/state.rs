@@ -21,7 +21,7 @@ use terrain::grid_map::Position;
 
 use crate::config::{BaseConfig, ConfigError, MAX_TIMEOUT_S, PolicyMode};
 use crate::global_map::{CellRect, GlobalMap, MapRefused};
-use crate::planning::{RobotPlanner, changed_under_path};
+use crate::planning::{Impasse, RobotPlanner, changed_under_path};
 use crate::saved::{self, SavedRobot};
 
 /// A robot whose last sign of life is older than this shows as offline, even while its
@@ -35,6 +35,12 @@ pub const LOG_LEN: usize = 1000;
 pub const MAX_PROBES: usize = 4096;
 /// Half the side of the box overridden around a probe whose request (and so region) is unknown.
 const UNKNOWN_REGION_HALF_M: f64 = 0.5;
+/// Where a robot that got stuck walking could not pass: a disc of this radius on its path...
+pub const IMPASSE_RADIUS_M: f64 = 0.3;
+/// ...at least this far along the path from where it stands (about a body length ahead, beyond
+/// the ground under its own body), and no nearer to it than the disc's radius plus the
+/// planner's footprint, so that the robot's own cell stays plannable.
+pub const IMPASSE_AHEAD_M: f64 = 0.8;
 
 /// A message to one robot.
 #[derive(Clone, Debug, PartialEq)]
@@ -498,12 +504,68 @@ impl Station {
             robot.time_s,
             format!("robot {id}: {:?} {}", status.mode, status.reason),
         );
+        let stuck_walking = status.mode == RobotMode::Stuck
+            && robot
+                .status
+                .as_ref()
+                .is_some_and(|s| s.mode == RobotMode::Walking);
         robot.status = Some(status);
         out.console.push(ConsoleEvent::Robot(id.clone()));
         if changed {
             self.event(&mut out, time_s, "info", text);
         }
+        if stuck_walking {
+            self.close_impasse(id, &mut out);
+        }
         out
+    }
+
+    /// A robot got stuck walking its path: the map shows a way its body did not find (an
+    /// obstacle perception smeared across a narrow gate, say). Its planner takes the ground
+    /// [`IMPASSE_AHEAD_M`] along the path as impassable for it from now on (until its goal
+    /// changes), and replans: another way, or `no_path` where there is none.
+    fn close_impasse(&mut self, id: &RobotId, out: &mut Outputs) {
+        let clearance_m = IMPASSE_RADIUS_M + self.config.terrain.planner.inflation_radius_m;
+        let Some(robot) = self.robots.get_mut(id) else {
+            return;
+        };
+        let (Some(pose), Some(path)) = (&robot.pose, &robot.path) else {
+            return;
+        };
+        let here = [pose.x_m, pose.y_m];
+        let step_m = self.map.geometry().resolution_m;
+        let mut s = IMPASSE_AHEAD_M;
+        let centre = loop {
+            match protocol::point_along(&path.waypoints, here, s) {
+                None => return,
+                Some(p) if (p[0] - here[0]).hypot(p[1] - here[1]) > clearance_m => break p,
+                Some(_) => s += step_m,
+            }
+        };
+        robot.planner.close(Impasse {
+            centre,
+            radius_m: IMPASSE_RADIUS_M,
+        });
+        let (time_s, reason) = (
+            robot.time_s,
+            robot
+                .status
+                .as_ref()
+                .map_or("", |s| s.reason.as_str())
+                .to_owned(),
+        );
+        self.event(
+            out,
+            time_s,
+            "warn",
+            format!(
+                "robot {id} is stuck on its path ({reason}): the planner takes the ground \
+                 within {IMPASSE_RADIUS_M} m of ({:.2}, {:.2}) as impassable for it until its \
+                 goal changes, and seeks another way",
+                centre[0], centre[1]
+            ),
+        );
+        self.replan(id, false, "impasse", out);
     }
 
     /// Registers a local map and answers it with a [`PathUpdate`] (lockstep contract). A refused
@@ -1038,7 +1100,16 @@ impl Station {
         out.robot(id, ToRobot::Goal(goal.clone()));
         let robot = self.robot_entry(id);
         robot.goal = Some(goal);
+        let reopened = robot.planner.reopen();
         let time_s = robot.time_s;
+        if reopened {
+            self.event(
+                &mut out,
+                time_s,
+                "info",
+                format!("robot {id}: a new goal; the places it could not pass are open again"),
+            );
+        }
         self.event(
             &mut out,
             time_s,
@@ -1276,6 +1347,12 @@ impl Station {
                 }
             }
             Err(why) => {
+                let closed = robot.planner.impasses().len();
+                let why = if closed == 0 {
+                    why
+                } else {
+                    format!("{why} (with {closed} place(s) closed where the robot could not pass)")
+                };
                 robot.path = None;
                 robot.path_cells.clear();
                 let repeated = robot.no_path.as_deref() == Some(why.as_str());
@@ -1332,6 +1409,7 @@ impl Station {
             "commands_obeyed": robot.status.as_ref().map_or(0, |s| s.commands_obeyed),
             "commands_refused": robot.status.as_ref().map_or(0, |s| s.commands_refused),
             "footprint": {"length_m": 2.0 * r, "width_m": 2.0 * r},
+            "impasses": robot.planner.impasses().iter().map(|i| json!({"x_m": i.centre[0], "y_m": i.centre[1], "radius_m": i.radius_m})).collect::<Vec<_>>(),
         });
         if with_trail {
             v["trail"] = json!(robot.trail);

@@ -44,6 +44,53 @@ pub enum Plan {
     NoPath { reason: String },
 }
 
+/// The point `s_m` metres along the polyline `waypoints` from its point nearest `from`; `None`
+/// when the polyline ends sooner (or is empty).
+pub fn point_along(waypoints: &[[f64; 2]], from: [f64; 2], s_m: f64) -> Option<[f64; 2]> {
+    let mut left = s_m.max(0.0);
+    if let [only] = waypoints {
+        return (left == 0.0).then_some(*only);
+    }
+    let lerp =
+        |a: [f64; 2], b: [f64; 2], u: f64| [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])];
+    // The nearest point: its segment and how far along that segment it lies.
+    let mut nearest = (0, 0.0, f64::INFINITY);
+    for (i, pair) in waypoints.windows(2).enumerate() {
+        let (a, b) = (pair[0], pair[1]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let u = if len2 > 0.0 {
+            (((from[0] - a[0]) * dx + (from[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let p = lerp(a, b, u);
+        let d = (p[0] - from[0]).hypot(p[1] - from[1]);
+        if d < nearest.2 {
+            nearest = (i, u * len2.sqrt(), d);
+        }
+    }
+    let (first, mut offset) = (nearest.0, nearest.1);
+    for pair in waypoints.windows(2).skip(first) {
+        let (a, b) = (pair[0], pair[1]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        if offset + left <= len {
+            return Some(lerp(
+                a,
+                b,
+                if len > 0.0 {
+                    (offset + left) / len
+                } else {
+                    0.0
+                },
+            ));
+        }
+        left -= len - offset;
+        offset = 0.0;
+    }
+    None
+}
+
 impl Validate for PathUpdate {
     fn validate(&self) -> Result<(), ValidationError> {
         validate::stamp("stamp_s", self.stamp_s)?;
@@ -218,5 +265,28 @@ pub struct BaseHeartbeat {
 impl Validate for BaseHeartbeat {
     fn validate(&self) -> Result<(), ValidationError> {
         validate::stamp("stamp_s", self.stamp_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::point_along;
+
+    #[test]
+    fn a_point_along_a_polyline_is_measured_over_its_corners_from_the_nearest_point() {
+        let path = [[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]];
+        let start = [0.0, 0.0];
+        assert_eq!(point_along(&path, start, 0.0), Some([0.0, 0.0]));
+        assert_eq!(point_along(&path, start, 0.5), Some([0.5, 0.0]));
+        assert_eq!(point_along(&path, start, 2.0), Some([1.0, 1.0]));
+        assert_eq!(point_along(&path, start, 3.0), Some([1.0, 2.0]));
+        assert_eq!(point_along(&path, start, 3.1), None);
+        // From beside the path's middle: measured from the point nearest it.
+        assert_eq!(point_along(&path, [0.5, -0.3], 1.0), Some([1.0, 0.5]));
+        assert_eq!(point_along(&path, [1.4, 1.0], 0.5), Some([1.0, 1.5]));
+        assert_eq!(point_along(&path, [1.4, 1.0], 1.5), None);
+        assert_eq!(point_along(&[], start, 0.0), None);
+        assert_eq!(point_along(&[[2.0, 2.0]], start, 0.0), Some([2.0, 2.0]));
+        assert_eq!(point_along(&[[2.0, 2.0]], start, 0.5), None);
     }
 }

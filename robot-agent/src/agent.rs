@@ -813,10 +813,17 @@ impl Agent {
             Plan::Planned { length_m, .. } => Some(*length_m),
             _ => None,
         });
+        let path_ahead = self.path.as_ref().and_then(|p| match &p.update.plan {
+            Plan::Planned { waypoints, .. } => {
+                protocol::point_along(waypoints, [odom.x_m, odom.y_m], crate::mission::AHEAD_M)
+            }
+            _ => None,
+        });
         Facts {
             hold,
             goal_reached,
             path_m,
+            path_ahead,
             base_still: odom.is_still(),
             position: [odom.x_m, odom.y_m],
         }

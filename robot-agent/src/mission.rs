@@ -150,6 +150,10 @@ pub enum State {
         since: Nanos,
         /// The path length when the robot got stuck: a path that differs enough ends it.
         path_m: Option<f64>,
+        /// The path's point [`AHEAD_M`] along it then: a path that leaves another way ends it
+        /// too (the base station closes where a stuck robot could not pass, and the way round
+        /// may be little longer).
+        ahead: Option<[f64; 2]>,
     },
     Done,
 }
@@ -207,6 +211,10 @@ impl State {
     }
 }
 
+/// How far along the base station's path [`Facts::path_ahead`] lies: about where the robot's
+/// next body length goes.
+pub const AHEAD_M: f64 = 1.0;
+
 /// What the agent observed this tick, in the order it matters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Facts {
@@ -215,6 +223,8 @@ pub struct Facts {
     pub goal_reached: bool,
     /// The base station's path length from the robot, if it has a fresh one.
     pub path_m: Option<f64>,
+    /// That path's point [`AHEAD_M`] along it, if it is that long.
+    pub path_ahead: Option<[f64; 2]>,
     pub base_still: bool,
     /// Where the robot stands (odometry, metres): progress needs motion.
     pub position: [f64; 2],
@@ -472,11 +482,16 @@ fn transition(
             )
         }
 
-        (State::Stuck { path_m, .. }, Event::Tick(f)) => {
-            let changed = match (path_m, f.path_m) {
+        (State::Stuck { path_m, ahead, .. }, Event::Tick(f)) => {
+            let longer = match (path_m, f.path_m) {
                 (Some(a), Some(b)) => (a - b).abs() > config.path_change_m,
                 _ => false,
             };
+            let elsewhere = match (ahead, f.path_ahead) {
+                (Some(a), Some(b)) => (a[0] - b[0]).hypot(a[1] - b[1]) > config.progress_m,
+                _ => false,
+            };
+            let changed = longer || elsewhere;
             if changed {
                 *progress = Some(Progress {
                     best_m: f.path_m.unwrap_or(f64::INFINITY),
@@ -534,6 +549,7 @@ fn transition(
                         reason: reason.clone(),
                         since: now,
                         path_m: f.path_m,
+                        ahead: f.path_ahead,
                     }),
                     Vec::new(),
                     reason,
@@ -703,6 +719,7 @@ mod tests {
             hold: None,
             goal_reached: false,
             path_m: Some(10.0),
+            path_ahead: Some([1.0, 0.0]),
             base_still: true,
             position: [0.0, 0.0],
         }
@@ -862,6 +879,39 @@ mod tests {
             },
         );
         assert!(matches!(m.state(), State::Following { .. }));
+    }
+
+    /// The base station closed where the robot could not pass, and the way round it is about
+    /// as long: a path that leaves elsewhere ends `Stuck` too; one that wobbles a little does
+    /// not.
+    #[test]
+    fn a_path_that_leaves_another_way_ends_stuck() {
+        let config = MissionConfig::default();
+        let mut m = Mission::new(config.clone());
+        let mut t = 0.0;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < config.stuck_after_s + 1.0, "not stuck at {t} s");
+            t += 0.05;
+            tick(&mut m, t, facts());
+        }
+        let wobble = Facts {
+            path_m: Some(10.2),
+            path_ahead: Some([1.0, 0.1]),
+            ..facts()
+        };
+        tick(&mut m, t + 1.0, wobble);
+        assert!(matches!(m.state(), State::Stuck { .. }), "{:?}", m.state());
+        let round = Facts {
+            path_m: Some(10.4),
+            path_ahead: Some([0.8, 0.6]),
+            ..facts()
+        };
+        tick(&mut m, t + 2.0, round);
+        assert!(
+            matches!(m.state(), State::Following { .. }),
+            "{:?}",
+            m.state()
+        );
     }
 
     #[test]

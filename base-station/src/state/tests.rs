@@ -706,3 +706,95 @@ fn ground_near_a_probe_that_collapsed_is_avoided_while_another_way_exists() {
     assert!(robot.through_likely_collapse);
     assert!(!river_crossing(&s, &a).is_empty());
 }
+
+fn status(stamp_s: f64, mode: protocol::RobotMode, reason: &str) -> RobotStatus {
+    RobotStatus {
+        stamp_s,
+        mode,
+        reason: reason.to_owned(),
+        goal_id: None,
+        goal_reached: false,
+        path_age_s: None,
+        last_path_seq: None,
+        probes_completed: 0,
+        maps_published: 0,
+        commands_obeyed: 0,
+        commands_refused: 0,
+    }
+}
+
+/// A robot that gets stuck walking where the map shows a way (a gate its body did not find):
+/// the ground ahead on its path closes for it, so the base station answers another way, then
+/// `no_path` when it is stuck there too; a new goal opens both again. A robot stuck while it
+/// waits for a decision closes nothing.
+#[test]
+fn a_robot_stuck_on_its_path_closes_the_ground_ahead_and_gets_another_way_or_none() {
+    use protocol::RobotMode::{Stuck, Walking};
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = id("alpha");
+    s.on_presence(&a, true, now);
+    s.on_pose(&a, pose(1, 1.0, 4.2, 5.0), now);
+    // A wall at x = 5 with two narrow gaps (0.75 m, y = 5 and y = 7.5), everything else free.
+    let gaps = |x: f64, y: f64| {
+        let wall = (4.9..5.1).contains(&x);
+        let open = (y - 5.0).abs() < 0.375 || (y - 7.5).abs() < 0.375;
+        if wall && !open { 0.0 } else { 1.0 }
+    };
+    s.keep_within([1.0, 1.0], [9.0, 9.0]);
+    s.on_local_map(&a, t_map(1, 1.0, gaps), now);
+    s.set_goal(&a, 8.0, 5.0, 0.3).unwrap();
+    let crossing = |s: &Station| {
+        let w = &s
+            .robot(&a)
+            .unwrap()
+            .path
+            .as_ref()
+            .expect("a path")
+            .waypoints;
+        w.windows(2)
+            .find(|p| p[0][0] <= 5.0 && p[1][0] >= 5.0)
+            .map(|p| {
+                p[0][1] + (5.0 - p[0][0]) / (p[1][0] - p[0][0]).max(1e-9) * (p[1][1] - p[0][1])
+            })
+            .expect("the path crosses the wall")
+    };
+    assert!((crossing(&s) - 5.0).abs() < 0.2);
+    // Waiting for a decision and then stuck: nothing closes.
+    s.on_status(
+        &a,
+        status(2.0, protocol::RobotMode::WaitingForApproval, "probe 1"),
+        now,
+    );
+    s.on_status(&a, status(62.0, Stuck, "no progress"), now);
+    assert!(s.robot(&a).unwrap().planner.impasses().is_empty());
+    // Walking, then stuck: the near gap closes; the path takes the far one.
+    s.on_status(&a, status(63.0, Walking, "following the path"), now);
+    let out = s.on_status(&a, status(123.0, Stuck, "no progress"), now);
+    assert_eq!(paths(&out).len(), 1, "replanned at once");
+    let closed = s.robot(&a).unwrap().planner.impasses().to_vec();
+    assert_eq!(closed.len(), 1);
+    let c = closed[0].centre;
+    assert!(
+        (c[0] - 4.2).hypot(c[1] - 5.0) > 0.7,
+        "{c:?} is clear of the robot"
+    );
+    assert!((crossing(&s) - 7.5).abs() < 0.2);
+    // Walking the new way, stuck at the far gate: no way is left.
+    s.on_pose(&a, pose(2, 130.0, 4.3, 7.5), now);
+    s.on_status(&a, status(130.0, Walking, "following the path"), now);
+    let out = s.on_status(&a, status(190.0, Stuck, "no progress"), now);
+    let p = paths(&out);
+    let Plan::NoPath { reason } = &p[0].plan else {
+        panic!("{:?}", p[0].plan)
+    };
+    assert!(reason.contains("2 place(s) closed"), "{reason}");
+    // A new goal opens them again.
+    s.set_goal(&a, 8.0, 5.2, 0.3).unwrap();
+    assert!(s.robot(&a).unwrap().planner.impasses().is_empty());
+    assert!(s.robot(&a).unwrap().path.is_some());
+    assert_eq!(
+        s.snapshot_json(now)["robots"][0]["impasses"],
+        serde_json::json!([])
+    );
+}
