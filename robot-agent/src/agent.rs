@@ -146,6 +146,12 @@ struct Need {
 const MAX_ARRIVAL_MISSES: u32 = 3;
 /// On the probing planner's relaxed map, unprobed ground costs this much more per metre.
 const RELAXED_UNPROBED_COST: f32 = 2.0;
+/// How often the motion layer replans without a reason that cannot wait.
+const REPLAN_PERIOD: Nanos = Nanos::from_millis(250);
+/// The longest wait after searches that found nothing (see `Agent::failed_searches`): a way
+/// that opens is found within this, and a robot that stands hemmed in does not spend its
+/// processor on the same failing search at every map.
+const MAX_FAILED_REPLAN_PERIOD: Nanos = Nanos::from_millis(1000);
 
 /// What the base station says to the robot, decoded and validated.
 #[derive(Clone, Debug, PartialEq)]
@@ -281,6 +287,10 @@ pub struct Agent {
     guidance: Option<Guidance>,
     /// When the motion layer may replan next without a reason that cannot wait.
     next_replan: Nanos,
+    /// Searches in a row that found no plan: each waits twice as long as the one before for the
+    /// next (from the replanning period to `MAX_FAILED_REPLAN_PERIOD`), since a search that
+    /// fails costs its whole budget and the robot stands meanwhile.
+    failed_searches: u32,
     /// Plans to a probe pose that ended where the arm reached no spot, in a row, and the
     /// lattice cell of the spot they were for (a rebuilt field for the same spot keeps the count).
     arrival_misses: ([i64; 2], u32),
@@ -384,6 +394,7 @@ impl Agent {
             seeds: Vec::new(),
             guidance: None,
             next_replan: Nanos::ZERO,
+            failed_searches: 0,
             arrival_misses: ([i64::MIN; 2], 0),
             probe_near: None,
             probe_spread: SpotSpread {
@@ -1219,10 +1230,16 @@ impl Agent {
     }
 
     fn replan(&mut self, now: Nanos, pose: Pose2, aim: Aim) -> Planned {
-        self.next_replan = now + Nanos::from_millis(250);
         let planned = self
             .driver
             .replan(&self.constraints, &self.field, pose, aim);
+        self.failed_searches = if planned == Planned::Nothing {
+            self.failed_searches.saturating_add(1)
+        } else {
+            0
+        };
+        let wait = REPLAN_PERIOD.0 << self.failed_searches.saturating_sub(1).min(8);
+        self.next_replan = now + Nanos(wait.min(MAX_FAILED_REPLAN_PERIOD.0));
         debug!(
             t = format!("{:.2}", now.as_secs_f64()),
             x = format!("{:.2}", pose.x_m),
