@@ -69,6 +69,10 @@ struct PlanArgs {
     /// else the configuration's).
     #[arg(long, value_name = "M")]
     inflation_radius: Option<f64>,
+    /// How near the goal the path may end when the footprint cannot take the goal itself
+    /// (metres; the scenario format's default).
+    #[arg(long, value_name = "M", default_value_t = 0.3)]
+    goal_tolerance: f64,
     /// `astar` or `dijkstra` (default: as saved with the map).
     #[arg(long, value_name = "ALGORITHM")]
     algorithm: Option<String>,
@@ -636,6 +640,12 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
         file.width as f64 * file.resolution_m,
         file.height as f64 * file.resolution_m,
     ];
+    if !(args.goal_tolerance.is_finite() && args.goal_tolerance >= 0.0) {
+        anyhow::bail!(
+            "--goal-tolerance must be a distance in metres (0 or more), got {}",
+            args.goal_tolerance
+        );
+    }
     if let Some(r) = args.inflation_radius {
         config.terrain.planner.inflation_radius_m = r;
     }
@@ -660,6 +670,7 @@ fn plan(args: PlanArgs) -> anyhow::Result<()> {
         config.map.planning_margin_m,
         terrain::grid_map::Position::new(args.start[0], args.start[1]),
         terrain::grid_map::Position::new(args.goal[0], args.goal[1]),
+        args.goal_tolerance,
     );
     let took_ms = started.elapsed().as_secs_f64() * 1e3;
     let common = serde_json::json!({

@@ -276,6 +276,16 @@ pub fn oracle_path_length_on(
             .then(|| Index::new(x as usize, y as usize))
     };
     let (start, goal) = (cell(scenario.robot.start_m)?, cell(scenario.robot.goal_m)?);
+    // Reaching the goal is coming within its tolerance: a goal the body cannot take (beside a
+    // boulder) is reached at the nearest cell it can, as the base station's planner does (with
+    // a cell to spare: these cells are coarser).
+    let reach_cells = ((scenario.robot.goal_tolerance_m - RES_M).max(0.0) / RES_M + 1e-6) as i64;
+    let goal = crate::planning::takeable_goal(
+        &prepared,
+        goal,
+        reach_cells,
+        terrain::planner::CellClass::Impassable,
+    );
     Planner::new()
         .plan(&prepared, start, goal)
         .ok()

@@ -29,7 +29,7 @@
 
 use terrain::grid_map::{Index, Position};
 use terrain::planner::{
-    Algorithm, Blocked, GoalMemory, PlanError, Planner, PlannerConfig, PreparedGrid,
+    Algorithm, Blocked, CellClass, GoalMemory, PlanError, Planner, PlannerConfig, PreparedGrid,
     TraversabilityGrid, cell_centre,
 };
 
@@ -140,6 +140,11 @@ impl RobotPlanner {
     }
 
     /// Plans from `start` to `goal` on `map`. The error is a reason for people, in world terms.
+    ///
+    /// A goal the footprint cannot take (a spot just before a wall, closer to it than the
+    /// planner's disc) is reached at the nearest cell the footprint can take within
+    /// `goal_tolerance_m` less a cell of the goal, if there is one: the robot counts the goal
+    /// reached within its tolerance.
     pub fn plan(
         &mut self,
         map: &GlobalMap,
@@ -147,6 +152,7 @@ impl RobotPlanner {
         margin_m: f64,
         start: Position,
         goal: Position,
+        goal_tolerance_m: f64,
     ) -> Result<PlannedPath, String> {
         let g = *map.geometry();
         let start_cell = map.index_of(start).ok_or_else(|| {
@@ -180,9 +186,11 @@ impl RobotPlanner {
             impasses_version,
         } = self;
         let closed = (&impasses[..], *impasses_version);
+        let reach_cells = ((goal_tolerance_m - g.resolution_m).max(0.0) / g.resolution_m + 1e-6) as i64;
         let mut plan_on = |tier: &mut Tier, values: &[f32], config: &PlannerConfig| {
             prepare(tier, window_values, map, values, config, window, closed)?;
             let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
+            let to = takeable_goal(prepared, to, reach_cells, CellClass::Inflated);
             Ok::<_, String>(match config.algorithm {
                 Algorithm::AStar => planner.plan_remembering(prepared, from, to, &mut tier.memory),
                 Algorithm::Dijkstra => planner.plan(prepared, from, to),
@@ -227,8 +235,11 @@ impl RobotPlanner {
                 [p.x, p.y]
             })
             .collect::<Vec<_>>();
-        // The last waypoint is the goal itself rather than its cell's centre.
-        if let Some(last) = waypoints.last_mut() {
+        // The last waypoint is the goal itself rather than its cell's centre (unless the path
+        // ends at a cell near it that the footprint can take).
+        if let Some(last) = waypoints.last_mut()
+            && path.cells.last() == Some(&to)
+        {
             *last = [goal.x, goal.y];
         }
         Ok(PlannedPath {
@@ -242,6 +253,39 @@ impl RobotPlanner {
             window,
         })
     }
+}
+
+/// `goal` if the footprint can take it on `grid`, else the nearest cell within `reach_cells`
+/// of it that it can take, else `goal` (the search then says why not). Only a goal of the
+/// class `replace` is replaced (the planner's: `Inflated`, a goal on impassable ground stays
+/// refused; the oracle's grid is eroded by the footprint already: `Impassable`).
+pub fn takeable_goal(
+    grid: &PreparedGrid,
+    goal: Index,
+    reach_cells: i64,
+    replace: CellClass,
+) -> Index {
+    if grid.class(goal) != Some(replace) {
+        return goal;
+    }
+    let mut best: Option<(i64, Index)> = None;
+    for dy in -reach_cells..=reach_cells {
+        for dx in -reach_cells..=reach_cells {
+            let d2 = dx * dx + dy * dy;
+            if d2 > reach_cells * reach_cells || best.is_some_and(|(b, _)| b <= d2) {
+                continue;
+            }
+            let (x, y) = (goal.x as i64 + dx, goal.y as i64 + dy);
+            if x < 0 || y < 0 {
+                continue;
+            }
+            let cell = Index::new(x as usize, y as usize);
+            if grid.class(cell) == Some(CellClass::Free) {
+                best = Some((d2, cell));
+            }
+        }
+    }
+    best.map_or(goal, |(_, cell)| cell)
 }
 
 /// Makes `tier.prepared` the planning grid of `window` on `values` (a layer of `map`) as it is
@@ -434,6 +478,7 @@ mod tests {
                 3.0,
                 Position::new(1.0, 3.0),
                 Position::new(9.0, 3.0),
+                0.3,
             )
         };
         // Wide enough for the conservative disc: the usual plan.
@@ -466,7 +511,8 @@ mod tests {
                     &off,
                     3.0,
                     Position::new(1.0, 3.0),
-                    Position::new(9.0, 3.0)
+                    Position::new(9.0, 3.0),
+                    0.3
                 )
                 .is_err()
         );
@@ -492,13 +538,13 @@ mod tests {
                 })
                 .expect("the path crosses the wall")
         };
-        let first = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        let first = planner.plan(&map, &config, 3.0, start, goal, 0.3).unwrap();
         assert!((crosses_at(&first) - 3.0).abs() < 0.2, "{first:?}");
         planner.close(Impasse {
             centre: [5.0, 3.0],
             radius_m: 0.3,
         });
-        let round = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        let round = planner.plan(&map, &config, 3.0, start, goal, 0.3).unwrap();
         assert!((crosses_at(&round) - 5.0).abs() < 0.2, "{round:?}");
         let mut fresh = RobotPlanner::default();
         fresh.close(Impasse {
@@ -507,7 +553,7 @@ mod tests {
         });
         assert_eq!(
             fresh
-                .plan(&map, &config, 3.0, start, goal)
+                .plan(&map, &config, 3.0, start, goal, 0.3)
                 .unwrap()
                 .waypoints,
             round.waypoints
@@ -516,12 +562,47 @@ mod tests {
             centre: [5.0, 5.0],
             radius_m: 0.3,
         });
-        assert!(planner.plan(&map, &config, 3.0, start, goal).is_err());
+        assert!(planner.plan(&map, &config, 3.0, start, goal, 0.3).is_err());
         assert_eq!(planner.impasses().len(), 2);
         assert!(planner.reopen());
         assert!(!planner.reopen());
-        let again = planner.plan(&map, &config, 3.0, start, goal).unwrap();
+        let again = planner.plan(&map, &config, 3.0, start, goal, 0.3).unwrap();
         assert_eq!(again.waypoints, first.waypoints);
+    }
+
+    /// A goal just before a wall (nearer to it than the planner's disc) is reached at the
+    /// nearest cell the disc can take within the goal's tolerance (the narrow footprint's when
+    /// the disc's lie farther); with no tolerance there is no path.
+    #[test]
+    fn a_goal_just_before_a_wall_is_reached_within_its_tolerance() {
+        let config = PlannerConfig::default();
+        let map = walled(0.0);
+        let start = Position::new(1.0, 3.0);
+        let plan = |goal_x: f64, tolerance_m: f64| {
+            RobotPlanner::default().plan(
+                &map,
+                &config,
+                3.0,
+                start,
+                Position::new(goal_x, 3.0),
+                tolerance_m,
+            )
+        };
+        // The wall's face at x = 4.8; the disc (0.4 m) keeps the centre west of 4.4.
+        let near = plan(4.6, 0.3).expect("a path to within 0.3 m of (4.6, 3)");
+        let end = *near.waypoints.last().unwrap();
+        assert!(end[0] <= 4.4 && (end[0] - 4.6).hypot(end[1] - 3.0) <= 0.25, "{end:?}");
+        // A goal the disc can take is the last waypoint itself.
+        let free = plan(4.0, 0.3).unwrap();
+        assert_eq!(free.waypoints.last(), Some(&[4.0, 3.0]));
+        // No tolerance: the goal itself or nothing.
+        let none = plan(4.6, 0.0).expect_err("no path to (4.6, 3) itself");
+        assert!(none.contains("too close to impassable"), "{none}");
+        assert!(!near.narrow);
+        // Nearer still: only the narrow footprint's cells lie within the tolerance.
+        let nearer = plan(4.75, 0.3).expect("a path to within 0.3 m of (4.75, 3)");
+        let end = *nearer.waypoints.last().unwrap();
+        assert!(nearer.narrow && (end[0] - 4.75).hypot(end[1] - 3.0) <= 0.25, "{end:?}");
     }
 
     #[test]

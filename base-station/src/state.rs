@@ -1268,6 +1268,7 @@ impl Station {
                 margin_m,
                 Position::new(p.x_m, p.y_m),
                 Position::new(goal.x_m, goal.y_m),
+                goal.tolerance_m,
             ),
         };
         let took_ms = started.elapsed().as_secs_f64() * 1e3;

@@ -589,6 +589,7 @@ fn replans_that_keep_their_work_match_fresh_plans() {
             margin,
             Position::new(at[0], at[1]),
             Position::new(8.0, 5.0),
+            0.3,
         );
         match (&robot.path, fresh) {
             (Some(kept), Ok(fresh)) => {
