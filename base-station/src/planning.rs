@@ -85,10 +85,8 @@ pub struct RobotPlanner {
     fallback: Tier,
     /// On the planning scores with the narrow footprint, when the conservative one has none.
     narrow: Tier,
-    /// Where this robot could not pass, and a count of their changes (a change prepares every
-    /// tier anew).
+    /// Where this robot could not pass.
     impasses: Vec<Impasse>,
-    impasses_version: u64,
 }
 
 /// What one tier keeps between plans.
@@ -105,7 +103,8 @@ struct Prepared {
     config: PlannerConfig,
     generation: u64,
     seq: u64,
-    impasses_version: u64,
+    /// The impasses closed in it (a change prepares the window anew).
+    impasses: Vec<Impasse>,
 }
 
 impl RobotPlanner {
@@ -126,7 +125,6 @@ impl RobotPlanner {
     /// Takes `impasse` as impassable from the next plan on.
     pub fn close(&mut self, impasse: Impasse) {
         self.impasses.push(impasse);
-        self.impasses_version += 1;
     }
 
     /// Forgets every impasse (a new goal: the operator may know better); whether there were any.
@@ -135,7 +133,6 @@ impl RobotPlanner {
             return false;
         }
         self.impasses.clear();
-        self.impasses_version += 1;
         true
     }
 
@@ -183,12 +180,19 @@ impl RobotPlanner {
             fallback,
             narrow: narrow_tier,
             impasses,
-            impasses_version,
         } = self;
-        let closed = (&impasses[..], *impasses_version);
-        let reach_cells = ((goal_tolerance_m - g.resolution_m).max(0.0) / g.resolution_m + 1e-6) as i64;
+        // An impasse the robot stands in or beside (it walked on there after all) is open
+        // while it does: the robot's own cell must stay plannable.
+        let clear_m = config.inflation_radius_m + g.resolution_m;
+        let closed: Vec<Impasse> = impasses
+            .iter()
+            .filter(|i| (start.x - i.centre[0]).hypot(start.y - i.centre[1]) > i.radius_m + clear_m)
+            .copied()
+            .collect();
+        let reach_cells =
+            ((goal_tolerance_m - g.resolution_m).max(0.0) / g.resolution_m + 1e-6) as i64;
         let mut plan_on = |tier: &mut Tier, values: &[f32], config: &PlannerConfig| {
-            prepare(tier, window_values, map, values, config, window, closed)?;
+            prepare(tier, window_values, map, values, config, window, &closed)?;
             let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
             let to = takeable_goal(prepared, to, reach_cells, CellClass::Inflated);
             Ok::<_, String>(match config.algorithm {
@@ -289,8 +293,8 @@ pub fn takeable_goal(
 }
 
 /// Makes `tier.prepared` the planning grid of `window` on `values` (a layer of `map`) as it is
-/// now, with the `closed` impasses (and their version) impassable: updated over the cells
-/// rewritten since it was prepared if it can be, prepared anew otherwise.
+/// now, with the `closed` impasses impassable: updated over the cells rewritten since it was
+/// prepared if it can be, prepared anew otherwise.
 fn prepare(
     tier: &mut Tier,
     window_values: &mut Vec<f32>,
@@ -298,15 +302,14 @@ fn prepare(
     planning: &[f32],
     config: &PlannerConfig,
     window: CellRect,
-    closed: (&[Impasse], u64),
+    impasses: &[Impasse],
 ) -> Result<(), String> {
     let width = map.geometry().width;
     let (generation, seq) = (map.generation(), map.seq());
-    let (impasses, impasses_version) = closed;
     if let Some(p) = tier.prepared.as_mut()
         && p.window == window
         && p.config == *config
-        && p.impasses_version == impasses_version
+        && p.impasses == impasses
         && let Some(rewritten) = map.rewritten_since(p.generation, p.seq)
     {
         let rect = rewritten.intersection(window);
@@ -341,7 +344,7 @@ fn prepare(
         config: *config,
         generation,
         seq,
-        impasses_version,
+        impasses: impasses.to_vec(),
     });
     Ok(())
 }
@@ -546,6 +549,11 @@ mod tests {
         });
         let round = planner.plan(&map, &config, 3.0, start, goal, 0.3).unwrap();
         assert!((crosses_at(&round) - 5.0).abs() < 0.2, "{round:?}");
+        // A robot that walked into the impasse after all: open while it stands there.
+        let inside = planner
+            .plan(&map, &config, 3.0, Position::new(4.9, 3.0), goal, 0.3)
+            .expect("a plan from inside the impasse");
+        assert!((crosses_at(&inside) - 3.0).abs() < 0.2, "{inside:?}");
         let mut fresh = RobotPlanner::default();
         fresh.close(Impasse {
             centre: [5.0, 3.0],
@@ -591,7 +599,10 @@ mod tests {
         // The wall's face at x = 4.8; the disc (0.4 m) keeps the centre west of 4.4.
         let near = plan(4.6, 0.3).expect("a path to within 0.3 m of (4.6, 3)");
         let end = *near.waypoints.last().unwrap();
-        assert!(end[0] <= 4.4 && (end[0] - 4.6).hypot(end[1] - 3.0) <= 0.25, "{end:?}");
+        assert!(
+            end[0] <= 4.4 && (end[0] - 4.6).hypot(end[1] - 3.0) <= 0.25,
+            "{end:?}"
+        );
         // A goal the disc can take is the last waypoint itself.
         let free = plan(4.0, 0.3).unwrap();
         assert_eq!(free.waypoints.last(), Some(&[4.0, 3.0]));
@@ -602,7 +613,10 @@ mod tests {
         // Nearer still: only the narrow footprint's cells lie within the tolerance.
         let nearer = plan(4.75, 0.3).expect("a path to within 0.3 m of (4.75, 3)");
         let end = *nearer.waypoints.last().unwrap();
-        assert!(nearer.narrow && (end[0] - 4.75).hypot(end[1] - 3.0) <= 0.25, "{end:?}");
+        assert!(
+            nearer.narrow && (end[0] - 4.75).hypot(end[1] - 3.0) <= 0.25,
+            "{end:?}"
+        );
     }
 
     #[test]

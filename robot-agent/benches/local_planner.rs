@@ -159,6 +159,40 @@ fn bench_local_planner(c: &mut Criterion) {
             )
         })
     });
+    // The worst case: the robot hemmed in (keep-out walls 1.1 m round it) under the cost-to-go
+    // of the open map (as under a field that passes a gap the body's box does not), so the
+    // search spends its whole budget and finds no way out.
+    let (x, y, d, w) = (pose.x_m, pose.y_m, 1.1, 0.3);
+    let rect = |x0: f64, y0: f64, x1: f64, y1: f64| vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1]];
+    let pocket = Fence {
+        keep_in: None,
+        keep_out: vec![
+            rect(x - d - w, y - d - w, x + d + w, y - d),
+            rect(x - d - w, y + d, x + d + w, y + d + w),
+            rect(x - d - w, y - d, x - d, y + d),
+            rect(x + d, y - d, x + d + w, y + d),
+        ],
+    };
+    let walled = ConstraintMap::build(perception.map(), Some(&probing), &pocket, &config);
+    let exhausted = planner.plan(&walled, &body, pose, &field, &Target::Level(level), None);
+    println!(
+        "hemmed-in plan: {:?}, {} expansions (budget {})",
+        exhausted.as_ref().map(|p| p.complete),
+        planner.last_search().expansions,
+        planner_config.max_expansions
+    );
+    c.bench_function("agent/local_plan_hemmed_in_whole_budget", |b| {
+        b.iter(|| {
+            planner.plan(
+                black_box(&walled),
+                &body,
+                pose,
+                &field,
+                &Target::Level(level),
+                None,
+            )
+        })
+    });
 }
 
 criterion_group!(
