@@ -301,6 +301,20 @@ struct Progress {
     since: Nanos,
     /// Where the robot stood when it last made progress.
     at: [f64; 2],
+    /// The remaining length and the position at the last tick: a length that jumps by more
+    /// than the robot walked is a reroute; one that grows as the robot walks is walking away.
+    last: Option<(f64, [f64; 2])>,
+}
+
+impl Progress {
+    fn new(f: &Facts, now: Nanos) -> Progress {
+        Progress {
+            best_m: f.path_m.unwrap_or(f64::INFINITY),
+            since: now,
+            at: f.position,
+            last: f.path_m.map(|m| (m, f.position)),
+        }
+    }
 }
 
 /// The machine: the state and the monitor that spans the active states.
@@ -470,11 +484,7 @@ fn transition(
         }
 
         (State::Holding { .. }, Event::Tick(f)) => {
-            *progress = Some(Progress {
-                best_m: f.path_m.unwrap_or(f64::INFINITY),
-                since: now,
-                at: f.position,
-            });
+            *progress = Some(Progress::new(f, now));
             (
                 Some(State::Following { blocked: None }),
                 Vec::new(),
@@ -493,11 +503,7 @@ fn transition(
             };
             let changed = longer || elsewhere;
             if changed {
-                *progress = Some(Progress {
-                    best_m: f.path_m.unwrap_or(f64::INFINITY),
-                    since: now,
-                    at: f.position,
-                });
+                *progress = Some(Progress::new(f, now));
                 (
                     Some(State::Following { blocked: None }),
                     Vec::new(),
@@ -515,16 +521,18 @@ fn transition(
 
         // The progress monitor, in every active state.
         (_, Event::Tick(f)) if state.active() => {
-            let p = progress.get_or_insert(Progress {
-                best_m: f.path_m.unwrap_or(f64::INFINITY),
-                since: now,
-                at: f.position,
-            });
+            let p = progress.get_or_insert_with(|| Progress::new(f, now));
             if let Some(m) = f.path_m {
                 let moved = (f.position[0] - p.at[0]).hypot(f.position[1] - p.at[1]);
+                // How much longer the way got since the last tick than the robot walked: a
+                // reroute jumps; walking away from the goal (and back, rocking) does not.
+                let jump = p.last.map_or(0.0, |(last_m, last_at)| {
+                    m - last_m - (f.position[0] - last_at[0]).hypot(f.position[1] - last_at[1])
+                });
+                p.last = Some((m, f.position));
                 if !p.best_m.is_finite() {
                     (p.best_m, p.since, p.at) = (m, now, f.position);
-                } else if m > p.best_m + config.path_change_m {
+                } else if m > p.best_m + config.path_change_m && jump > config.progress_m {
                     // The base station rerouted to a longer way (the shorter one closed):
                     // progress counts along the new one, and the clock runs on.
                     p.best_m = m;
@@ -950,6 +958,25 @@ mod tests {
             "{:?}",
             m.state()
         );
+    }
+
+    /// A robot that rocks, walking 1.2 m away from the goal and back again (its remaining
+    /// length growing and shrinking as it walks), makes no progress: walking away is not a
+    /// reroute, so walking back is no new best (gate-08 seed 5 rocked so for 400 s).
+    #[test]
+    fn rocking_away_from_the_goal_and_back_is_no_progress() {
+        let config = MissionConfig::default();
+        let mut m = Mission::new(config.clone());
+        let mut t = 0.0;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < config.stuck_after_s + 5.0, "not stuck at {t} s");
+            t += 0.05;
+            // 0.4 m/s, 1.2 m each way: a 6 s cycle.
+            let phase = (t % 6.0) / 3.0;
+            let away = 1.2 * if phase < 1.0 { phase } else { 2.0 - phase };
+            tick_on(&mut m, t, 10.0 + away, -away);
+        }
+        assert!(t >= config.stuck_after_s - 0.1, "stuck at {t} s");
     }
 
     /// A path that flips between a short and a long way while the robot stands is no progress
