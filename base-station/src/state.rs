@@ -41,6 +41,9 @@ pub const IMPASSE_RADIUS_M: f64 = 0.3;
 /// the ground under its own body), and no nearer to it than the disc's radius plus the
 /// planner's footprint, so that the robot's own cell stays plannable.
 pub const IMPASSE_AHEAD_M: f64 = 0.8;
+/// A robot still stuck this long (its mission time) after a closure gets the next stretch of
+/// its path closed.
+pub const IMPASSE_REPEAT_S: f64 = 30.0;
 
 /// A message to one robot.
 #[derive(Clone, Debug, PartialEq)]
@@ -193,6 +196,9 @@ pub struct Robot {
     path_cells: Vec<usize>,
     planned_at_map_seq: u64,
     planner: RobotPlanner,
+    /// When (mission time) the base station last closed where this robot, stuck, could not
+    /// pass; `None` once it is not stuck.
+    closed_at_s: Option<f64>,
 }
 
 impl Robot {
@@ -227,6 +233,7 @@ impl Robot {
             path_cells: Vec::new(),
             planned_at_map_seq: 0,
             planner: RobotPlanner::default(),
+            closed_at_s: None,
         }
     }
 
@@ -504,17 +511,24 @@ impl Station {
             robot.time_s,
             format!("robot {id}: {:?} {}", status.mode, status.reason),
         );
-        let stuck_walking = status.mode == RobotMode::Stuck
+        let was = robot.status.as_ref().map(|s| s.mode);
+        let stuck_walking = status.mode == RobotMode::Stuck && was == Some(RobotMode::Walking);
+        // Still stuck on the same way a while after the last closure: the closure missed
+        // where the body failed; close the next stretch of the path.
+        let still_stuck = status.mode == RobotMode::Stuck
+            && was == Some(RobotMode::Stuck)
             && robot
-                .status
-                .as_ref()
-                .is_some_and(|s| s.mode == RobotMode::Walking);
+                .closed_at_s
+                .is_some_and(|t| robot.time_s - t >= IMPASSE_REPEAT_S);
+        if status.mode != RobotMode::Stuck {
+            robot.closed_at_s = None;
+        }
         robot.status = Some(status);
         out.console.push(ConsoleEvent::Robot(id.clone()));
         if changed {
             self.event(&mut out, time_s, "info", text);
         }
-        if stuck_walking {
+        if stuck_walking || still_stuck {
             self.close_impasse(id, &mut out);
         }
         out
@@ -535,13 +549,24 @@ impl Station {
         let here = [pose.x_m, pose.y_m];
         let step_m = self.map.geometry().resolution_m;
         let mut s = IMPASSE_AHEAD_M;
+        // The first point that far along, clear of the robot and outside the places closed
+        // before (a repeat closes the next stretch).
+        let closed = robot.planner.impasses();
         let centre = loop {
             match protocol::point_along(&path.waypoints, here, s) {
                 None => return,
-                Some(p) if (p[0] - here[0]).hypot(p[1] - here[1]) > clearance_m => break p,
+                Some(p)
+                    if (p[0] - here[0]).hypot(p[1] - here[1]) > clearance_m
+                        && closed.iter().all(|i| {
+                            (p[0] - i.centre[0]).hypot(p[1] - i.centre[1]) > i.radius_m
+                        }) =>
+                {
+                    break p;
+                }
                 Some(_) => s += step_m,
             }
         };
+        robot.closed_at_s = Some(robot.time_s);
         robot.planner.close(Impasse {
             centre,
             radius_m: IMPASSE_RADIUS_M,

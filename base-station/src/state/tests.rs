@@ -799,3 +799,48 @@ fn a_robot_stuck_on_its_path_closes_the_ground_ahead_and_gets_another_way_or_non
         serde_json::json!([])
     );
 }
+
+/// A robot that stays stuck after a closure (the closure missed where its body failed: the gate
+/// lies farther along) gets the next stretch of its path closed every `IMPASSE_REPEAT_S`, until
+/// the way it could not take is shut and the base station says so.
+#[test]
+fn a_robot_still_stuck_gets_the_next_stretch_closed_until_no_way_is_left() {
+    use protocol::RobotMode::{Stuck, Walking};
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = id("alpha");
+    s.on_presence(&a, true, now);
+    s.on_pose(&a, pose(1, 1.0, 2.5, 5.0), now);
+    s.keep_within([1.0, 1.0], [9.0, 9.0]);
+    // One narrow gate (0.75 m) at y = 5 in a wall at x = 5, 2.4 m ahead of the robot.
+    let gate = |x: f64, y: f64| {
+        if (4.9..5.1).contains(&x) && (y - 5.0).abs() >= 0.375 {
+            0.0
+        } else {
+            1.0
+        }
+    };
+    s.on_local_map(&a, t_map(1, 1.0, gate), now);
+    s.set_goal(&a, 8.0, 5.0, 0.3).unwrap();
+    s.on_status(&a, status(2.0, Walking, "following the path"), now);
+    s.on_status(&a, status(62.0, Stuck, "no progress"), now);
+    assert_eq!(s.robot(&a).unwrap().planner.impasses().len(), 1);
+    // Stuck again sooner than the repeat: nothing more.
+    s.on_status(&a, status(70.0, Stuck, "no progress"), now);
+    assert_eq!(s.robot(&a).unwrap().planner.impasses().len(), 1);
+    let mut t = 62.0;
+    while s.robot(&a).unwrap().no_path.is_none() {
+        t += IMPASSE_REPEAT_S + 1.0;
+        assert!(t < 62.0 + 12.0 * IMPASSE_REPEAT_S, "still a path at {t} s");
+        s.on_status(&a, status(t, Stuck, "no progress"), now);
+    }
+    let closed = s.robot(&a).unwrap().planner.impasses().to_vec();
+    assert!(closed.len() >= 2, "{closed:?}");
+    // Each closure lies outside the ones before it, and clear of the robot.
+    for (k, c) in closed.iter().enumerate() {
+        assert!((c.centre[0] - 2.5).hypot(c.centre[1] - 5.0) > 0.7, "{c:?}");
+        for d in &closed[..k] {
+            assert!((c.centre[0] - d.centre[0]).hypot(c.centre[1] - d.centre[1]) > d.radius_m);
+        }
+    }
+}
