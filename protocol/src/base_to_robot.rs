@@ -44,6 +44,28 @@ pub enum Plan {
     NoPath { reason: String },
 }
 
+/// The point of the polyline `path` nearest `from`: its segment (from `path[i]` to
+/// `path[i + 1]`), the fraction of that segment at which it lies, and its distance from `from`;
+/// `None` with fewer than two points.
+pub fn nearest_on_polyline(path: &[[f64; 2]], from: [f64; 2]) -> Option<(usize, f64, f64)> {
+    let mut best: Option<(usize, f64, f64)> = None;
+    for (i, pair) in path.windows(2).enumerate() {
+        let (a, b) = (pair[0], pair[1]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let t = if len2 > 0.0 {
+            (((from[0] - a[0]) * dx + (from[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = (a[0] + t * dx - from[0]).hypot(a[1] + t * dy - from[1]);
+        if best.is_none_or(|(_, _, bd)| d < bd) {
+            best = Some((i, t, d));
+        }
+    }
+    best
+}
+
 /// The point `s_m` metres along the polyline `waypoints` from its point nearest `from`; `None`
 /// when the polyline ends sooner (or is empty).
 pub fn point_along(waypoints: &[[f64; 2]], from: [f64; 2], s_m: f64) -> Option<[f64; 2]> {
@@ -53,24 +75,11 @@ pub fn point_along(waypoints: &[[f64; 2]], from: [f64; 2], s_m: f64) -> Option<[
     }
     let lerp =
         |a: [f64; 2], b: [f64; 2], u: f64| [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])];
-    // The nearest point: its segment and how far along that segment it lies.
-    let mut nearest = (0, 0.0, f64::INFINITY);
-    for (i, pair) in waypoints.windows(2).enumerate() {
-        let (a, b) = (pair[0], pair[1]);
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len2 = dx * dx + dy * dy;
-        let u = if len2 > 0.0 {
-            (((from[0] - a[0]) * dx + (from[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let p = lerp(a, b, u);
-        let d = (p[0] - from[0]).hypot(p[1] - from[1]);
-        if d < nearest.2 {
-            nearest = (i, u * len2.sqrt(), d);
-        }
-    }
-    let (first, mut offset) = (nearest.0, nearest.1);
+    let (first, u, _) = nearest_on_polyline(waypoints, from)?;
+    let seg = |i: usize| {
+        (waypoints[i + 1][0] - waypoints[i][0]).hypot(waypoints[i + 1][1] - waypoints[i][1])
+    };
+    let mut offset = u * seg(first);
     for pair in waypoints.windows(2).skip(first) {
         let (a, b) = (pair[0], pair[1]);
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);

@@ -38,7 +38,7 @@ pub const PROTOCOL_VERSION: u16 = 1;
 
 pub use base_to_robot::{
     BaseHeartbeat, DecidedBy, Fence, Goal, OperatorOverride, PathUpdate, Plan, ProbeDecision,
-    StopCommand, point_along,
+    StopCommand, nearest_on_polyline, point_along,
 };
 pub use codec::{BaseMessage, DecodeError, Encoding, Message, RobotMessage, decode, encode};
 pub use ids::{GoalId, ProbeId, RegionId, RobotId, RobotIdError};

@@ -749,17 +749,34 @@ mod tests {
         m.handle(at(now_s), Event::Tick(f))
     }
 
+    /// The facts with `left` metres of path to go and the robot at (`x`, 0).
+    fn on(left: f64, x: f64) -> Facts {
+        Facts {
+            path_m: Some(left),
+            position: [x, 0.0],
+            ..facts()
+        }
+    }
+
     /// A tick with `left` metres of path to go and the robot at (`x`, 0).
     fn tick_on(m: &mut Mission, now_s: f64, left: f64, x: f64) -> Vec<Action> {
-        tick(
-            m,
-            now_s,
-            Facts {
-                path_m: Some(left),
-                position: [x, 0.0],
-                ..facts()
-            },
-        )
+        tick(m, now_s, on(left, x))
+    }
+
+    /// Ticks every 50 ms with `facts_at(t)` until the robot is `Stuck`, failing past `limit_s`;
+    /// returns the time it got stuck.
+    fn tick_until_stuck(
+        m: &mut Mission,
+        limit_s: f64,
+        mut facts_at: impl FnMut(f64) -> Facts,
+    ) -> f64 {
+        let mut t = 0.0;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < limit_s, "not stuck at {t} s");
+            t += 0.05;
+            tick(m, t, facts_at(t));
+        }
+        t
     }
 
     #[test]
@@ -896,12 +913,7 @@ mod tests {
     fn a_path_that_leaves_another_way_ends_stuck() {
         let config = MissionConfig::default();
         let mut m = Mission::new(config.clone());
-        let mut t = 0.0;
-        while !matches!(m.state(), State::Stuck { .. }) {
-            assert!(t < config.stuck_after_s + 1.0, "not stuck at {t} s");
-            t += 0.05;
-            tick(&mut m, t, facts());
-        }
+        let t = tick_until_stuck(&mut m, config.stuck_after_s + 1.0, |_| facts());
         let wobble = Facts {
             path_m: Some(10.2),
             path_ahead: Some([1.0, 0.1]),
@@ -967,15 +979,12 @@ mod tests {
     fn rocking_away_from_the_goal_and_back_is_no_progress() {
         let config = MissionConfig::default();
         let mut m = Mission::new(config.clone());
-        let mut t = 0.0;
-        while !matches!(m.state(), State::Stuck { .. }) {
-            assert!(t < config.stuck_after_s + 5.0, "not stuck at {t} s");
-            t += 0.05;
+        let t = tick_until_stuck(&mut m, config.stuck_after_s + 5.0, |t| {
             // 0.4 m/s, 1.2 m each way: a 6 s cycle.
             let phase = (t % 6.0) / 3.0;
             let away = 1.2 * if phase < 1.0 { phase } else { 2.0 - phase };
-            tick_on(&mut m, t, 10.0 + away, -away);
-        }
+            on(10.0 + away, -away)
+        });
         assert!(t >= config.stuck_after_s - 0.1, "stuck at {t} s");
     }
 
@@ -985,13 +994,10 @@ mod tests {
     fn a_path_flipping_between_two_ways_is_no_progress() {
         let config = MissionConfig::default();
         let mut m = Mission::new(config.clone());
-        let mut t = 0.0;
-        while !matches!(m.state(), State::Stuck { .. }) {
-            assert!(t < config.stuck_after_s + 1.0, "not stuck at {t} s");
-            t += 0.05;
+        let t = tick_until_stuck(&mut m, config.stuck_after_s + 1.0, |t| {
             let long = (t / 2.0).floor() as i64 % 2 == 0;
-            tick_on(&mut m, t, if long { 40.0 } else { 20.0 }, 0.0);
-        }
+            on(if long { 40.0 } else { 20.0 }, 0.0)
+        });
         assert!(t >= config.stuck_after_s - 0.1, "stuck at {t} s");
     }
 

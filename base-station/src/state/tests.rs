@@ -708,6 +708,27 @@ fn ground_near_a_probe_that_collapsed_is_avoided_while_another_way_exists() {
     assert!(!river_crossing(&s, &a).is_empty());
 }
 
+/// A robot at `at` in a field walled at 1 and 9 m, with a wall across x = 5 open where `open(y)`
+/// says, and the goal (8, 5) beyond it.
+fn before_wall(at: [f64; 2], open: impl Fn(f64) -> bool) -> (Station, RobotId, Instant) {
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = id("alpha");
+    s.on_presence(&a, true, now);
+    s.on_pose(&a, pose(1, 1.0, at[0], at[1]), now);
+    s.keep_within([1.0, 1.0], [9.0, 9.0]);
+    let wall = |x: f64, y: f64| {
+        if (4.9..5.1).contains(&x) && !open(y) {
+            0.0
+        } else {
+            1.0
+        }
+    };
+    s.on_local_map(&a, t_map(1, 1.0, wall), now);
+    s.set_goal(&a, 8.0, 5.0, 0.3).unwrap();
+    (s, a, now)
+}
+
 fn status(stamp_s: f64, mode: protocol::RobotMode, reason: &str) -> RobotStatus {
     RobotStatus {
         stamp_s,
@@ -731,20 +752,9 @@ fn status(stamp_s: f64, mode: protocol::RobotMode, reason: &str) -> RobotStatus 
 #[test]
 fn a_robot_stuck_on_its_path_closes_the_ground_ahead_and_gets_another_way_or_none() {
     use protocol::RobotMode::{Stuck, Walking};
-    let mut s = station(PolicyMode::Auto);
-    let now = Instant::now();
-    let a = id("alpha");
-    s.on_presence(&a, true, now);
-    s.on_pose(&a, pose(1, 1.0, 4.2, 5.0), now);
     // A wall at x = 5 with two narrow gaps (0.75 m, y = 5 and y = 7.5), everything else free.
-    let gaps = |x: f64, y: f64| {
-        let wall = (4.9..5.1).contains(&x);
-        let open = (y - 5.0).abs() < 0.375 || (y - 7.5).abs() < 0.375;
-        if wall && !open { 0.0 } else { 1.0 }
-    };
-    s.keep_within([1.0, 1.0], [9.0, 9.0]);
-    s.on_local_map(&a, t_map(1, 1.0, gaps), now);
-    s.set_goal(&a, 8.0, 5.0, 0.3).unwrap();
+    let gaps = |y: f64| (y - 5.0).abs() < 0.375 || (y - 7.5).abs() < 0.375;
+    let (mut s, a, now) = before_wall([4.2, 5.0], gaps);
     let crossing = |s: &Station| {
         let w = &s
             .robot(&a)
@@ -806,22 +816,8 @@ fn a_robot_stuck_on_its_path_closes_the_ground_ahead_and_gets_another_way_or_non
 #[test]
 fn a_robot_still_stuck_gets_the_next_stretch_closed_until_no_way_is_left() {
     use protocol::RobotMode::{Stuck, Walking};
-    let mut s = station(PolicyMode::Auto);
-    let now = Instant::now();
-    let a = id("alpha");
-    s.on_presence(&a, true, now);
-    s.on_pose(&a, pose(1, 1.0, 2.5, 5.0), now);
-    s.keep_within([1.0, 1.0], [9.0, 9.0]);
     // One narrow gate (0.75 m) at y = 5 in a wall at x = 5, 2.4 m ahead of the robot.
-    let gate = |x: f64, y: f64| {
-        if (4.9..5.1).contains(&x) && (y - 5.0).abs() >= 0.375 {
-            0.0
-        } else {
-            1.0
-        }
-    };
-    s.on_local_map(&a, t_map(1, 1.0, gate), now);
-    s.set_goal(&a, 8.0, 5.0, 0.3).unwrap();
+    let (mut s, a, now) = before_wall([2.5, 5.0], |y| (y - 5.0).abs() < 0.375);
     s.on_status(&a, status(2.0, Walking, "following the path"), now);
     s.on_status(&a, status(62.0, Stuck, "no progress"), now);
     assert_eq!(s.robot(&a).unwrap().planner.impasses().len(), 1);

@@ -48,22 +48,9 @@ pub fn sample_path(path: &[[f64; 2]], from: [f64; 2], step_m: f64) -> Vec<PathSa
         });
         return out;
     }
-    // The nearest point on the path.
-    let mut best = (0, 0.0, f64::INFINITY);
-    for i in 0..path.len() - 1 {
-        let (a, b) = (path[i], path[i + 1]);
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len2 = dx * dx + dy * dy;
-        let t = if len2 > 0.0 {
-            (((from[0] - a[0]) * dx + (from[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let d = (a[0] + t * dx - from[0]).hypot(a[1] + t * dy - from[1]);
-        if d < best.2 {
-            best = (i, t, d);
-        }
-    }
+    let Some(best) = protocol::nearest_on_polyline(path, from) else {
+        return out;
+    };
     let (seg, t, _) = best;
     let seg_len = |i: usize| (path[i + 1][0] - path[i][0]).hypot(path[i + 1][1] - path[i][1]);
     let total: f64 = (seg..path.len() - 1).map(seg_len).sum::<f64>() - t * seg_len(seg);
