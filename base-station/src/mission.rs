@@ -280,12 +280,7 @@ pub fn oracle_path_length_on(
     // boulder) is reached at the nearest cell it can, as the base station's planner does (with
     // a cell to spare: these cells are coarser).
     let reach_cells = ((scenario.robot.goal_tolerance_m - RES_M).max(0.0) / RES_M + 1e-6) as i64;
-    let goal = crate::planning::takeable_goal(
-        &prepared,
-        goal,
-        reach_cells,
-        terrain::planner::CellClass::Impassable,
-    );
+    let goal = crate::planning::takeable_goal(&prepared, goal, reach_cells);
     Planner::new()
         .plan(&prepared, start, goal)
         .ok()

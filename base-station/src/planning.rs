@@ -194,7 +194,7 @@ impl RobotPlanner {
         let mut plan_on = |tier: &mut Tier, values: &[f32], config: &PlannerConfig| {
             prepare(tier, window_values, map, values, config, window, &closed)?;
             let prepared = &tier.prepared.as_ref().expect("prepared above").grid;
-            let to = takeable_goal(prepared, to, reach_cells, CellClass::Inflated);
+            let to = takeable_goal(prepared, to, reach_cells);
             Ok::<_, String>(match config.algorithm {
                 Algorithm::AStar => planner.plan_remembering(prepared, from, to, &mut tier.memory),
                 Algorithm::Dijkstra => planner.plan(prepared, from, to),
@@ -260,16 +260,12 @@ impl RobotPlanner {
 }
 
 /// `goal` if the footprint can take it on `grid`, else the nearest cell within `reach_cells`
-/// of it that it can take, else `goal` (the search then says why not). Only a goal of the
-/// class `replace` is replaced (the planner's: `Inflated`, a goal on impassable ground stays
-/// refused; the oracle's grid is eroded by the footprint already: `Impassable`).
-pub fn takeable_goal(
-    grid: &PreparedGrid,
-    goal: Index,
-    reach_cells: i64,
-    replace: CellClass,
-) -> Index {
-    if grid.class(goal) != Some(replace) {
+/// of it that it can take, else `goal` (the search then says why not). A goal too close to
+/// impassable ground is replaced, and so is a goal on it: the API refuses a goal set on ground
+/// known impassable, but the map may find it so later (the edge of a boulder beside the goal),
+/// and a goal is reached anywhere within its tolerance.
+pub fn takeable_goal(grid: &PreparedGrid, goal: Index, reach_cells: i64) -> Index {
+    if grid.class(goal) == Some(CellClass::Free) {
         return goal;
     }
     let mut best: Option<(i64, Index)> = None;
@@ -609,6 +605,13 @@ mod tests {
         // No tolerance: the goal itself or nothing.
         let none = plan(4.6, 0.0).expect_err("no path to (4.6, 3) itself");
         assert!(none.contains("too close to impassable"), "{none}");
+        // A goal on the wall itself (the map found it so after the goal was set) is reached
+        // within its tolerance too, and refused with the reason when nothing is.
+        let on_wall = plan(4.85, 0.6).expect("a path to within 0.6 m of (4.85, 3)");
+        let end = *on_wall.waypoints.last().unwrap();
+        assert!((end[0] - 4.85).hypot(end[1] - 3.0) <= 0.5, "{end:?}");
+        let refused = plan(5.0, 0.3).expect_err("nothing takeable within 0.3 m of (5, 3)");
+        assert!(refused.contains("is impassable terrain"), "{refused}");
         assert!(!near.narrow);
         // Nearer still: only the narrow footprint's cells lie within the tolerance.
         let nearer = plan(4.75, 0.3).expect("a path to within 0.3 m of (4.75, 3)");

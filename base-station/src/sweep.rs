@@ -6,6 +6,8 @@
 //! ```toml
 //! [seed-lab]                 # the scenario's `name`
 //! expect = "reached_goal"    # or "no_path"
+//! [gate-08]                  # a borderline scenario may accept either outcome (never a fall,
+//! expect = ["no_path", "reached_goal"]  # a collision or a timeout)
 //! [denied-shortcut-deny]     # a second entry runs the same file another way...
 //! file = "denied-shortcut.toml"
 //! expect = "reached_goal"
@@ -33,12 +35,30 @@ use crate::mission::{self, MissionOptions, RunResult};
 /// The manifest's name in a scenario folder.
 pub const MANIFEST: &str = "expected.toml";
 
+/// What a manifest entry accepts: one outcome, or several (a borderline scenario: a gate the
+/// oracle's conservative body closes but the true body may pass).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum Outcomes {
+    One(String),
+    Any(Vec<String>),
+}
+
+impl Outcomes {
+    pub fn list(&self) -> Vec<String> {
+        match self {
+            Outcomes::One(o) => vec![o.clone()],
+            Outcomes::Any(v) => v.clone(),
+        }
+    }
+}
+
 /// One entry of the manifest.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Expectation {
-    /// `reached_goal` or `no_path`.
-    pub expect: String,
+    /// `reached_goal` or `no_path`, or a list of them.
+    pub expect: Outcomes,
     /// The scenario file, relative to the folder (default: `<entry name>.toml`).
     #[serde(default)]
     pub file: Option<PathBuf>,
@@ -55,8 +75,8 @@ pub struct Job {
     pub file: PathBuf,
     pub seed: Option<u64>,
     pub probing: bool,
-    /// `None`: from the verifiable oracle.
-    pub expect: Option<String>,
+    /// The outcomes that count as expected; `None`: from the verifiable oracle.
+    pub expect: Option<Vec<String>>,
     pub approval: PolicyMode,
 }
 
@@ -71,11 +91,17 @@ pub fn load_manifest(dir: &Path) -> anyhow::Result<BTreeMap<String, Expectation>
     let manifest: BTreeMap<String, Expectation> =
         toml::from_str(&text).with_context(|| format!("in {}", path.display()))?;
     for (name, e) in &manifest {
-        if e.expect != "reached_goal" && e.expect != "no_path" {
+        let outcomes = e.expect.list();
+        if outcomes.is_empty()
+            || outcomes
+                .iter()
+                .any(|o| o != "reached_goal" && o != "no_path")
+        {
             bail!(
-                "{}: [{name}] expect must be \"reached_goal\" or \"no_path\", got {:?}",
+                "{}: [{name}] expect must be \"reached_goal\" or \"no_path\" (or a list of \
+                 them), got {:?}",
                 path.display(),
-                e.expect
+                outcomes
             );
         }
         if e.approval == Some(PolicyMode::Ask) {
@@ -127,7 +153,7 @@ pub fn jobs(
     seeds: &[Option<u64>],
     baseline: bool,
 ) -> anyhow::Result<Vec<Job>> {
-    let mut entries: Vec<(String, PathBuf, Option<String>, PolicyMode)> = Vec::new();
+    let mut entries: Vec<(String, PathBuf, Option<Vec<String>>, PolicyMode)> = Vec::new();
     let mut named = std::collections::BTreeSet::new();
     for (name, e) in manifest {
         let file = dir.join(
@@ -146,7 +172,7 @@ pub fn jobs(
         entries.push((
             name.clone(),
             file,
-            Some(e.expect.clone()),
+            Some(e.expect.list()),
             e.approval.unwrap_or(PolicyMode::Auto),
         ));
     }
@@ -189,12 +215,21 @@ pub struct Judged {
     pub result: RunResult,
 }
 
-/// What a run should end as: the manifest's word, else the verifiable oracle's.
+/// What a run should end as: the manifest's word (`a or b` when it accepts either), else the
+/// verifiable oracle's.
 pub fn expected(job: &Job, result: &RunResult) -> String {
     match &job.expect {
-        Some(e) => e.clone(),
+        Some(e) => e.join(" or "),
         None if result.oracle_verifiable_path_length_m.is_some() => "reached_goal".into(),
         None => "no_path".into(),
+    }
+}
+
+/// Whether `result` ended as `job` expects.
+pub fn as_expected(job: &Job, result: &RunResult) -> bool {
+    match &job.expect {
+        Some(e) => e.contains(&result.outcome),
+        None => result.outcome == expected(job, result),
     }
 }
 
@@ -339,7 +374,7 @@ pub async fn sweep(options: SweepOptions) -> anyhow::Result<()> {
                 judged.push(Judged {
                     label: job.label.clone(),
                     probing: job.probing,
-                    as_expected: r.outcome == expected,
+                    as_expected: as_expected(&job, &r),
                     expected,
                     result: r,
                 });
@@ -514,9 +549,22 @@ mod tests {
         );
         assert_eq!(jobs[2].approval, PolicyMode::Deny);
         assert_eq!(jobs[4].expect, None);
-        std::fs::write(dir.join(MANIFEST), "[a]\nexpect = \"fine\"\n").unwrap();
-        let e = load_manifest(&dir).unwrap_err().to_string();
-        assert!(e.contains("expect must be"), "{e}");
+        assert_eq!(jobs[0].expect, Some(vec!["no_path".to_string()]));
+        // A borderline scenario accepts either outcome.
+        std::fs::write(
+            dir.join(MANIFEST),
+            "[a]\nexpect = [\"no_path\", \"reached_goal\"]\n",
+        )
+        .unwrap();
+        let manifest = load_manifest(&dir).unwrap();
+        let either = super::jobs(&dir, &files, &manifest, &[None], false).unwrap();
+        let both = Some(vec!["no_path".to_string(), "reached_goal".to_string()]);
+        assert_eq!(either[0].expect, both);
+        for bad in ["\"fine\"", "[\"no_path\", \"fell\"]", "[]"] {
+            std::fs::write(dir.join(MANIFEST), format!("[a]\nexpect = {bad}\n")).unwrap();
+            let e = load_manifest(&dir).unwrap_err().to_string();
+            assert!(e.contains("expect must be"), "{bad}: {e}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
