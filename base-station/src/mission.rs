@@ -158,6 +158,15 @@ pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: boo
     if auto_approve {
         config.mission.approval = PolicyMode::Auto;
     }
+    // The scenario's robot may stand less than the default one: the global map judges probed
+    // ground by its limits, as the agent does.
+    let body = sim::body_limits(scenario);
+    for change in config
+        .terrain
+        .cap_to_body(body.max_slope_deg, body.min_support_force_n)
+    {
+        tracing::info!(scenario = %scenario.name, "the robot's body tightens the terrain limits: {change}");
+    }
     config
 }
 

@@ -20,10 +20,27 @@ pub struct BaseLimits {
     /// below the water's surface says the ground does not hold, whatever the force.
     #[serde(default = "default_max_wade_depth_m")]
     pub max_wade_depth_m: f64,
+    /// The steepest ground the body may stand on: the agent holds steeper ground untraversable
+    /// (its critical slope is never above this).
+    #[serde(default = "default_max_slope_deg")]
+    pub max_slope_deg: f64,
+    /// The force a probe must read at its push for the ground to bear a foot (support stiffness
+    /// times the push depth): the agent holds ground more collapsible than `1 - this / F_hard`
+    /// untraversable. Default: 2500 N/m at a 0.02 m push.
+    #[serde(default = "default_min_support_force_n")]
+    pub min_support_force_n: f64,
 }
 
 fn default_max_wade_depth_m() -> f64 {
     0.15
+}
+
+fn default_max_slope_deg() -> f64 {
+    30.0
+}
+
+fn default_min_support_force_n() -> f64 {
+    50.0
 }
 
 impl Default for BaseLimits {
@@ -36,6 +53,8 @@ impl Default for BaseLimits {
             body_width_m: 0.31,
             body_height_m: 0.4,
             max_wade_depth_m: default_max_wade_depth_m(),
+            max_slope_deg: default_max_slope_deg(),
+            min_support_force_n: default_min_support_force_n(),
         }
     }
 }

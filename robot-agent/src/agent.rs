@@ -342,6 +342,15 @@ impl Agent {
         mount: CameraMount,
         start: Odometry,
     ) -> Result<Self, terrain::grid_map::GridMapError> {
+        // The method's limits never exceed what the body stands: ground steeper than it may
+        // stand on, or softer than its feet need, is untraversable whatever the configuration.
+        let mut config = config;
+        for change in config
+            .terrain
+            .cap_to_body(limits.max_slope_deg, limits.min_support_force_n)
+        {
+            info!("the robot's body tightens the terrain limits: {change}");
+        }
         let segmenter = Box::new(ColourIndexSegmenter::new(config.segmenter.clone()));
         let mut perception = Perception::new(
             config.perception.clone(),
@@ -372,7 +381,6 @@ impl Agent {
             config.shield.clone(),
         );
         let constraints = ConstraintMap::new(*perception.map().geometry());
-        let mut config = config;
         config.constraints.max_collapsibility = config.terrain.traversability.max_collapsibility;
         let mut agent = Self {
             perception,

@@ -336,3 +336,52 @@ fn vision_only_walks_into_the_soft_patch() {
     let outcome = run.sim.outcome().expect("the run ends");
     assert_eq!(outcome.kind, sim::outcome::OutcomeKind::Fell, "{outcome:?}");
 }
+
+/// A body whose feet need 4000 N/m (stiff-needs.toml) before grass on soil of 3000 N/m: the
+/// probe reads it fairly firm (C about 0.4, firm enough for the default body) and the agent
+/// holds it impassable, and stands before it on the straight path through it. Before the body's
+/// limits reached the agent, it judged the grass by the default C_max 0.5 and fell in it.
+#[test]
+fn a_body_that_needs_firmer_ground_holds_fairly_firm_grass_impassable() {
+    let mut run = Run::new("stiff-needs", AgentConfig::default());
+    assert!(
+        run.run_until(60.0, |r| !r.results.is_empty()),
+        "no probe result"
+    );
+    let first = run.results[0].clone();
+    assert!(
+        (0.3..0.5).contains(&first.collapsibility),
+        "3000 of 5000 N/m: C = {}",
+        first.collapsibility
+    );
+    assert_eq!(first.verdict, protocol::Verdict::Impassable);
+    run.run_until(20.0, |r| r.sim.outcome().is_some());
+    assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
+    let front = run.sim.hardware().odometry().x_m + run.sim.hardware().limits().body_length_m / 2.0;
+    assert!(
+        front < 5.0,
+        "the robot stands before the grass, its front at {front:.2}"
+    );
+}
+
+/// A body that may stand on no slope over 15 degrees (steep-for-robot.toml) before a 20 degree
+/// ramp, on the straight path up it: its map holds the ramp untraversable and it does not climb
+/// (before, its critical slope was the default 30 degrees and it fell on the ramp).
+#[test]
+fn a_body_limited_to_gentle_slopes_does_not_climb_a_steeper_ramp() {
+    let mut run = Run::new("steep-for-robot", AgentConfig::default());
+    run.run_until(40.0, |r| r.sim.outcome().is_some());
+    assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
+    // The ramp's foot at x = 5: its cells from 5.1 m on, as far as the camera saw, are
+    // untraversable; the robot turns to look for a way round, and never stands on the ramp.
+    let t = |x: f64| {
+        run.agent
+            .local_map()
+            .at_position(TRAVERSABILITY, terrain::grid_map::Position::new(x, 3.0))
+            .unwrap()
+    };
+    assert_eq!(t(5.5), 0.0, "the 20 degree ramp at (5.5, 3)");
+    assert!(t(4.5) > 0.9, "the flat ground before it: T = {}", t(4.5));
+    let x = run.sim.hardware().odometry().x_m;
+    assert!(x < 5.0, "the robot's centre at x = {x:.2}, off the ramp");
+}

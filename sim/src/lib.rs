@@ -327,6 +327,23 @@ impl LeggedBase for SimHardware {
     }
 }
 
+/// The simulated robot's body and limits, as the scenario's `[robot]` states them: what its
+/// hardware reports to the agent, and what a base station running the scenario plans for. The
+/// support a foot needs is expressed as what the probe reads there (stiffness times its push).
+pub fn body_limits(scenario: &Scenario) -> BaseLimits {
+    let robot = &scenario.robot;
+    BaseLimits {
+        max_forward_mps: robot.max_speed_mps,
+        max_backward_mps: robot.max_speed_mps / 2.0,
+        body_length_m: robot.body_length_m,
+        body_width_m: robot.body_width_m,
+        max_wade_depth_m: robot.max_wade_depth_m,
+        max_slope_deg: robot.max_slope_rad.to_degrees(),
+        min_support_force_n: robot.min_support_stiffness_n_per_m * scenario.sensors.probe.push_m,
+        ..BaseLimits::default()
+    }
+}
+
 /// One simulated run.
 pub struct Simulator {
     scenario: Scenario,
@@ -360,14 +377,7 @@ impl Simulator {
         let seed = seed_override.unwrap_or(scenario.seed);
         let world = World::new(&scenario, seed);
         let robot = &scenario.robot;
-        let limits = BaseLimits {
-            max_forward_mps: robot.max_speed_mps,
-            max_backward_mps: robot.max_speed_mps / 2.0,
-            body_length_m: robot.body_length_m,
-            body_width_m: robot.body_width_m,
-            max_wade_depth_m: robot.max_wade_depth_m,
-            ..BaseLimits::default()
-        };
+        let limits = body_limits(&scenario);
         let camera = CameraModel::new(&scenario.sensors.camera, limits.body_height_m);
         let base = BaseModel::new(
             &world,

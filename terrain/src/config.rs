@@ -129,12 +129,63 @@ impl TerrainConfig {
         self.planner.validate().map_err(ConfigError::Planner)?;
         Ok(())
     }
+
+    /// Tightens the method's limits to what the robot's body can stand: no slope at or above
+    /// `max_slope_deg` is traversable (`c2`), and no ground whose probe reads less than
+    /// `min_support_force_n` (the force at the probe's push below which a foot sinks), that is
+    /// collapsibility above `1 - min_support_force_n / F_hard` (`C_max`). A limit the
+    /// configuration sets tighter already stays. Returns what changed, for the log.
+    pub fn cap_to_body(&mut self, max_slope_deg: f64, min_support_force_n: f64) -> Vec<String> {
+        let mut changed = Vec::new();
+        let t = &mut self.traversability;
+        if max_slope_deg.is_finite() && max_slope_deg > 0.0 && max_slope_deg < t.critical_slope_deg
+        {
+            changed.push(format!(
+                "critical slope {:.1} -> {max_slope_deg:.1} deg (the body's limit)",
+                t.critical_slope_deg
+            ));
+            t.critical_slope_deg = max_slope_deg;
+        }
+        let f_hard = self.collapsibility.f_hard_n;
+        if min_support_force_n.is_finite() && min_support_force_n >= 0.0 && f_hard > 0.0 {
+            let c_max = (1.0 - min_support_force_n / f_hard).clamp(0.0, 1.0);
+            if c_max < t.max_collapsibility {
+                changed.push(format!(
+                    "C_max {:.2} -> {c_max:.2} (a foot needs a probe to read {min_support_force_n:.0} N \
+                     of F_hard {f_hard:.0} N)",
+                    t.max_collapsibility
+                ));
+                t.max_collapsibility = c_max;
+            }
+        }
+        changed
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::planner::Algorithm;
+
+    #[test]
+    fn the_body_tightens_slope_and_collapsibility_limits_never_loosens_them() {
+        let mut c = TerrainConfig::default();
+        // The default body (30 deg, 2500 N/m at a 0.02 m push: 50 N) changes nothing.
+        assert!(c.cap_to_body(30.0, 50.0).is_empty());
+        assert_eq!(c, TerrainConfig::default());
+        let changed = c.cap_to_body(15.0, 80.0);
+        assert_eq!(changed.len(), 2, "{changed:?}");
+        assert_eq!(c.traversability.critical_slope_deg, 15.0);
+        assert!((c.traversability.max_collapsibility - 0.2).abs() < 1e-12);
+        // A looser body keeps the tighter configuration.
+        assert!(c.cap_to_body(40.0, 10.0).is_empty());
+        assert_eq!(c.traversability.critical_slope_deg, 15.0);
+        // Nonsense limits change nothing; a body no probe can satisfy allows C = 0 only.
+        assert!(c.cap_to_body(f64::NAN, f64::NAN).is_empty());
+        c.cap_to_body(15.0, 500.0);
+        assert_eq!(c.traversability.max_collapsibility, 0.0);
+        c.validate().unwrap();
+    }
 
     #[test]
     fn empty_text_gives_the_method_defaults() {
