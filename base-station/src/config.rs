@@ -15,6 +15,10 @@ use serde::{Deserialize, Serialize};
 use terrain::config::TerrainConfig;
 use terrain::registration::LayerFusion;
 
+/// The most cells a global map holds (4000 x 4000: 200 m square at 0.05 m; each cell carries
+/// about 16 layers of 4 bytes).
+pub const MAX_MAP_CELLS: f64 = 16.0e6;
+
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BaseConfig {
@@ -141,7 +145,7 @@ impl MapConfig {
             ));
         }
         let cells = (self.size_m[0] / self.resolution_m) * (self.size_m[1] / self.resolution_m);
-        if cells > 16.0e6 {
+        if cells > MAX_MAP_CELLS {
             return Err(invalid(
                 "map.size_m",
                 format!(

@@ -152,9 +152,38 @@ pub fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
 /// The base station's configuration for a scenario: the global map covers the world and a
 /// margin, approvals as asked.
 pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: bool) -> BaseConfig {
-    let [sx, sy] = scenario.size_m;
-    config.map.origin_m = [-WORLD_MARGIN_M, -WORLD_MARGIN_M];
-    config.map.size_m = [sx + 2.0 * WORLD_MARGIN_M, sy + 2.0 * WORLD_MARGIN_M];
+    let (origin_m, size_m, resolution_m) = mission_window(
+        scenario.size_m,
+        [scenario.robot.start_m, scenario.robot.goal_m],
+        config.map.resolution_m,
+    );
+    if (origin_m, size_m, resolution_m)
+        != (
+            [-WORLD_MARGIN_M; 2],
+            [
+                scenario.size_m[0] + 2.0 * WORLD_MARGIN_M,
+                scenario.size_m[1] + 2.0 * WORLD_MARGIN_M,
+            ],
+            config.map.resolution_m,
+        )
+    {
+        tracing::warn!(
+            scenario = %scenario.name,
+            "the world ({:.0} x {:.0} m) is larger than the global map holds at {} m: it covers \
+             the {:.0} x {:.0} m from ({:.0}, {:.0}) around the start and the goal, at {} m",
+            scenario.size_m[0],
+            scenario.size_m[1],
+            config.map.resolution_m,
+            size_m[0],
+            size_m[1],
+            origin_m[0],
+            origin_m[1],
+            resolution_m
+        );
+    }
+    config.map.origin_m = origin_m;
+    config.map.size_m = size_m;
+    config.map.resolution_m = resolution_m;
     if auto_approve {
         config.mission.approval = PolicyMode::Auto;
     }
@@ -169,6 +198,60 @@ pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: boo
     }
     config
 }
+
+/// The global map's extent for a world of `world_m` and a mission between `points` (origin,
+/// size, resolution): the whole world with [`WORLD_MARGIN_M`] around it when that fits
+/// [`MAX_MAP_CELLS`](crate::config::MAX_MAP_CELLS) at `resolution_m` (the contract allows worlds
+/// of 500 x 500 m, 100 million cells at 0.05 m); else the box of the points grown equally on
+/// every side as far as the cells allow, clipped to the world and its margin. When that leaves
+/// less than [`MIN_MISSION_MARGIN_M`] around the points, the resolution doubles until it does.
+pub fn mission_window(
+    world_m: [f64; 2],
+    points: [[f64; 2]; 2],
+    resolution_m: f64,
+) -> ([f64; 2], [f64; 2], f64) {
+    let cap = crate::config::MAX_MAP_CELLS;
+    let whole = [
+        world_m[0] + 2.0 * WORLD_MARGIN_M,
+        world_m[1] + 2.0 * WORLD_MARGIN_M,
+    ];
+    let cells = |size: [f64; 2], res: f64| (size[0] / res).ceil() * (size[1] / res).ceil();
+    if cells(whole, resolution_m) <= cap {
+        return ([-WORLD_MARGIN_M; 2], whole, resolution_m);
+    }
+    let lo = [
+        points[0][0].min(points[1][0]),
+        points[0][1].min(points[1][1]),
+    ];
+    let hi = [
+        points[0][0].max(points[1][0]),
+        points[0][1].max(points[1][1]),
+    ];
+    let (bw, bh) = (hi[0] - lo[0], hi[1] - lo[1]);
+    let mut res = resolution_m;
+    loop {
+        // (bw + 2g)(bh + 2g) = cap res^2, less a cell each way for rounding.
+        let area = cap * res * res;
+        let g = ((-(bw + bh) + ((bw + bh).powi(2) - 4.0 * (bw * bh - area)).max(0.0).sqrt()) / 4.0
+            - res)
+            .max(0.0);
+        if g >= MIN_MISSION_MARGIN_M || res >= 1.0 {
+            // On the lattice of the world's origin, as the local maps' cells are.
+            let down = |v: f64| (v / res).floor() * res;
+            let up = |v: f64| (v / res).ceil() * res;
+            let x0 = down(lo[0] - g).max(-WORLD_MARGIN_M);
+            let y0 = down(lo[1] - g).max(-WORLD_MARGIN_M);
+            let x1 = up(hi[0] + g).min(world_m[0] + WORLD_MARGIN_M);
+            let y1 = up(hi[1] + g).min(world_m[1] + WORLD_MARGIN_M);
+            return ([x0, y0], [x1 - x0, y1 - y0], res);
+        }
+        res *= 2.0;
+    }
+}
+
+/// The least room a global map keeps around the start and the goal of a mission in a world
+/// too large to map whole (for detours).
+pub const MIN_MISSION_MARGIN_M: f64 = 20.0;
 
 /// The `robot-agent` binary: `$TERRAPROBE_ROBOT_AGENT`, else beside this executable, else on
 /// the `PATH`.
@@ -546,4 +629,38 @@ fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let all: Vec<&str> = text.lines().collect();
     all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_world_too_large_to_map_whole_is_mapped_around_its_mission() {
+        let cells = |size: [f64; 2], res: f64| (size[0] / res).round() * (size[1] / res).round();
+        // A world that fits: all of it, with the margin.
+        let (o, s, r) = mission_window([80.0, 80.0], [[2.0, 2.0], [70.0, 70.0]], 0.05);
+        assert_eq!((o, s, r), ([-3.0, -3.0], [86.0, 86.0], 0.05));
+        // 500 x 500 m: a window around start and goal, within the cells, on the lattice.
+        let (o, s, r) = mission_window([500.0, 500.0], [[250.0, 250.0], [290.0, 262.0]], 0.05);
+        assert_eq!(r, 0.05);
+        assert!(cells(s, r) <= crate::config::MAX_MAP_CELLS, "{s:?}");
+        for (p, k) in [([250.0, 250.0], 0), ([290.0, 262.0], 1)] {
+            assert!(p[k] - o[k] >= MIN_MISSION_MARGIN_M && o[k] + s[k] - p[k] >= 20.0);
+        }
+        assert!(s[0] > 150.0 && s[1] > 150.0, "as much room as fits: {s:?}");
+        for v in [o[0], o[1], s[0], s[1]] {
+            assert!(
+                ((v / r).round() * r - v).abs() < 1e-9,
+                "{v} off the lattice"
+            );
+        }
+        // Start and goal at opposite corners: a coarser map holds them both with room.
+        let (o, s, r) = mission_window([500.0, 500.0], [[5.0, 5.0], [495.0, 495.0]], 0.05);
+        assert!(
+            r > 0.05 && cells(s, r) <= crate::config::MAX_MAP_CELLS,
+            "{s:?} at {r}"
+        );
+        assert_eq!((o, s), ([-3.0, -3.0], [506.0, 506.0]));
+    }
 }
