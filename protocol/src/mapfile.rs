@@ -27,6 +27,28 @@
 //! written by numpy (`savez` or `savez_compressed`, little-endian `float32` or `float64` layers;
 //! `float64` is rounded to `float32`).
 //!
+//! The zip archive is the `zip` crate's (deflate through `flate2`; zip64 where a member reaches
+//! 4 GiB), the `.npy` arrays `npyz`'s. What this module adds is the layout above and the bounds
+//! below, so that hostile bytes give an error, never a panic or an allocation out of proportion.
+//!
+//! # Sizes
+//!
+//! - At most [`MAX_SIDE`] cells a side and [`MAX_LAYER_BYTES`] (4 GiB) of layer values in all,
+//!   at 4 bytes a cell per layer: one layer of `MAX_SIDE` x `MAX_SIDE` cells, or, say, 16 layers
+//!   of 8192 x 8192. The writer and the reader both refuse more, from the dimensions and the
+//!   number of layers, before they allocate anything. Reading needs the layers in memory, and
+//!   the base station copies them into its own map, so a bound is needed. 4 GiB is four times
+//!   the base station's largest map (16 layers of at most 16 million cells, its configuration's
+//!   bound: 1 GiB), and leaves a reader on a 24 GiB machine room for its copies.
+//! - A single layer of `MAX_SIDE` x `MAX_SIDE` cells is a member of 4 GiB and 128 bytes: such
+//!   a member, and any member of more than 4 GiB less a margin, is written in zip64 (numpy
+//!   reads it). Smaller ones stay plain zip, as before.
+//! - The reader takes at most [`MAX_ENTRIES`] members, a metadata member of at most
+//!   [`MAX_METADATA_BYTES`], a layer member of at most its shape's bytes (as `float64`) plus
+//!   numpy's own header limit, and never reserves memory from a size that the archive states
+//!   beyond what its compressed bytes could inflate to; it checks that the local headers agree
+//!   with the central directory, that no two entries overlap, and every member's size and CRC.
+//!
 //! # The ROS map
 //!
 //! [`ros_map`] turns one layer of traversability scores `T` into a `map_server` pair: a binary
@@ -38,12 +60,13 @@
 //!
 //! Invariant (like the rest of this crate): bytes in, bytes out; no file system access.
 
-use std::io::{Read, Write};
+use std::io::{Cursor, Read, Write};
 
-use flate2::Compression;
-use flate2::read::DeflateDecoder;
-use flate2::write::DeflateEncoder;
+use npyz::WriterBuilder;
 use serde_json::{Map, Value};
+use zip::result::ZipError;
+use zip::write::SimpleFileOptions;
+use zip::{CompressionMethod, DateTime, ZipArchive, ZipWriter};
 
 /// The `version` in the metadata; bumped when a reader of the old files could misread new ones.
 pub const MAPFILE_VERSION: u32 = 1;
@@ -55,6 +78,29 @@ pub const METADATA_ENTRY: &str = "metadata";
 pub const MAX_SIDE: usize = 1 << 15;
 /// The most entries an archive may have.
 pub const MAX_ENTRIES: usize = 256;
+/// The most bytes of layer values a map file may hold, 4 per cell per layer (`float32`): 4 GiB,
+/// one layer of [`MAX_SIDE`] x [`MAX_SIDE`] cells. See the module's "Sizes" for why.
+pub const MAX_LAYER_BYTES: u64 = 1 << 32;
+/// The most bytes the metadata member may have uncompressed (4 per character): 64 MiB, a
+/// thousand times what the base station writes with a few robots' paths.
+pub const MAX_METADATA_BYTES: u64 = 64 << 20;
+
+/// numpy's own bound on a `.npy` header's text (`np.load`'s `max_header_size`).
+const MAX_NPY_HEADER: u64 = 10_000;
+/// What comes before a `.npy` header's text: magic (6), version (2), length (2 or 4).
+const NPY_PREAMBLE: u64 = 12;
+/// The most that deflate inflates a byte to (a 258-byte match in a bit or two).
+const DEFLATE_MAX_RATIO: u64 = 1032;
+/// `numpy.savez_compressed` writes with zlib's default level; the fastest level compresses a
+/// map (long runs of NaN) nearly as well, in a fraction of the time.
+const DEFLATE_LEVEL: i64 = 1;
+/// npyz writes and reads the headers (and the metadata's string); a layer's values, once npyz
+/// has read that the header says `float32` or `float64`, little-endian, C order, of the shape
+/// that the data holds exactly, are converted here a block at a time. npyz's writer takes them
+/// one by one through `io::Write`: 10 s for a 4 GiB layer against 3.3 s in blocks (measured;
+/// the base station saves its map every 10 s while it changes). Reading, the two measured alike
+/// (the time goes to the memory), and blocks keep the two directions alike.
+const VALUES_A_BLOCK: usize = 16 << 10;
 
 /// What a `.npz` map file holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -109,6 +155,7 @@ impl MapFile {
         if !(self.origin_x_m.is_finite() && self.origin_y_m.is_finite()) {
             return Err(MapFileError::Metadata("origin must be finite".to_owned()));
         }
+        check_layer_bytes(self.width, self.height, self.layers.len())?;
         let mut seen = std::collections::HashSet::new();
         for (name, values) in &self.layers {
             if !valid_name(name) {
@@ -172,34 +219,60 @@ impl MapFile {
     /// The `.npz` bytes (deflate-compressed entries, as `numpy.savez_compressed` writes).
     pub fn to_npz(&self) -> Result<Vec<u8>, MapFileError> {
         self.check()?;
-        let mut zip = ZipWriter::default();
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
         let meta = self.metadata().to_string();
-        zip.add(&format!("{METADATA_ENTRY}.npy"), &npy_unicode(&meta));
-        let shape = [self.height, self.width];
+        let chars = meta.chars().count().max(1);
+        start_member(&mut zip, METADATA_ENTRY, 4 * chars as u64)?;
+        let descr = format!("<U{chars}");
+        let mut npy = npyz::WriteOptions::<str>::new()
+            .dtype(dtype(&descr)?)
+            .shape(&[])
+            .writer(&mut zip)
+            .begin_nd()
+            .map_err(|e| writing(METADATA_ENTRY, &e))?;
+        npy.push(meta.as_str())
+            .and_then(|()| npy.finish())
+            .map_err(|e| writing(METADATA_ENTRY, &e))?;
+        let shape = [self.height as u64, self.width as u64];
+        let mut block = Vec::with_capacity(4 * VALUES_A_BLOCK);
         for (name, values) in &self.layers {
-            zip.add(&format!("{name}.npy"), &npy_f32(&shape, values));
+            start_member(&mut zip, name, 4 * values.len() as u64)?;
+            npyz::WriteOptions::new_header_only()
+                .dtype(dtype("<f4")?)
+                .shape(&shape)
+                .writer(&mut zip)
+                .write_header_only()
+                .map_err(|e| writing(name, &e))?;
+            // The data: the values, little-endian, in blocks (see VALUES_A_BLOCK).
+            for values in values.chunks(VALUES_A_BLOCK) {
+                block.clear();
+                block.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+                zip.write_all(&block).map_err(|e| writing(name, &e))?;
+            }
         }
-        Ok(zip.finish())
+        let bytes = zip
+            .finish()
+            .map_err(|e| MapFileError::Zip(format!("writing the archive: {e}")))?;
+        Ok(bytes.into_inner())
     }
 
     /// Reads a `.npz` map file. Every layer must have the metadata's shape.
     pub fn from_npz(bytes: &[u8]) -> Result<Self, MapFileError> {
-        let entries = read_zip(bytes)?;
-        let meta_bytes = entries
-            .iter()
-            .find(|(name, _)| name == &format!("{METADATA_ENTRY}.npy"))
-            .map(|(_, data)| data)
-            .ok_or_else(|| {
+        let mut archive = open_archive(bytes)?;
+        let meta_entry = format!("{METADATA_ENTRY}.npy");
+        let meta_bytes =
+            read_member(&mut archive, &meta_entry, MAX_METADATA_BYTES)?.ok_or_else(|| {
                 MapFileError::Metadata(
                     "no metadata.npy entry: not a terraprobe map file (np.savez it with \
                      metadata=json.dumps({...}))"
                         .to_owned(),
                 )
             })?;
-        let text = npy_read_text(meta_bytes).map_err(|reason| MapFileError::Npy {
-            entry: "metadata.npy".into(),
+        let text = npy_read_text(&meta_bytes).map_err(|reason| MapFileError::Npy {
+            entry: meta_entry,
             reason,
         })?;
+        drop(meta_bytes);
         let meta: Value = serde_json::from_str(&text)
             .map_err(|e| MapFileError::Metadata(format!("not JSON: {e}")))?;
         let field = |name: &str| {
@@ -254,24 +327,25 @@ impl MapFile {
                 })
                 .collect::<Result<_, _>>()?,
             // Written by hand with numpy: every other entry is a layer, in archive order.
-            _ => entries
-                .iter()
-                .filter_map(|(n, _)| n.strip_suffix(".npy"))
-                .filter(|n| *n != METADATA_ENTRY)
-                .map(str::to_owned)
+            _ => archive
+                .file_names()
+                .filter_map(Result::ok)
+                .filter_map(|n| n.strip_suffix(".npy").map(str::to_owned))
+                .filter(|n| n != METADATA_ENTRY)
                 .collect(),
         };
+        // Before any layer is read: what they would take in memory.
+        check_layer_bytes(file.width, file.height, names.len())?;
+        let cells = file.width * file.height;
+        // A layer member: numpy's largest header and the values as float64, at most.
+        let max_member = NPY_PREAMBLE + MAX_NPY_HEADER + 8 * cells as u64;
         for name in names {
             let entry = format!("{name}.npy");
-            let data = entries
-                .iter()
-                .find(|(n, _)| *n == entry)
-                .map(|(_, d)| d)
-                .ok_or_else(|| {
-                    MapFileError::Layer(name.clone(), "listed but not in the archive".into())
-                })?;
+            let data = read_member(&mut archive, &entry, max_member)?.ok_or_else(|| {
+                MapFileError::Layer(name.clone(), "listed but not in the archive".into())
+            })?;
             let (shape, values) =
-                npy_read_floats(data).map_err(|reason| MapFileError::Npy { entry, reason })?;
+                npy_read_floats(&data).map_err(|reason| MapFileError::Npy { entry, reason })?;
             if shape != [file.height, file.width] {
                 return Err(MapFileError::Layer(
                     name,
@@ -286,6 +360,21 @@ impl MapFile {
         file.check()?;
         Ok(file)
     }
+}
+
+/// `layers` layers of `width` x `height` cells as `float32` bytes, if within [`MAX_LAYER_BYTES`].
+fn check_layer_bytes(width: usize, height: usize, layers: usize) -> Result<u64, MapFileError> {
+    let bytes = (width as u64)
+        .checked_mul(height as u64)
+        .and_then(|cells| cells.checked_mul(layers as u64))
+        .and_then(|values| values.checked_mul(4))
+        .filter(|&bytes| bytes <= MAX_LAYER_BYTES);
+    bytes.ok_or_else(|| {
+        MapFileError::Metadata(format!(
+            "{layers} layers of {width} x {height} cells are more than the {MAX_LAYER_BYTES} \
+             bytes (4 GiB) of float32 values that a map file may hold"
+        ))
+    })
 }
 
 fn valid_name(name: &str) -> bool {
@@ -355,375 +444,265 @@ pub fn ros_map(
     Ok(RosMap { yaml, pgm })
 }
 
-// ----- .npy -----
+// ----- .npy (npyz), inside the zip archive (zip) -----
 
-fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
-    let shape_text = match shape {
-        [] => "()".to_owned(),
-        [n] => format!("({n},)"),
-        _ => format!(
-            "({})",
-            shape
-                .iter()
-                .map(usize::to_string)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
+/// A dtype from its numpy text (`"<f4"`).
+fn dtype(descr: &str) -> Result<npyz::DType, MapFileError> {
+    let ty: npyz::TypeStr = descr.parse().map_err(|e| MapFileError::Npy {
+        entry: descr.to_owned(),
+        reason: format!("{e}"),
+    })?;
+    Ok(npyz::DType::Plain(ty))
+}
+
+fn writing(name: &str, e: &dyn std::fmt::Display) -> MapFileError {
+    MapFileError::Npy {
+        entry: format!("{name}.npy"),
+        reason: format!("writing: {e}"),
+    }
+}
+
+/// Whether a member of about `data_bytes` bytes (its `.npy` header aside) needs zip64: 4 GiB
+/// or more, uncompressed or compressed. Deflate can grow incompressible bytes a little (5 bytes
+/// a 64 KiB block), so this keeps a margin of a thousandth.
+fn needs_zip64(data_bytes: u64) -> bool {
+    let npy = data_bytes.saturating_add(4096);
+    npy.saturating_add(npy / 1000) >= zip::ZIP64_BYTES_THR
+}
+
+/// Starts the member `{name}.npy`: deflate, a fixed date (1980-01-01, so that the same map gives
+/// the same bytes), zip64 if it needs it.
+fn start_member(
+    zip: &mut ZipWriter<Cursor<Vec<u8>>>,
+    name: &str,
+    data_bytes: u64,
+) -> Result<(), MapFileError> {
+    let options = SimpleFileOptions::default()
+        .compression_method(CompressionMethod::Deflated)
+        .compression_level(Some(DEFLATE_LEVEL))
+        .last_modified_time(DateTime::default())
+        .unix_permissions(0o644)
+        .large_file(needs_zip64(data_bytes));
+    zip.start_file(format!("{name}.npy"), options)
+        .map_err(|e| writing(name, &e))
+}
+
+fn zip_error(e: ZipError) -> MapFileError {
+    MapFileError::Zip(e.to_string())
+}
+
+/// The archive, if its directory holds together: at most [`MAX_ENTRIES`] entries, no two
+/// with one name, every local header as the central directory describes it, no two entries
+/// overlapping and none unlisted (the `zip` crate's checks).
+fn open_archive(bytes: &[u8]) -> Result<ZipArchive<Cursor<&[u8]>>, MapFileError> {
+    let mut archive = ZipArchive::new(Cursor::new(bytes)).map_err(zip_error)?;
+    if archive.len() > MAX_ENTRIES {
+        return Err(MapFileError::Zip(format!(
+            "{} entries, at most {MAX_ENTRIES}",
+            archive.len()
+        )));
+    }
+    archive.validate_header_consistency().map_err(zip_error)?;
+    Ok(archive)
+}
+
+/// The uncompressed bytes of the member `name`, or `None` if there is none. The size that the
+/// archive states must be at most `max_len` and must be what the member holds (the CRC too);
+/// no more memory is reserved up front than the member's compressed bytes can inflate to, so a
+/// lying size costs nothing.
+fn read_member(
+    archive: &mut ZipArchive<Cursor<&[u8]>>,
+    name: &str,
+    max_len: u64,
+) -> Result<Option<Vec<u8>>, MapFileError> {
+    let reason = |reason: String| MapFileError::Zip(format!("{name}: {reason}"));
+    let file = match archive.by_name(name) {
+        Ok(file) => file,
+        Err(ZipError::FileNotFound) => return Ok(None),
+        Err(e) => return Err(reason(e.to_string())),
     };
-    let mut dict =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
-    // Magic (6) + version (2) + length (2) + dict + '\n', padded to a multiple of 64.
-    let unpadded = 10 + dict.len() + 1;
-    dict.push_str(&" ".repeat((64 - unpadded % 64) % 64));
-    dict.push('\n');
-    let mut out = Vec::with_capacity(10 + dict.len());
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
-    out.extend_from_slice(dict.as_bytes());
-    out
-}
-
-fn npy_f32(shape: &[usize], values: &[f32]) -> Vec<u8> {
-    let mut out = npy_header("<f4", shape);
-    out.reserve(values.len() * 4);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
+    if file.encrypted() {
+        return Err(reason("encrypted".into()));
     }
-    out
-}
-
-/// A 0-d unicode array (numpy's `<U{n}`: UTF-32LE).
-fn npy_unicode(text: &str) -> Vec<u8> {
-    let chars: Vec<char> = text.chars().collect();
-    let mut out = npy_header(&format!("<U{}", chars.len().max(1)), &[]);
-    for c in &chars {
-        out.extend_from_slice(&(*c as u32).to_le_bytes());
+    let ratio = match file.compression() {
+        CompressionMethod::Stored => 1,
+        CompressionMethod::Deflated => DEFLATE_MAX_RATIO,
+        m => {
+            return Err(reason(format!(
+                "compression method {m} (only stored and deflate)"
+            )));
+        }
+    };
+    let len = file.size();
+    if len > max_len {
+        return Err(reason(format!(
+            "{len} bytes is too large (at most {max_len} here)"
+        )));
     }
-    if chars.is_empty() {
-        out.extend_from_slice(&[0; 4]);
+    let plausible = file
+        .compressed_size()
+        .saturating_mul(ratio)
+        .saturating_add(64);
+    let mut data = Vec::with_capacity(usize::try_from(len.min(plausible)).unwrap_or(0));
+    file.take(len.saturating_add(1))
+        .read_to_end(&mut data)
+        .map_err(|e| reason(e.to_string()))?;
+    if data.len() as u64 != len {
+        return Err(reason(format!(
+            "corrupt: {} bytes, the directory says {len}",
+            data.len()
+        )));
     }
-    out
+    Ok(Some(data))
 }
 
-struct Npy<'a> {
-    descr: String,
-    shape: Vec<usize>,
-    data: &'a [u8],
-}
-
-fn npy_parse(bytes: &[u8]) -> Result<Npy<'_>, String> {
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+/// A `.npy` array's header and the bytes after it. npyz reads the header; two things are checked
+/// before, since npyz trusts them: the header's length (npyz allocates what it says; numpy
+/// refuses more than [`MAX_NPY_HEADER`] bytes, and so does this) and the shape, whose product
+/// npyz takes unchecked (a panic in a debug build on `(2**32, 2**32)`). The data must then be
+/// exactly the shape's bytes, so that nothing read from it allocates more than the member holds.
+fn npy_parse(bytes: &[u8]) -> Result<(npyz::NpyHeader, &[u8]), String> {
+    if !bytes.starts_with(b"\x93NUMPY") {
         return Err("not a .npy array (no \\x93NUMPY magic)".into());
     }
-    let (len, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (
-            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-            12,
-        ),
-        v => return Err(format!("unsupported .npy version {v}")),
+    let (start, len) = match (bytes.get(6), bytes.get(8..10), bytes.get(8..12)) {
+        (Some(1), Some(&[a, b]), _) => (10, u64::from(u16::from_le_bytes([a, b]))),
+        (Some(2 | 3), _, Some(&[a, b, c, d])) => (12, u64::from(u32::from_le_bytes([a, b, c, d]))),
+        (Some(1..=3), ..) => return Err("truncated header".into()),
+        (v, ..) => return Err(format!("unsupported .npy version {v:?}")),
     };
-    let header = bytes
-        .get(start..start + len)
+    if len > MAX_NPY_HEADER {
+        return Err(format!(
+            "a header of {len} bytes, more than numpy's {MAX_NPY_HEADER}"
+        ));
+    }
+    let text = bytes
+        .get(start..start + len as usize)
         .ok_or("header runs past the end")?;
-    let header = std::str::from_utf8(header).map_err(|_| "header is not text")?;
-    let value_of = |key: &str| -> Result<&str, String> {
-        let at = header
-            .find(&format!("'{key}':"))
-            .ok_or_else(|| format!("header has no {key:?}"))?;
-        Ok(header[at + key.len() + 3..].trim_start())
-    };
-    let descr_text = value_of("descr")?;
-    let descr = descr_text
-        .strip_prefix('\'')
-        .and_then(|s| s.split('\'').next())
-        .ok_or("descr is not a string")?
-        .to_owned();
-    if value_of("fortran_order")?.starts_with("True") {
+    let text = std::str::from_utf8(text).map_err(|_| "header is not text")?;
+    check_shape(text, bytes.len() as u64)?;
+    let mut rest = bytes;
+    let header = npyz::NpyHeader::from_reader(&mut rest).map_err(|e| format!("header: {e}"))?;
+    if header.order() == npyz::Order::Fortran {
         return Err("Fortran-ordered arrays are not supported (np.ascontiguousarray it)".into());
     }
-    let shape_text = value_of("shape")?;
-    let inner = shape_text
-        .strip_prefix('(')
-        .and_then(|s| s.split(')').next())
-        .ok_or("shape is not a tuple")?;
-    let shape = inner
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<usize>()
-                .map_err(|_| format!("bad shape {inner:?}"))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(Npy {
-        descr,
-        shape,
-        data: &bytes[start + len..],
-    })
+    let item = header
+        .dtype()
+        .num_bytes()
+        .ok_or_else(|| format!("dtype {:?}: not of a fixed size", descr(&header)))?;
+    let want = header.len().checked_mul(item as u64);
+    if want != Some(rest.len() as u64) {
+        return Err(format!(
+            "{} data bytes for shape {:?} of {}",
+            rest.len(),
+            header.shape(),
+            descr(&header)
+        ));
+    }
+    Ok((header, rest))
 }
 
-fn npy_read_floats(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
-    let npy = npy_parse(bytes)?;
-    if npy.shape.len() != 2 {
-        return Err(format!("expected a 2-D array, got shape {:?}", npy.shape));
+/// The header's `shape`, parsed as numpy's Python literal: each dimension at least 1 (no array
+/// of ours is empty) and their product at most `limit`, so that no product of them overflows.
+fn check_shape(text: &str, limit: u64) -> Result<(), String> {
+    use py_literal::Value as Py;
+    let value: Py = text
+        .trim_end()
+        .parse()
+        .map_err(|e: py_literal::ParseError| {
+            // pest's message spans lines and quotes the text (up to 10 kB): the start will do.
+            let e = e.to_string();
+            let e: String = e.split_whitespace().collect::<Vec<_>>().join(" ");
+            format!(
+                "header is not a Python literal: {}",
+                e.chars().take(120).collect::<String>()
+            )
+        })?;
+    let shape = value
+        .as_dict()
+        .and_then(|items| {
+            items
+                .iter()
+                .find(|(k, _)| k.as_string().is_some_and(|k| k == "shape"))
+        })
+        .and_then(|(_, v)| v.as_tuple().or_else(|| v.as_list()))
+        .ok_or("header has no shape tuple")?;
+    let mut product: u64 = 1;
+    for dim in shape {
+        let n = dim
+            .as_integer()
+            .and_then(|n| u64::try_from(n).ok())
+            .filter(|&n| n >= 1)
+            .ok_or_else(|| format!("bad shape {text:?}"))?;
+        product = product
+            .checked_mul(n)
+            .filter(|&p| p <= limit)
+            .ok_or("array too large")?;
     }
-    let n = npy.shape[0]
-        .checked_mul(npy.shape[1])
-        .filter(|&n| n <= MAX_SIDE * MAX_SIDE)
-        .ok_or("array too large")?;
-    let size = match npy.descr.as_str() {
-        "<f4" => 4,
-        "<f8" => 8,
+    Ok(())
+}
+
+/// The dtype as numpy writes it (`<f4`), or npyz's description of one that is not plain.
+fn descr(header: &npyz::NpyHeader) -> String {
+    match header.dtype() {
+        npyz::DType::Plain(ty) => ty.to_string(),
+        other => other.descr(),
+    }
+}
+
+/// The shape and values of a 2-D `float32` or `float64` array.
+fn npy_read_floats(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
+    let (header, data) = npy_parse(bytes)?;
+    let shape: Vec<usize> = header.shape().iter().map(|&n| n as usize).collect();
+    if shape.len() != 2 {
+        return Err(format!("expected a 2-D array, got shape {shape:?}"));
+    }
+    if shape[0] * shape[1] > MAX_SIDE * MAX_SIDE {
+        return Err("array too large".into());
+    }
+    // npy_parse checked that the data holds exactly the shape's values.
+    let values = match descr(&header).as_str() {
+        "<f4" => data
+            .as_chunks::<4>()
+            .0
+            .iter()
+            .map(|&b| f32::from_le_bytes(b))
+            .collect(),
+        "<f8" => data
+            .as_chunks::<8>()
+            .0
+            .iter()
+            .map(|&b| f64::from_le_bytes(b) as f32)
+            .collect(),
         other => {
             return Err(format!(
                 "dtype {other:?}: layers must be little-endian float32 or float64"
             ));
         }
     };
-    if npy.data.len() != n * size {
-        return Err(format!(
-            "{} data bytes for shape {:?} of {}",
-            npy.data.len(),
-            npy.shape,
-            npy.descr
-        ));
-    }
-    let values = if size == 4 {
-        npy.data
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect()
-    } else {
-        npy.data
-            .chunks_exact(8)
-            .map(|c| {
-                let mut b = [0; 8];
-                b.copy_from_slice(c);
-                f64::from_le_bytes(b) as f32
-            })
-            .collect()
-    };
-    Ok((npy.shape, values))
+    Ok((shape, values))
 }
 
-/// A string array's text (`<U{n}`, or bytes `|S{n}` / `|u1`).
+/// A string array's text: one string (`<U{n}` or `|S{n}`), or bytes (`|u1`, up to a NUL).
 fn npy_read_text(bytes: &[u8]) -> Result<String, String> {
-    let npy = npy_parse(bytes)?;
-    if npy.descr.starts_with("<U") {
-        let mut text = String::new();
-        for c in npy.data.chunks_exact(4) {
-            let code = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            if code == 0 {
-                break;
-            }
-            text.push(char::from_u32(code).ok_or("invalid character")?);
+    let (header, data) = npy_parse(bytes)?;
+    let descr = descr(&header);
+    let file = npyz::NpyFile::with_header(header, data);
+    if descr.starts_with("<U") || descr.starts_with("|S") {
+        let mut strings = file.into_vec::<String>().map_err(|e| e.to_string())?;
+        match strings.len() {
+            1 => Ok(strings.swap_remove(0)),
+            n => Err(format!("{n} strings, expected one")),
         }
-        Ok(text)
-    } else if npy.descr.starts_with("|S") || npy.descr == "|u1" {
-        let end = npy
-            .data
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(npy.data.len());
-        String::from_utf8(npy.data[..end].to_vec()).map_err(|_| "not UTF-8".to_owned())
+    } else if descr == "|u1" {
+        let mut bytes = file.into_vec::<u8>().map_err(|e| e.to_string())?;
+        if let Some(end) = bytes.iter().position(|&b| b == 0) {
+            bytes.truncate(end);
+        }
+        String::from_utf8(bytes).map_err(|_| "not UTF-8".to_owned())
     } else {
-        Err(format!("dtype {:?}: expected a string", npy.descr))
+        Err(format!("dtype {descr:?}: expected a string"))
     }
-}
-
-// ----- zip (the subset .npz needs: no encryption, no multi-disk) -----
-
-#[derive(Default)]
-struct ZipWriter {
-    out: Vec<u8>,
-    central: Vec<u8>,
-    count: u16,
-}
-
-/// DOS date 1980-01-01 00:00: a fixed stamp keeps the bytes reproducible.
-const DOS_DATE: u16 = (1 << 5) | 1;
-
-impl ZipWriter {
-    fn add(&mut self, name: &str, data: &[u8]) {
-        let crc = crc32fast::hash(data);
-        let mut encoder = DeflateEncoder::new(Vec::new(), Compression::fast());
-        // Writing to a Vec cannot fail.
-        let _ = encoder.write_all(data);
-        let compressed = encoder.finish().unwrap_or_default();
-        let offset = self.out.len() as u32;
-        let fields = |buf: &mut Vec<u8>| {
-            buf.extend_from_slice(&20u16.to_le_bytes()); // version needed
-            buf.extend_from_slice(&0u16.to_le_bytes()); // flags
-            buf.extend_from_slice(&8u16.to_le_bytes()); // deflate
-            buf.extend_from_slice(&0u16.to_le_bytes()); // time
-            buf.extend_from_slice(&DOS_DATE.to_le_bytes());
-            buf.extend_from_slice(&crc.to_le_bytes());
-            buf.extend_from_slice(&(compressed.len() as u32).to_le_bytes());
-            buf.extend_from_slice(&(data.len() as u32).to_le_bytes());
-            buf.extend_from_slice(&(name.len() as u16).to_le_bytes());
-            buf.extend_from_slice(&0u16.to_le_bytes()); // extra length
-        };
-        self.out.extend_from_slice(&0x0403_4b50u32.to_le_bytes());
-        fields(&mut self.out);
-        self.out.extend_from_slice(name.as_bytes());
-        self.out.extend_from_slice(&compressed);
-
-        self.central
-            .extend_from_slice(&0x0201_4b50u32.to_le_bytes());
-        self.central.extend_from_slice(&20u16.to_le_bytes()); // version made by
-        fields(&mut self.central);
-        self.central.extend_from_slice(&0u16.to_le_bytes()); // comment length
-        self.central.extend_from_slice(&0u16.to_le_bytes()); // disk
-        self.central.extend_from_slice(&0u16.to_le_bytes()); // internal attributes
-        self.central.extend_from_slice(&0u32.to_le_bytes()); // external attributes
-        self.central.extend_from_slice(&offset.to_le_bytes());
-        self.central.extend_from_slice(name.as_bytes());
-        self.count += 1;
-    }
-
-    fn finish(mut self) -> Vec<u8> {
-        let central_offset = self.out.len() as u32;
-        self.out.extend_from_slice(&self.central);
-        self.out.extend_from_slice(&0x0605_4b50u32.to_le_bytes());
-        self.out.extend_from_slice(&[0; 4]); // disk numbers
-        self.out.extend_from_slice(&self.count.to_le_bytes());
-        self.out.extend_from_slice(&self.count.to_le_bytes());
-        self.out
-            .extend_from_slice(&(self.central.len() as u32).to_le_bytes());
-        self.out.extend_from_slice(&central_offset.to_le_bytes());
-        self.out.extend_from_slice(&0u16.to_le_bytes()); // comment length
-        self.out
-    }
-}
-
-fn u16_at(b: &[u8], at: usize) -> Result<u16, MapFileError> {
-    b.get(at..at + 2)
-        .map(|s| u16::from_le_bytes([s[0], s[1]]))
-        .ok_or_else(|| MapFileError::Zip("truncated".into()))
-}
-
-fn u32_at(b: &[u8], at: usize) -> Result<u32, MapFileError> {
-    b.get(at..at + 4)
-        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-        .ok_or_else(|| MapFileError::Zip("truncated".into()))
-}
-
-fn u64_at(b: &[u8], at: usize) -> Result<u64, MapFileError> {
-    Ok(u64::from(u32_at(b, at)?) | (u64::from(u32_at(b, at + 4)?) << 32))
-}
-
-/// Every entry's name and uncompressed bytes, in central-directory order.
-fn read_zip(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, MapFileError> {
-    let zip = |m: &str| MapFileError::Zip(m.to_owned());
-    // The end-of-central-directory record: 22 bytes plus a comment of up to 64 KiB.
-    let search_from = bytes.len().saturating_sub(22 + 0xFFFF);
-    let eocd = (search_from..bytes.len().saturating_sub(21))
-        .rev()
-        .find(|&i| bytes[i..i + 4] == [0x50, 0x4b, 0x05, 0x06])
-        .ok_or_else(|| zip("no end-of-central-directory record"))?;
-    let mut entries = u64::from(u16_at(bytes, eocd + 10)?);
-    let mut central = u64::from(u32_at(bytes, eocd + 16)?);
-    // Zip64: numpy writes its entries with `force_zip64`.
-    if (entries == 0xFFFF || central == 0xFFFF_FFFF) && eocd >= 20 {
-        let locator = eocd - 20;
-        if u32_at(bytes, locator)? == 0x0706_4b50 {
-            let record = usize::try_from(u64_at(bytes, locator + 8)?)
-                .map_err(|_| zip("zip64 record offset"))?;
-            if u32_at(bytes, record)? != 0x0606_4b50 {
-                return Err(zip("bad zip64 end record"));
-            }
-            entries = u64_at(bytes, record + 32)?;
-            central = u64_at(bytes, record + 48)?;
-        }
-    }
-    if entries as usize > MAX_ENTRIES {
-        return Err(MapFileError::Zip(format!(
-            "{entries} entries, at most {MAX_ENTRIES}"
-        )));
-    }
-    let mut at = usize::try_from(central).map_err(|_| zip("central directory offset"))?;
-    let mut out = Vec::new();
-    for _ in 0..entries {
-        if u32_at(bytes, at)? != 0x0201_4b50 {
-            return Err(zip("bad central directory entry"));
-        }
-        let flags = u16_at(bytes, at + 8)?;
-        let method = u16_at(bytes, at + 10)?;
-        let crc = u32_at(bytes, at + 16)?;
-        let mut compressed_len = u64::from(u32_at(bytes, at + 20)?);
-        let mut len = u64::from(u32_at(bytes, at + 24)?);
-        let name_len = usize::from(u16_at(bytes, at + 28)?);
-        let extra_len = usize::from(u16_at(bytes, at + 30)?);
-        let comment_len = usize::from(u16_at(bytes, at + 32)?);
-        let mut local = u64::from(u32_at(bytes, at + 42)?);
-        let name = bytes
-            .get(at + 46..at + 46 + name_len)
-            .ok_or_else(|| zip("truncated name"))?;
-        let name = String::from_utf8_lossy(name).into_owned();
-        // Zip64 extra field: the 64-bit values of the fields that read 0xFFFFFFFF, in order.
-        let extra = bytes
-            .get(at + 46 + name_len..at + 46 + name_len + extra_len)
-            .ok_or_else(|| zip("truncated extra field"))?;
-        let mut e = 0;
-        while e + 4 <= extra.len() {
-            let id = u16_at(extra, e)?;
-            let size = usize::from(u16_at(extra, e + 2)?);
-            if id == 1 {
-                let mut p = e + 4;
-                for field in [&mut len, &mut compressed_len, &mut local] {
-                    if *field == 0xFFFF_FFFF {
-                        *field = u64_at(extra, p)?;
-                        p += 8;
-                    }
-                }
-            }
-            e += 4 + size;
-        }
-        if flags & 1 != 0 {
-            return Err(MapFileError::Zip(format!("{name}: encrypted")));
-        }
-        if len > (MAX_SIDE * MAX_SIDE * 8 + 4096) as u64 {
-            return Err(MapFileError::Zip(format!(
-                "{name}: {len} bytes is too large"
-            )));
-        }
-        let local = usize::try_from(local).map_err(|_| zip("local header offset"))?;
-        if u32_at(bytes, local)? != 0x0403_4b50 {
-            return Err(MapFileError::Zip(format!("{name}: bad local header")));
-        }
-        let data_at = local
-            + 30
-            + usize::from(u16_at(bytes, local + 26)?)
-            + usize::from(u16_at(bytes, local + 28)?);
-        let raw = bytes
-            .get(data_at..data_at.saturating_add(compressed_len as usize))
-            .ok_or_else(|| MapFileError::Zip(format!("{name}: data runs past the end")))?;
-        let data = match method {
-            0 => raw.to_vec(),
-            8 => {
-                let mut data = Vec::with_capacity(len as usize);
-                DeflateDecoder::new(raw)
-                    .take(len + 1)
-                    .read_to_end(&mut data)
-                    .map_err(|e| MapFileError::Zip(format!("{name}: {e}")))?;
-                data
-            }
-            m => {
-                return Err(MapFileError::Zip(format!(
-                    "{name}: compression method {m} (only stored and deflate)"
-                )));
-            }
-        };
-        if data.len() as u64 != len || crc32fast::hash(&data) != crc {
-            return Err(MapFileError::Zip(format!(
-                "{name}: corrupt (size or CRC mismatch)"
-            )));
-        }
-        out.push((name, data));
-        at += 46 + name_len + extra_len + comment_len;
-    }
-    Ok(out)
 }
 
 #[cfg(test)]
@@ -782,37 +761,188 @@ mod tests {
         assert_eq!(file.to_npz().unwrap(), bytes);
     }
 
+    /// The bytes of one member of an archive.
+    fn member(bytes: &[u8], name: &str) -> Vec<u8> {
+        let mut archive = open_archive(bytes).unwrap();
+        read_member(&mut archive, name, 1 << 20).unwrap().unwrap()
+    }
+
     #[test]
     fn npy_header_is_aligned_and_numpy_shaped() {
-        let npy = npy_f32(&[5, 7], &[0.0; 35]);
+        let npy = member(&sample().to_npz().unwrap(), "traversability.npy");
+        assert!(npy.starts_with(b"\x93NUMPY\x01\x00"));
         let len = u16::from_le_bytes([npy[8], npy[9]]) as usize;
         assert_eq!((10 + len) % 64, 0);
         let header = std::str::from_utf8(&npy[10..10 + len]).unwrap();
-        assert!(header.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (5, 7), }"));
+        // npyz writes the shape with a trailing comma, which numpy reads as the same tuple.
+        assert!(
+            header.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (5, 7, ), }"),
+            "{header}"
+        );
         assert!(header.ends_with('\n'));
         assert_eq!(npy.len(), 10 + len + 35 * 4);
+
+        let meta = member(&sample().to_npz().unwrap(), "metadata.npy");
+        let len = u16::from_le_bytes([meta[8], meta[9]]) as usize;
+        let header = std::str::from_utf8(&meta[10..10 + len]).unwrap();
+        let chars = sample().metadata().to_string().chars().count();
+        assert!(
+            header.starts_with(&format!(
+                "{{'descr': '<U{chars}', 'fortran_order': False, 'shape': (), }}"
+            )),
+            "{header}"
+        );
+        assert_eq!(meta.len(), 10 + len + 4 * chars);
+    }
+
+    /// An archive of `.npy` members, stored (as `np.savez` writes them) or deflated.
+    fn archive(members: &[(&str, Vec<u8>)], method: CompressionMethod) -> Vec<u8> {
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        for (name, data) in members {
+            let options = SimpleFileOptions::default().compression_method(method);
+            zip.start_file(*name, options).unwrap();
+            zip.write_all(data).unwrap();
+        }
+        zip.finish().unwrap().into_inner()
+    }
+
+    /// A `.npy` array of `descr` and `shape` with `data` after the header, as npyz writes it.
+    fn npy(descr: &str, shape: &[u64], data: &[u8]) -> Vec<u8> {
+        let mut out = Vec::new();
+        npyz::WriteOptions::new_header_only()
+            .dtype(dtype(descr).unwrap())
+            .shape(shape)
+            .writer(&mut out)
+            .write_header_only()
+            .unwrap();
+        out.extend_from_slice(data);
+        out
     }
 
     #[test]
     fn reads_stored_float64_entries() {
         // What `np.savez` (uncompressed) of a float64 array gives: method 0, <f8.
-        let mut zip = ZipWriter::default();
-        zip.add(
-            "metadata.npy",
-            &npy_unicode(&sample().metadata().to_string()),
-        );
-        let bytes = zip.finish();
+        let meta = member(&sample().to_npz().unwrap(), "metadata.npy");
+        let bytes = archive(&[("metadata.npy", meta.clone())], CompressionMethod::Stored);
         // No layers listed in the archive: refused, naming the layer.
         let err = MapFile::from_npz(&bytes).unwrap_err();
         assert!(err.to_string().contains("traversability"), "{err}");
 
-        let mut f8 = npy_header("<f8", &[5, 7]);
-        for i in 0..35 {
-            f8.extend_from_slice(&(f64::from(i) * 0.5).to_le_bytes());
-        }
-        let (shape, values) = npy_read_floats(&f8).unwrap();
+        let values: Vec<u8> = (0..35)
+            .flat_map(|i| (f64::from(i) * 0.5).to_le_bytes())
+            .collect();
+        let f8 = npy("<f8", &[5, 7], &values);
+        let (shape, read) = npy_read_floats(&f8).unwrap();
         assert_eq!(shape, vec![5, 7]);
-        assert_eq!(values[3], 1.5);
+        assert_eq!(read[3], 1.5);
+
+        let bytes = archive(
+            &[
+                ("metadata.npy", meta),
+                ("traversability.npy", f8.clone()),
+                ("elevation.npy", f8),
+            ],
+            CompressionMethod::Stored,
+        );
+        let file = MapFile::from_npz(&bytes).unwrap();
+        assert_eq!(file.layer("elevation").unwrap()[34], 17.0);
+    }
+
+    /// A version 1.0 `.npy` array with the header text given (npyz's writer would take the
+    /// shapes below apart itself).
+    fn raw_npy(dict: &str, data: &[u8]) -> Vec<u8> {
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(dict.len() as u16 + 1).to_le_bytes());
+        out.extend_from_slice(dict.as_bytes());
+        out.push(b'\n');
+        out.extend_from_slice(data);
+        out
+    }
+
+    #[test]
+    fn refuses_bad_npy_headers_with_reasons() {
+        let shaped = |shape: &str| {
+            raw_npy(
+                &format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}"),
+                &[],
+            )
+        };
+        let cases: Vec<(Vec<u8>, &str)> = vec![
+            (b"\x93NUMPX\x01\x00".to_vec(), "magic"),
+            (b"\x93NUMPY\x04\x00\x10\x00".to_vec(), "version"),
+            // A header that claims 4 GiB: refused from its length, before npyz allocates it.
+            (
+                b"\x93NUMPY\x02\x00\xff\xff\xff\xff{".to_vec(),
+                "numpy's 10000",
+            ),
+            (
+                b"\x93NUMPY\x01\x00\x40\x00{'descr'".to_vec(),
+                "past the end",
+            ),
+            // Shapes that overflow npyz's product (a panic in a debug build), or are empty.
+            (shaped("(4294967296, 4294967296)"), "too large"),
+            (shaped("(18446744073709551615, 2)"), "too large"),
+            (shaped("(18446744073709551616, 1)"), "bad shape"),
+            (shaped("(0, 1099511627776, 1099511627776)"), "bad shape"),
+            (shaped("(-1, 1)"), "bad shape"),
+            (shaped("(1.5, 1)"), "bad shape"),
+            (shaped("'wide'"), "no shape"),
+            (
+                raw_npy(
+                    "{'descr': '<f4', 'fortran_order': True, 'shape': (1, 1), }",
+                    &[0; 4],
+                ),
+                "Fortran",
+            ),
+            (npy("<f4", &[3, 3], &[0; 35]), "35 data bytes"),
+            (npy("<i4", &[1, 1], &[0; 4]), "little-endian float32"),
+            (npy(">f4", &[1, 1], &[0; 4]), "little-endian float32"),
+            (npy("<f4", &[4], &[0; 16]), "2-D"),
+            (
+                b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f4', ".to_vec(),
+                "Python literal",
+            ),
+        ];
+        for (bytes, want) in cases {
+            let err = npy_read_floats(&bytes).unwrap_err();
+            assert!(err.contains(want), "{err:?} should say {want:?}");
+        }
+        // Deeply nested brackets: an error, not a stack overflow, within numpy's length.
+        let mut text = "{'descr': '<f4', 'fortran_order': False, 'shape': ".to_owned();
+        text.push_str(&"(".repeat(9000));
+        let mut deep = b"\x93NUMPY\x01\x00".to_vec();
+        deep.extend_from_slice(&(text.len() as u16).to_le_bytes());
+        deep.extend_from_slice(text.as_bytes());
+        assert!(npy_read_floats(&deep).is_err());
+        // Text: one string, or bytes.
+        assert_eq!(npy_read_text(&npy("|S5", &[], b"ab\0\0\0")).unwrap(), "ab");
+        assert_eq!(npy_read_text(&npy("|u1", &[4], b"{}\0x")).unwrap(), "{}");
+        let two = npy("<U1", &[2], &[b'a', 0, 0, 0, b'b', 0, 0, 0]);
+        assert!(npy_read_text(&two).unwrap_err().contains("2 strings"));
+        assert!(
+            npy_read_text(&npy("<f4", &[], &[0; 4]))
+                .unwrap_err()
+                .contains("string")
+        );
+    }
+
+    #[test]
+    fn layer_bytes_are_bounded_before_anything_is_allocated() {
+        // One layer of MAX_SIDE x MAX_SIDE is the most: 4 GiB.
+        assert_eq!(check_layer_bytes(MAX_SIDE, MAX_SIDE, 1).unwrap(), 1 << 32);
+        assert_eq!(check_layer_bytes(8192, 8192, 16).unwrap(), 1 << 32);
+        let err = check_layer_bytes(MAX_SIDE, MAX_SIDE, 2).unwrap_err();
+        assert!(
+            err.to_string().contains("2 layers of 32768 x 32768 cells"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("4 GiB"), "{err}");
+        assert!(check_layer_bytes(8192, 8193, 16).is_err());
+        assert!(check_layer_bytes(usize::MAX, usize::MAX, usize::MAX).is_err());
+        // Zip64 from 4 GiB less a margin; the 4 GiB layer (its header aside) is past it.
+        assert!(!needs_zip64(4_000_000_000));
+        assert!(needs_zip64(4_292_000_000));
+        assert!(needs_zip64(1 << 32));
     }
 
     #[test]
