@@ -28,7 +28,6 @@ use terrain::grid_map::{Geometry, GridMap, GridMapError, Index, Position};
 use terrain::planner::{NO_OBSTACLE, squared_distance_transform};
 use terrain::registration::{LayerFusion, RegistrationStats, register};
 use terrain::semantics::{PLANTS, WATER};
-use terrain::slope::{ROUGHNESS, SLOPE};
 use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
 
 use crate::config::MapConfig;
@@ -99,11 +98,6 @@ pub struct SemanticPrior {
     pub plants_score: f32,
     pub water_score: f32,
     pub known_probability: f32,
-    /// Algorithm 1's geometry branch, for the steps no path crosses: ground with no
-    /// questionable class whose slope and roughness score at or below
-    /// `foot_min_traversability` (the edge of a log too low to read impassable) takes no
-    /// foot, and a path over it puts one there.
-    pub traversability: terrain::traversability::TraversabilityConfig,
 }
 
 impl SemanticPrior {
@@ -112,7 +106,6 @@ impl SemanticPrior {
             plants_score: config.traversability.plants_score as f32,
             water_score: config.traversability.water_score as f32,
             known_probability: config.semantics.known_probability,
-            traversability: config.traversability,
         }
     }
 
@@ -423,7 +416,6 @@ impl GlobalMap {
         let c_id = self.map.layer_id(COLLAPSIBILITY);
         let t_id = self.map.layer_id(TRAVERSABILITY);
         let (p_id, w_id) = (self.map.layer_id(PLANTS), self.map.layer_id(WATER));
-        let (s_id, r_id) = (self.map.layer_id(SLOPE), self.map.layer_id(ROUGHNESS));
         let prior = self.prior;
         let (cmax, threshold, seq) = (self.max_collapsibility, self.change_threshold, self.seq);
         if self.rewrites.len() == REWRITE_LOG
@@ -442,22 +434,10 @@ impl GlobalMap {
                 let t = t_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
                 let pl = p_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
                 let wa = w_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
-                let sl = s_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
-                let ro = r_id.map(|l| &self.map.storage(l)[base..base + rect.width]);
                 for (k, out) in row.iter_mut().enumerate() {
                     let read = |layer: Option<&[f32]>| layer.map_or(f32::NAN, |v| v[k]);
                     let cap = prior.map_or(1.0, |p| p.score(read(pl), read(wa)));
                     *out = planning_score(ov[k], read(c), read(t), cmax, cap);
-                    // A step: no class, no probe, no override, geometry in the band no foot
-                    // takes.
-                    if let Some(p) = prior.filter(|_| cap >= 1.0 && ov[k].is_nan())
-                        && read(c).is_nan()
-                        && p.traversability
-                            .geometric_score(read(sl) as f64, read(ro) as f64)
-                            .is_some_and(|g| g <= p.traversability.foot_min_traversability)
-                    {
-                        *out = 0.0;
-                    }
                 }
             }
             let plan = &mut self.map.storage_mut(plan_id)[base..base + rect.width];

@@ -382,8 +382,6 @@ impl Agent {
         );
         let constraints = ConstraintMap::new(*perception.map().geometry());
         config.constraints.max_collapsibility = config.terrain.traversability.max_collapsibility;
-        config.constraints.foot_min_traversability =
-            config.terrain.traversability.foot_min_traversability;
         let mut agent = Self {
             perception,
             probing: ProbingMap::with_config(config.probes.clone()),

@@ -385,27 +385,3 @@ fn a_body_limited_to_gentle_slopes_does_not_climb_a_steeper_ramp() {
     let x = run.sim.hardware().odometry().x_m;
     assert!(x < 5.0, "the robot's centre at x = {x:.2}, off the ramp");
 }
-
-/// A log 0.12 m high across the way (low-log.toml), on the straight path over it: too low to
-/// read impassable, its edges read as a steep, rough step (T 0.3-0.45), and a foot there
-/// touches the log, a collision. No foot takes a step: the robot stands before it. Before, it
-/// walked on and collided at (5.50, 4.16).
-#[test]
-fn a_log_too_low_to_read_impassable_is_not_stepped_on() {
-    let mut run = Run::new("low-log", AgentConfig::default());
-    run.run_until(40.0, |r| r.sim.outcome().is_some());
-    assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
-    let o = run.sim.hardware().odometry();
-    let body = hardware::Body::new(run.sim.hardware().limits(), run.sim.hardware().geometry());
-    let pose = hardware::Pose2::new(o.x_m, o.y_m, o.heading_rad);
-    let front = body
-        .feet_at(pose)
-        .iter()
-        .map(|f| f[0])
-        .fold(f64::NEG_INFINITY, f64::max);
-    assert!(
-        front < 5.5,
-        "a foot at x = {front:.2}, on the log (5.5-5.8)"
-    );
-    assert!(o.x_m > 4.0, "it walked up to the log: x = {:.2}", o.x_m);
-}

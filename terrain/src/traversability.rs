@@ -25,7 +25,7 @@ pub const TRAVERSABILITY_SOURCE: &str = "traversability_source";
 /// Collapsibility from probes, written by the probing planner (NaN: not probed).
 pub const COLLAPSIBILITY: &str = "collapsibility";
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TraversabilityConfig {
     /// `c1`: roughness at and above which a cell is untraversable.
@@ -38,12 +38,6 @@ pub struct TraversabilityConfig {
     pub slope_weight: f64,
     /// `C_max`: the robot's capability; ground more collapsible than this is untraversable.
     pub max_collapsibility: f64,
-    /// No foot or body stands, and no path goes, where the geometry alone (slope and
-    /// roughness, no semantic class, no probe) scores at or below this: the top of the
-    /// semi-untraversable band. An obstacle too low to read impassable (a log 0.12 m high)
-    /// reads so along its edges, and a foot there touches it; a slope alone never does
-    /// (T > 0.5 below the critical slope). 0 turns the rule off.
-    pub foot_min_traversability: f64,
     pub plants_score: f64,
     pub water_score: f64,
     /// Measurement variance of a probed cell's traversability.
@@ -63,7 +57,6 @@ impl Default for TraversabilityConfig {
             roughness_weight: 0.5,
             slope_weight: 0.5,
             max_collapsibility: 0.5,
-            foot_min_traversability: 0.5,
             plants_score: 0.8,
             water_score: 0.3,
             probe_variance: 1e-4,
@@ -187,7 +180,16 @@ impl TraversabilityConfig {
                 source: Source::Semantic,
             });
         }
-        let value = self.geometric_score(input.slope_rad, input.roughness_m)?;
+        if !(input.roughness_m.is_finite() && input.slope_rad.is_finite()) {
+            return None;
+        }
+        let g1 = input.roughness_m / self.critical_roughness_m;
+        let g2 = input.slope_rad / self.critical_slope_deg.to_radians();
+        let value = if g1 > 1.0 || g2 > 1.0 {
+            0.0
+        } else {
+            (1.0 - (self.roughness_weight * g1 + self.slope_weight * g2)).clamp(0.0, 1.0)
+        };
         let c1 = self.critical_roughness_m;
         let variance = if input.elevation_variance_m2.is_finite() {
             (input.elevation_variance_m2 / (c1 * c1)).max(self.geometry_min_variance)
@@ -198,21 +200,6 @@ impl TraversabilityConfig {
             value,
             variance,
             source: Source::Geometry,
-        })
-    }
-
-    /// Algorithm 1's geometry branch: the score of ground of this slope and roughness (None
-    /// when either is unknown).
-    pub fn geometric_score(&self, slope_rad: f64, roughness_m: f64) -> Option<f64> {
-        if !(roughness_m.is_finite() && slope_rad.is_finite()) {
-            return None;
-        }
-        let g1 = roughness_m / self.critical_roughness_m;
-        let g2 = slope_rad / self.critical_slope_deg.to_radians();
-        Some(if g1 > 1.0 || g2 > 1.0 {
-            0.0
-        } else {
-            (1.0 - (self.roughness_weight * g1 + self.slope_weight * g2)).clamp(0.0, 1.0)
         })
     }
 
@@ -243,7 +230,6 @@ impl TraversabilityConfig {
             ));
         }
         unit("max_collapsibility", self.max_collapsibility)?;
-        unit("foot_min_traversability", self.foot_min_traversability)?;
         unit("plants_score", self.plants_score)?;
         unit("water_score", self.water_score)?;
         positive("probe_variance", self.probe_variance)?;

@@ -10,21 +10,13 @@
 //! - it lies in an operator's keep-out zone, or outside the world's boundary (the fence);
 //! - (if so configured) nothing is known of it: the camera has never seen it.
 //!
-//! - its geometry scores at or below [`ConstraintConfig::foot_min_traversability`]
-//!   ([`reason::STEP`]): an obstacle too low to read impassable reads as a steep, rough edge,
-//!   and the edge of a boulder reads so around its impassable core; a foot or the body there
-//!   touches the obstacle.
-//!
-//! A cell may also be closed to the feet only (the body may pass over it): unprobed ground
-//! beside a touch that held ([`reason::FOOTHOLD`]).
-//!
 //! Cells outside the local map count as hard too: the robot knows nothing there.
 
 use hardware::{Body, OrientedBox, Pose2};
 use serde::{Deserialize, Serialize};
 use terrain::grid_map::{Geometry, GridMap, Index, Position};
 use terrain::planner::{NO_OBSTACLE, squared_distance_transform};
-use terrain::traversability::{COLLAPSIBILITY, Source, TRAVERSABILITY, TRAVERSABILITY_SOURCE};
+use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY};
 
 use crate::probing::{Ground, ProbingMap};
 
@@ -42,12 +34,6 @@ pub mod reason {
     /// (`ProbingConfig::overhang_radius_m`): the body may reach over it, a foot may not stand
     /// on it.
     pub const FOOTHOLD: u8 = 64;
-    /// Ground whose geometry scores at or below `ConstraintConfig::foot_min_traversability`:
-    /// the steep, rough edge of a step (a log 0.12 m high reads T = 0.3-0.45 there) or of a
-    /// boulder. Neither a foot nor the body may touch it: the simulator, like a real log,
-    /// counts any touch of an obstacle a collision, and an edge cannot tell how tall it is (a
-    /// body allowed over such cells grazed a boulder, big-robot seed 1).
-    pub const STEP: u8 = 128;
     /// The reasons that keep the whole body off a cell (all but [`FOOTHOLD`]); a foot keeps off
     /// a cell with any reason.
     pub const BOX: u8 = !FOOTHOLD;
@@ -65,7 +51,6 @@ pub mod reason {
                 "the margin of questionable or collapsing ground",
             ),
             (FOOTHOLD, "unprobed ground beside a probe, for no foot"),
-            (STEP, "a step or rough edge"),
         ];
         let parts: Vec<&str> = names
             .iter()
@@ -99,10 +84,6 @@ pub struct ConstraintConfig {
     /// Cells within this of unprobed questionable ground, or of ground a probe (or a denial)
     /// showed collapsing, are hard too: vision places a patch's border within a cell or two.
     pub hazard_margin_m: f64,
-    /// No foot stands where the geometry scores at or below this (the agent sets it from the
-    /// terrain configuration, `TraversabilityConfig::foot_min_traversability`).
-    #[serde(skip)]
-    pub foot_min_traversability: f64,
     /// `C_max`: collapsibility above this is collapsing ground (the agent sets it from the
     /// terrain configuration).
     #[serde(skip)]
@@ -117,7 +98,6 @@ impl Default for ConstraintConfig {
             unknown_score: 0.3,
             cost_k: 3.0,
             hazard_margin_m: 0.1,
-            foot_min_traversability: 0.5,
             max_collapsibility: 0.5,
         }
     }
@@ -226,8 +206,6 @@ impl ConstraintMap {
         self.factor.clear();
         self.factor.resize(n, 1.0);
         let t_layer = map.layer_id(TRAVERSABILITY);
-        let source_layer = map.layer_id(TRAVERSABILITY_SOURCE);
-        let foot_min = config.foot_min_traversability as f32;
         let c_layer = map.layer_id(COLLAPSIBILITY);
         let threshold = config.impassable_threshold as f32;
         let c_max = config.max_collapsibility as f32;
@@ -262,12 +240,6 @@ impl ConstraintMap {
                 } else {
                     if t <= threshold {
                         flags |= reason::IMPASSABLE;
-                    } else if t <= foot_min
-                        && source_layer
-                            .and_then(|id| map.get(id, index))
-                            .is_some_and(|s| s == Source::Geometry.code())
-                    {
-                        flags |= reason::STEP;
                     }
                     t.clamp(0.0, 1.0)
                 };
@@ -699,47 +671,5 @@ pub(crate) mod tests {
             reason::describe(reason::KEEP_OUT | reason::UNPROBED),
             "unprobed questionable ground and a keep-out zone"
         );
-    }
-
-    #[test]
-    fn a_step_is_hard_for_the_feet_and_the_body() {
-        // Geometry scored 0.35 (the edge of a low log), water's semantic 0.3, a geometric 0.6
-        // and an impassable 0.02, side by side.
-        let g = Geometry::new(0.05, 8, 1, Position::new(0.0, 0.0)).unwrap();
-        let mut map = GridMap::new(g, &[TRAVERSABILITY, TRAVERSABILITY_SOURCE]).unwrap();
-        let (t, src) = (
-            map.layer_id(TRAVERSABILITY).unwrap(),
-            map.layer_id(TRAVERSABILITY_SOURCE).unwrap(),
-        );
-        let cells = [
-            (0.35, Source::Geometry),
-            (0.3, Source::Semantic),
-            (0.6, Source::Geometry),
-            (0.02, Source::Geometry),
-            (0.5, Source::Geometry),
-        ];
-        for (x, &(v, s)) in cells.iter().enumerate() {
-            map.set(t, Index::new(x, 0), v);
-            map.set(src, Index::new(x, 0), s.code());
-        }
-        let mut config = ConstraintConfig {
-            foot_min_traversability: 0.5,
-            ..ConstraintConfig::default()
-        };
-        let m = ConstraintMap::build(&map, None, &Fence::default(), &config);
-        let at = |m: &ConstraintMap, x: usize| (m.flags(Index::new(x, 0)), m.factor(x));
-        assert_eq!(at(&m, 0), (reason::STEP, f32::INFINITY));
-        assert_ne!(reason::STEP & reason::BOX, 0, "the body keeps off a step");
-        assert_eq!(at(&m, 1).0, 0, "a semantic score is no step");
-        assert!(at(&m, 1).1.is_finite());
-        assert_eq!(at(&m, 2).0, 0);
-        assert_eq!(at(&m, 3).0, reason::IMPASSABLE);
-        assert_eq!(at(&m, 4).0, reason::STEP, "the band's top is in it");
-        assert_eq!(m.hard_cells, 3, "the steps and the impassable cell");
-        // Off, a step is plain dear ground.
-        config.foot_min_traversability = 0.0;
-        let m = ConstraintMap::build(&map, None, &Fence::default(), &config);
-        assert_eq!(at(&m, 0).0, 0);
-        assert!(at(&m, 0).1.is_finite());
     }
 }
