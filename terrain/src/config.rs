@@ -138,7 +138,10 @@ impl TerrainConfig {
     pub fn cap_to_body(&mut self, max_slope_deg: f64, min_support_force_n: f64) -> Vec<String> {
         let mut changed = Vec::new();
         let t = &mut self.traversability;
-        if max_slope_deg.is_finite() && max_slope_deg > 0.0 && max_slope_deg < t.critical_slope_deg
+        // (A margin for the degrees' round trip through radians: 30 deg comes back 29.999...)
+        if max_slope_deg.is_finite()
+            && max_slope_deg > 0.0
+            && max_slope_deg < t.critical_slope_deg - 1e-9
         {
             changed.push(format!(
                 "critical slope {:.1} -> {max_slope_deg:.1} deg (the body's limit)",
@@ -172,6 +175,10 @@ mod tests {
         let mut c = TerrainConfig::default();
         // The default body (30 deg, 2500 N/m at a 0.02 m push: 50 N) changes nothing.
         assert!(c.cap_to_body(30.0, 50.0).is_empty());
+        assert!(
+            c.cap_to_body(30f64.to_radians().to_degrees(), 50.0)
+                .is_empty()
+        );
         assert_eq!(c, TerrainConfig::default());
         let changed = c.cap_to_body(15.0, 80.0);
         assert_eq!(changed.len(), 2, "{changed:?}");
