@@ -150,40 +150,35 @@ pub fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
 }
 
 /// The base station's configuration for a scenario: the global map covers the world and a
-/// margin, approvals as asked.
-pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: bool) -> BaseConfig {
-    let (origin_m, size_m, resolution_m) = mission_window(
+/// margin (or the mission's surroundings, [`mission_window`]), approvals as asked, the terrain
+/// limits capped by the scenario's robot.
+pub fn config_for(
+    mut config: BaseConfig,
+    scenario: &Scenario,
+    auto_approve: bool,
+) -> anyhow::Result<BaseConfig> {
+    let window = mission_window(
         scenario.size_m,
         [scenario.robot.start_m, scenario.robot.goal_m],
         config.map.resolution_m,
-    );
-    if (origin_m, size_m, resolution_m)
-        != (
-            [-WORLD_MARGIN_M; 2],
-            [
-                scenario.size_m[0] + 2.0 * WORLD_MARGIN_M,
-                scenario.size_m[1] + 2.0 * WORLD_MARGIN_M,
-            ],
-            config.map.resolution_m,
-        )
-    {
+    )
+    .with_context(|| format!("scenario {}", scenario.name))?;
+    if window.cropped {
         tracing::warn!(
             scenario = %scenario.name,
             "the world ({:.0} x {:.0} m) is larger than the global map holds at {} m: it covers \
-             the {:.0} x {:.0} m from ({:.0}, {:.0}) around the start and the goal, at {} m",
+             the {:.0} x {:.0} m from ({:.0}, {:.0}) around the start and the goal",
             scenario.size_m[0],
             scenario.size_m[1],
             config.map.resolution_m,
-            size_m[0],
-            size_m[1],
-            origin_m[0],
-            origin_m[1],
-            resolution_m
+            window.size_m[0],
+            window.size_m[1],
+            window.origin_m[0],
+            window.origin_m[1],
         );
     }
-    config.map.origin_m = origin_m;
-    config.map.size_m = size_m;
-    config.map.resolution_m = resolution_m;
+    config.map.origin_m = window.origin_m;
+    config.map.size_m = window.size_m;
     if auto_approve {
         config.mission.approval = PolicyMode::Auto;
     }
@@ -196,28 +191,44 @@ pub fn config_for(mut config: BaseConfig, scenario: &Scenario, auto_approve: boo
     {
         tracing::info!(scenario = %scenario.name, "the robot's body tightens the terrain limits: {change}");
     }
-    config
+    Ok(config)
 }
 
-/// The global map's extent for a world of `world_m` and a mission between `points` (origin,
-/// size, resolution): the whole world with [`WORLD_MARGIN_M`] around it when that fits
+/// The global map's extent for a scenario run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapWindow {
+    pub origin_m: [f64; 2],
+    pub size_m: [f64; 2],
+    /// Less than the world and its margin.
+    pub cropped: bool,
+}
+
+/// The global map's extent for a world of `world_m` and a mission between `points`: the whole
+/// world with [`WORLD_MARGIN_M`] around it when that fits
 /// [`MAX_MAP_CELLS`](crate::config::MAX_MAP_CELLS) at `resolution_m` (the contract allows worlds
 /// of 500 x 500 m, 100 million cells at 0.05 m); else the box of the points grown equally on
-/// every side as far as the cells allow, clipped to the world and its margin. When that leaves
-/// less than [`MIN_MISSION_MARGIN_M`] around the points, the resolution doubles until it does.
+/// every side as far as the cells allow (room for detours: 87 m around a 40 m mission, 64 m
+/// around one of 180 m), on the world's lattice, clipped to the world and its margin. The resolution stays:
+/// the robot's local maps come at it, and a map of another is refused. An error when the points
+/// themselves lie too far apart for the cells.
 pub fn mission_window(
     world_m: [f64; 2],
     points: [[f64; 2]; 2],
     resolution_m: f64,
-) -> ([f64; 2], [f64; 2], f64) {
+) -> anyhow::Result<MapWindow> {
     let cap = crate::config::MAX_MAP_CELLS;
+    let res = resolution_m;
     let whole = [
         world_m[0] + 2.0 * WORLD_MARGIN_M,
         world_m[1] + 2.0 * WORLD_MARGIN_M,
     ];
-    let cells = |size: [f64; 2], res: f64| (size[0] / res).ceil() * (size[1] / res).ceil();
-    if cells(whole, resolution_m) <= cap {
-        return ([-WORLD_MARGIN_M; 2], whole, resolution_m);
+    let cells = |size: [f64; 2]| (size[0] / res).ceil() * (size[1] / res).ceil();
+    if cells(whole) <= cap {
+        return Ok(MapWindow {
+            origin_m: [-WORLD_MARGIN_M; 2],
+            size_m: whole,
+            cropped: false,
+        });
     }
     let lo = [
         points[0][0].min(points[1][0]),
@@ -228,30 +239,35 @@ pub fn mission_window(
         points[0][1].max(points[1][1]),
     ];
     let (bw, bh) = (hi[0] - lo[0], hi[1] - lo[1]);
-    let mut res = resolution_m;
-    loop {
-        // (bw + 2g)(bh + 2g) = cap res^2, less a cell each way for rounding.
-        let area = cap * res * res;
-        let g = ((-(bw + bh) + ((bw + bh).powi(2) - 4.0 * (bw * bh - area)).max(0.0).sqrt()) / 4.0
-            - res)
-            .max(0.0);
-        if g >= MIN_MISSION_MARGIN_M || res >= 1.0 {
-            // On the lattice of the world's origin, as the local maps' cells are.
-            let down = |v: f64| (v / res).floor() * res;
-            let up = |v: f64| (v / res).ceil() * res;
-            let x0 = down(lo[0] - g).max(-WORLD_MARGIN_M);
-            let y0 = down(lo[1] - g).max(-WORLD_MARGIN_M);
-            let x1 = up(hi[0] + g).min(world_m[0] + WORLD_MARGIN_M);
-            let y1 = up(hi[1] + g).min(world_m[1] + WORLD_MARGIN_M);
-            return ([x0, y0], [x1 - x0, y1 - y0], res);
-        }
-        res *= 2.0;
+    // A cell of room on every side at the least.
+    if cells([bw + 4.0 * res, bh + 4.0 * res]) > cap {
+        bail!(
+            "its start and goal lie {bw:.0} x {bh:.0} m apart; the global map holds at most {:.0} \
+             million cells ({:.0} x {:.0} m at the local maps' {res} m), so this mission cannot \
+             be mapped: set a nearer goal",
+            cap / 1e6,
+            cap.sqrt() * res,
+            cap.sqrt() * res,
+        );
     }
+    // (bw + 2g)(bh + 2g) = cap res^2, less a cell each way for rounding.
+    let area = cap * res * res;
+    let g = ((-(bw + bh) + ((bw + bh).powi(2) - 4.0 * (bw * bh - area)).max(0.0).sqrt()) / 4.0
+        - res)
+        .max(res);
+    // On the lattice of the world's origin, as the local maps' cells are.
+    let down = |v: f64| (v / res).floor() * res;
+    let up = |v: f64| (v / res).ceil() * res;
+    let x0 = down(lo[0] - g).max(-WORLD_MARGIN_M);
+    let y0 = down(lo[1] - g).max(-WORLD_MARGIN_M);
+    let x1 = up(hi[0] + g).min(world_m[0] + WORLD_MARGIN_M);
+    let y1 = up(hi[1] + g).min(world_m[1] + WORLD_MARGIN_M);
+    Ok(MapWindow {
+        origin_m: [x0, y0],
+        size_m: [x1 - x0, y1 - y0],
+        cropped: true,
+    })
 }
-
-/// The least room a global map keeps around the start and the goal of a mission in a world
-/// too large to map whole (for detours).
-pub const MIN_MISSION_MARGIN_M: f64 = 20.0;
 
 /// The `robot-agent` binary: `$TERRAPROBE_ROBOT_AGENT`, else beside this executable, else on
 /// the `PATH`.
@@ -382,7 +398,7 @@ pub fn oracle_path_length_on(
 /// Runs one simulated mission to its end and returns its result.
 pub async fn run_mission(options: &MissionOptions) -> anyhow::Result<RunResult> {
     let scenario = load_scenario(&options.scenario)?;
-    let mut config = config_for(options.config.clone(), &scenario, options.auto_approve);
+    let mut config = config_for(options.config.clone(), &scenario, options.auto_approve)?;
     if let Some(approval) = options.approval {
         config.mission.approval = approval;
     }
@@ -637,30 +653,48 @@ mod tests {
 
     #[test]
     fn a_world_too_large_to_map_whole_is_mapped_around_its_mission() {
-        let cells = |size: [f64; 2], res: f64| (size[0] / res).round() * (size[1] / res).round();
+        let max = crate::config::MAX_MAP_CELLS;
+        let cells = |w: &MapWindow| (w.size_m[0] / 0.05).round() * (w.size_m[1] / 0.05).round();
         // A world that fits: all of it, with the margin.
-        let (o, s, r) = mission_window([80.0, 80.0], [[2.0, 2.0], [70.0, 70.0]], 0.05);
-        assert_eq!((o, s, r), ([-3.0, -3.0], [86.0, 86.0], 0.05));
+        let w = mission_window([80.0, 80.0], [[2.0, 2.0], [70.0, 70.0]], 0.05).unwrap();
+        assert_eq!(
+            w,
+            MapWindow {
+                origin_m: [-3.0, -3.0],
+                size_m: [86.0, 86.0],
+                cropped: false
+            }
+        );
         // 500 x 500 m: a window around start and goal, within the cells, on the lattice.
-        let (o, s, r) = mission_window([500.0, 500.0], [[250.0, 250.0], [290.0, 262.0]], 0.05);
-        assert_eq!(r, 0.05);
-        assert!(cells(s, r) <= crate::config::MAX_MAP_CELLS, "{s:?}");
-        for (p, k) in [([250.0, 250.0], 0), ([290.0, 262.0], 1)] {
-            assert!(p[k] - o[k] >= MIN_MISSION_MARGIN_M && o[k] + s[k] - p[k] >= 20.0);
+        let points = [[250.0, 250.0], [290.0, 262.0]];
+        let w = mission_window([500.0, 500.0], points, 0.05).unwrap();
+        assert!(w.cropped && cells(&w) <= max, "{w:?}");
+        for p in points {
+            for k in 0..2 {
+                let room = (p[k] - w.origin_m[k]).min(w.origin_m[k] + w.size_m[k] - p[k]);
+                assert!(room >= 80.0, "{room} m of room along {k}: {w:?}");
+            }
         }
-        assert!(s[0] > 150.0 && s[1] > 150.0, "as much room as fits: {s:?}");
-        for v in [o[0], o[1], s[0], s[1]] {
+        assert!(
+            w.size_m[0] > 150.0 && w.size_m[1] > 150.0,
+            "as much as fits: {w:?}"
+        );
+        for v in [w.origin_m[0], w.origin_m[1], w.size_m[0], w.size_m[1]] {
             assert!(
-                ((v / r).round() * r - v).abs() < 1e-9,
+                ((v / 0.05).round() * 0.05 - v).abs() < 1e-9,
                 "{v} off the lattice"
             );
         }
-        // Start and goal at opposite corners: a coarser map holds them both with room.
-        let (o, s, r) = mission_window([500.0, 500.0], [[5.0, 5.0], [495.0, 495.0]], 0.05);
+        // Start and goal 180 m apart along x: less room, still at 0.05 m, still both inside.
+        let points = [[100.0, 250.0], [280.0, 251.0]];
+        let w = mission_window([500.0, 500.0], points, 0.05).unwrap();
+        assert!(w.cropped && cells(&w) <= max, "{w:?}");
         assert!(
-            r > 0.05 && cells(s, r) <= crate::config::MAX_MAP_CELLS,
-            "{s:?} at {r}"
+            w.origin_m[0] < 40.0 && w.origin_m[0] + w.size_m[0] > 340.0,
+            "{w:?}"
         );
-        assert_eq!((o, s), ([-3.0, -3.0], [506.0, 506.0]));
+        // At opposite corners: too far apart to map at the local maps' resolution; refused.
+        let e = mission_window([500.0, 500.0], [[5.0, 5.0], [495.0, 495.0]], 0.05).unwrap_err();
+        assert!(e.to_string().contains("cannot be mapped"), "{e}");
     }
 }

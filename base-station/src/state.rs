@@ -1106,7 +1106,7 @@ impl Station {
                 lo[0], hi[0], lo[1], hi[1]
             )));
         }
-        if let Some(why) = self.goal_blocked(x_m, y_m) {
+        if let Some(why) = self.goal_blocked(x_m, y_m, tolerance_m) {
             return Err(MissionError::Invalid(format!(
                 "goal ({x_m:.2}, {y_m:.2}) m: {why}; the current goal stands"
             )));
@@ -1155,22 +1155,37 @@ impl Station {
 
     /// Why the planner could never bring the robot's centre to `(x, y)`: impassable ground
     /// there, or within the footprint's radius (ground nothing is known of is not a reason).
-    fn goal_blocked(&self, x_m: f64, y_m: f64) -> Option<String> {
+    fn goal_blocked(&self, x_m: f64, y_m: f64, tolerance_m: f64) -> Option<String> {
         let planner = &self.config.terrain.planner;
         let g = *self.map.geometry();
         let planning = self.map.planning();
         let threshold = planner.impassable_threshold as f32;
         let at = Position::new(x_m, y_m);
         let radius = planner.inflation_radius_m;
-        let mut nearest: Option<f64> = None;
-        for index in g.circle_indices(at, radius) {
-            let v = planning[g.linear(index)];
-            if !v.is_nan() && v <= threshold {
-                let d = g.position_of(index).distance_to(at);
-                nearest = Some(nearest.map_or(d, |n: f64| n.min(d)));
+        // The nearest known impassable cell within the footprint's radius of `p`.
+        let nearest_to = |p: Position| {
+            let mut nearest: Option<f64> = None;
+            for index in g.circle_indices(p, radius) {
+                let v = planning[g.linear(index)];
+                if !v.is_nan() && v <= threshold {
+                    let d = g.position_of(index).distance_to(p);
+                    nearest = Some(nearest.map_or(d, |n: f64| n.min(d)));
+                }
             }
+            nearest
+        };
+        let nearest = nearest_to(at)?;
+        // A goal is reached within its tolerance: the planner takes the nearest cell there the
+        // footprint can (`planning::takeable_goal`, a cell to spare), so only a goal with no
+        // such cell is refused.
+        let reach = (tolerance_m - g.resolution_m).max(0.0);
+        if reach > 0.0
+            && g.circle_indices(at, reach)
+                .any(|i| nearest_to(g.position_of(i)).is_none())
+        {
+            return None;
         }
-        nearest.map(|d| {
+        Some(nearest).map(|d| {
             if d <= g.resolution_m {
                 "the planner holds the ground there impassable".to_owned()
             } else {

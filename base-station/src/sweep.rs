@@ -401,7 +401,7 @@ pub async fn sweep(options: SweepOptions) -> anyhow::Result<()> {
             .errors += 1;
     }
     println!(
-        "{:<28} {:<8} {:<13} {:>4} {:>6} {:>4} {:>4} {:>7} {:>7} {:>6} {:>11} {:>7}",
+        "{:<28} {:<8} {:<23} {:>4} {:>6} {:>4} {:>4} {:>7} {:>7} {:>6} {:>11} {:>7}",
         "scenario",
         "probing",
         "expected",
@@ -419,7 +419,7 @@ pub async fn sweep(options: SweepOptions) -> anyhow::Result<()> {
     let mut unsafe_runs = 0;
     for ((label, probing), (expected, t)) in &tallies {
         println!(
-            "{:<28} {:<8} {:<13} {:>4} {:>6} {:>4} {:>4} {:>7} {:>7} {:>6.1} {:>11} {:>7.0}",
+            "{:<28} {:<8} {:<23} {:>4} {:>6} {:>4} {:>4} {:>7} {:>7} {:>6.1} {:>11} {:>7.0}",
             label,
             if *probing { "yes" } else { "no" },
             expected,
@@ -566,5 +566,44 @@ mod tests {
             assert!(e.contains("expect must be"), "{bad}: {e}");
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_is_as_expected_when_its_outcome_is_among_those_accepted() {
+        let result = |outcome: &str, oracle: Option<f64>| -> RunResult {
+            serde_json::from_value(serde_json::json!({
+                "scenario": "a", "outcome": outcome, "probing": true, "sim_time_s": 1.0,
+                "wall_time_s": 1.0, "path_length_m": 1.0, "probes": [], "falls": 0,
+                "collisions": 0, "seed": 1, "reason": "", "probes_denied": 0, "speedup": 1.0,
+                "maps_published": 0, "map_bytes_sent": 0, "bytes_per_s": 0.0,
+                "no_path_reason": null, "oracle_path_length_m": oracle,
+                "oracle_verifiable_path_length_m": oracle,
+            }))
+            .unwrap()
+        };
+        let job = |expect: Option<&[&str]>| Job {
+            label: "a".into(),
+            file: PathBuf::from("a.toml"),
+            seed: Some(1),
+            probing: true,
+            expect: expect.map(|e| e.iter().map(|s| s.to_string()).collect()),
+            approval: PolicyMode::Auto,
+        };
+        let either = job(Some(&["no_path", "reached_goal"]));
+        assert!(as_expected(&either, &result("no_path", None)));
+        assert!(as_expected(&either, &result("reached_goal", None)));
+        assert!(!as_expected(&either, &result("timeout", None)));
+        assert!(!as_expected(&either, &result("fell", None)));
+        assert_eq!(
+            expected(&either, &result("fell", None)),
+            "no_path or reached_goal"
+        );
+        let one = job(Some(&["no_path"]));
+        assert!(!as_expected(&one, &result("reached_goal", None)));
+        // Unnamed: the verifiable oracle decides.
+        let unnamed = job(None);
+        assert!(as_expected(&unnamed, &result("reached_goal", Some(5.0))));
+        assert!(!as_expected(&unnamed, &result("no_path", Some(5.0))));
+        assert!(as_expected(&unnamed, &result("no_path", None)));
     }
 }

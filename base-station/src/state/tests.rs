@@ -840,3 +840,35 @@ fn a_robot_still_stuck_gets_the_next_stretch_closed_until_no_way_is_left() {
         }
     }
 }
+
+/// A goal is refused only when no cell within its tolerance (less a cell) can take the
+/// footprint: a goal 0.3 m before a wall is taken with a tolerance of 0.3 m (the planner
+/// reaches it at the nearest such cell, `planning::takeable_goal`), not with 0.05 m, and a goal
+/// on the wall never; each refusal leaves the current goal standing.
+#[test]
+fn a_goal_beside_a_wall_is_refused_only_when_its_tolerance_holds_no_takeable_cell() {
+    let mut s = station(PolicyMode::Auto);
+    let now = Instant::now();
+    let a = walking(&mut s, now);
+    let wall = t_map(
+        2,
+        1.0,
+        |x, _| if (5.0..5.2).contains(&x) { 0.0 } else { 1.0 },
+    );
+    s.on_local_map(&a, wall, now);
+    let refused = |r: Result<Outputs, MissionError>| match r {
+        Err(MissionError::Invalid(why)) => why,
+        other => panic!("expected a refusal, got {:?}", other.map(|_| ())),
+    };
+    let why = refused(s.set_goal(&a, 5.1, 5.0, 0.3));
+    assert!(
+        why.contains("impassable") && why.contains("stands"),
+        "{why}"
+    );
+    let why = refused(s.set_goal(&a, 4.7, 5.0, 0.05));
+    assert!(why.contains("footprint"), "{why}");
+    let standing = s.robot(&a).unwrap().goal.clone().unwrap();
+    assert_eq!((standing.x_m, standing.y_m), (8.0, 5.0));
+    s.set_goal(&a, 4.7, 5.0, 0.3).unwrap();
+    assert_eq!(s.robot(&a).unwrap().goal.as_ref().unwrap().x_m, 4.7);
+}
