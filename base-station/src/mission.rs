@@ -670,8 +670,8 @@ mod tests {
         let w = mission_window([500.0, 500.0], points, 0.05).unwrap();
         assert!(w.cropped && cells(&w) <= max, "{w:?}");
         for p in points {
-            for k in 0..2 {
-                let room = (p[k] - w.origin_m[k]).min(w.origin_m[k] + w.size_m[k] - p[k]);
+            for (k, v) in p.iter().enumerate() {
+                let room = (v - w.origin_m[k]).min(w.origin_m[k] + w.size_m[k] - v);
                 assert!(room >= 80.0, "{room} m of room along {k}: {w:?}");
             }
         }
