@@ -456,14 +456,20 @@ pub fn analyze(cloud: &Cloud, options: &AnalyzeOptions) -> anyhow::Result<(GridM
     // Slope and roughness, canopy cells masked as in the live pipeline.
     let (w, h) = (map.width(), map.height());
     let mut heights = map.to_row_major(map.require_layer(ELEVATION)?);
+    let mut canopy = vec![false; w * h];
     if let Some(plants) = map.layer_id(PLANTS) {
         let evidence = map.to_row_major(plants);
-        for (z, p) in heights.iter_mut().zip(&evidence) {
+        for ((z, p), c) in heights.iter_mut().zip(&evidence).zip(canopy.iter_mut()) {
             if *p >= 0.5 {
                 *z = f32::NAN;
+                *c = true;
             }
         }
     }
+    options
+        .terrain
+        .step
+        .update_map(&mut map, &heights, &canopy)?;
     stats.known_cells = heights.iter().filter(|v| !v.is_nan()).count();
     let mut slope = vec![f32::NAN; w * h];
     let mut roughness = vec![f32::NAN; w * h];

@@ -82,6 +82,8 @@ pub struct Perception {
     labelled: Vec<([f32; 2], Label)>,
     heights: Vec<f32>,
     scratch: Vec<f32>,
+    /// Row-major: cells under canopy (masked from the slope fit and the step).
+    canopy: Vec<bool>,
     last_stamp_s: Option<f64>,
 }
 
@@ -115,6 +117,7 @@ impl Perception {
             labelled: Vec::new(),
             heights: Vec::new(),
             scratch: Vec::new(),
+            canopy: Vec::new(),
             last_stamp_s: None,
         })
     }
@@ -254,18 +257,26 @@ impl Perception {
         let mut heights = std::mem::take(&mut self.heights);
         heights.resize(w * h, f32::NAN);
         self.map.copy_row_major(elevation, &mut heights);
+        let mut canopy = std::mem::take(&mut self.canopy);
+        canopy.clear();
+        canopy.resize(w * h, false);
         if let Some(plants) = self.map.layer_id(PLANTS) {
             let threshold = self.config.canopy_mask_probability;
             let mut evidence = std::mem::take(&mut self.scratch);
             evidence.resize(w * h, f32::NAN);
             self.map.copy_row_major(plants, &mut evidence);
-            for (z, p) in heights.iter_mut().zip(&evidence) {
+            for ((z, p), c) in heights.iter_mut().zip(&evidence).zip(canopy.iter_mut()) {
                 if *p >= threshold {
                     *z = f32::NAN;
+                    *c = true;
                 }
             }
             self.scratch = evidence;
         }
+        self.terrain
+            .step
+            .update_map(&mut self.map, &heights, &canopy)?;
+        self.canopy = canopy;
         let mut slope = vec![f32::NAN; w * h];
         let mut roughness = vec![f32::NAN; w * h];
         self.slope.compute(

@@ -385,3 +385,41 @@ fn a_body_limited_to_gentle_slopes_does_not_climb_a_steeper_ramp() {
     let x = run.sim.hardware().odometry().x_m;
     assert!(x < 5.0, "the robot's centre at x = {x:.2}, off the ramp");
 }
+
+/// A log 0.12 m high across the straight path (low-log.toml): the slope window reads its edge
+/// as about 20 degrees, ground a foot may take, but the height step shows it, so the robot's
+/// map holds the edge untraversable and it stands before the log (before stop 31 it walked
+/// onto it: "front-left foot on an obstacle" after 8 s).
+#[test]
+fn a_low_log_across_the_way_is_not_stepped_on() {
+    let mut run = Run::new("low-log", AgentConfig::default());
+    run.run_until(40.0, |r| r.sim.outcome().is_some());
+    assert!(run.sim.outcome().is_none(), "{:?}", run.sim.outcome());
+    let map = run.agent.local_map();
+    let at = |layer: &str, x: f64, y: f64| {
+        map.at_position(layer, terrain::grid_map::Position::new(x, y))
+            .unwrap()
+    };
+    // The log's near face is at x = 5.5 (the map blurs it over a cell): on every row before
+    // the robot, a cell within 0.1 m of the face reads a step above c3 and T = 0, so no body
+    // crosses the face without touching a hard cell.
+    for y in [3.5, 3.75, 4.0, 4.25, 4.5] {
+        let xs: Vec<f64> = (0..5).map(|k| 5.425 + 0.05 * k as f64).collect();
+        let hard = xs
+            .iter()
+            .filter(|&&x| at(terrain::step::STEP, x, y) > 0.08 && at(TRAVERSABILITY, x, y) == 0.0);
+        assert!(
+            hard.count() >= 1,
+            "no step cell at y = {y}: steps {:?}",
+            xs.iter()
+                .map(|&x| at(terrain::step::STEP, x, y))
+                .collect::<Vec<_>>()
+        );
+    }
+    assert!(
+        at(TRAVERSABILITY, 4.5, 4.0) > 0.9,
+        "the level ground before it"
+    );
+    let x = run.sim.hardware().odometry().x_m;
+    assert!(x < 5.2, "the robot's centre at x = {x:.2}, before the log");
+}

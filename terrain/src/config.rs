@@ -13,6 +13,7 @@ use crate::planner::PlannerConfig;
 use crate::regions::RegionConfig;
 use crate::semantics::SemanticConfig;
 use crate::slope::SlopeConfig;
+use crate::step::StepConfig;
 use crate::traversability::TraversabilityConfig;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -20,6 +21,7 @@ use crate::traversability::TraversabilityConfig;
 pub struct TerrainConfig {
     pub elevation: ElevationConfig,
     pub slope: SlopeConfig,
+    pub step: StepConfig,
     pub semantics: SemanticConfig,
     pub collapsibility: CollapsibilityConfig,
     pub traversability: TraversabilityConfig,
@@ -114,6 +116,10 @@ impl TerrainConfig {
             "collapsibility.filter_window_s",
             self.collapsibility.filter_window_s,
         )?;
+        self.step.validate().map_err(|reason| {
+            let field = reason.split_whitespace().next().unwrap_or("").to_owned();
+            invalid(&format!("step.{field}"), reason)
+        })?;
         self.traversability.validate().map_err(|reason| {
             let field = reason.split_whitespace().next().unwrap_or("").to_owned();
             invalid(&format!("traversability.{field}"), reason)

@@ -13,4 +13,5 @@ pub mod regions;
 pub mod registration;
 pub mod semantics;
 pub mod slope;
+pub mod step;
 pub mod traversability;

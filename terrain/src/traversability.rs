@@ -3,9 +3,11 @@
 //! ```text
 //! if collapsibility C known:   T = 1 - C, and T = 0 if C > C_max
 //! elif semantic class known:   T = fixed score of the class
-//! else (geometry):             T = 0 if G1 > c1 or G2 > c2
+//! else (geometry):             T = 0 if G1 > c1 or G2 > c2 or step > c3
 //!                              else 1 - (w1 * G1 / c1 + w2 * G2 / c2)
 //! ```
+//!
+//! The step `c3` is our addition (`crate::step`): an edge too low for the slope window to judge.
 //!
 //! Each cell also gets the variance of its value by the source that decided it (a probe, the
 //! semantics, or the geometry), which the base station's Kalman registration weighs by
@@ -17,6 +19,7 @@ use crate::elevation::ELEVATION_VARIANCE;
 use crate::grid_map::{GridMap, GridMapError};
 use crate::semantics::{PLANTS, SemanticClass, WATER};
 use crate::slope::{ROUGHNESS, SLOPE};
+use crate::step::STEP;
 
 pub const TRAVERSABILITY: &str = "traversability";
 pub const TRAVERSABILITY_VARIANCE: &str = "traversability_variance";
@@ -32,6 +35,9 @@ pub struct TraversabilityConfig {
     pub critical_roughness_m: f64,
     /// `c2`: slope at and above which a cell is untraversable (degrees in the file).
     pub critical_slope_deg: f64,
+    /// `c3` (ours, `crate::step`): a height step to a neighbouring cell above this, beyond the
+    /// noise, makes the cell untraversable: the edge of a block too low for the slope window.
+    pub critical_step_m: f64,
     /// `w1`, the weight of roughness; `w1 + w2 = 1`.
     pub roughness_weight: f64,
     /// `w2`, the weight of slope.
@@ -54,6 +60,7 @@ impl Default for TraversabilityConfig {
         Self {
             critical_roughness_m: 0.05,
             critical_slope_deg: 30.0,
+            critical_step_m: 0.08,
             roughness_weight: 0.5,
             slope_weight: 0.5,
             max_collapsibility: 0.5,
@@ -143,6 +150,8 @@ pub struct CellInputs {
     pub semantic: Option<SemanticClass>,
     pub roughness_m: f64,
     pub slope_rad: f64,
+    /// The cell's height step (`crate::step`); NaN: none judged.
+    pub step_m: f64,
     pub elevation_variance_m2: f64,
 }
 
@@ -185,7 +194,7 @@ impl TraversabilityConfig {
         }
         let g1 = input.roughness_m / self.critical_roughness_m;
         let g2 = input.slope_rad / self.critical_slope_deg.to_radians();
-        let value = if g1 > 1.0 || g2 > 1.0 {
+        let value = if g1 > 1.0 || g2 > 1.0 || input.step_m > self.critical_step_m {
             0.0
         } else {
             (1.0 - (self.roughness_weight * g1 + self.slope_weight * g2)).clamp(0.0, 1.0)
@@ -221,6 +230,7 @@ impl TraversabilityConfig {
         };
         positive("critical_roughness_m", self.critical_roughness_m)?;
         positive("critical_slope_deg", self.critical_slope_deg)?;
+        positive("critical_step_m", self.critical_step_m)?;
         unit("roughness_weight", self.roughness_weight)?;
         unit("slope_weight", self.slope_weight)?;
         if (self.roughness_weight + self.slope_weight - 1.0).abs() > 1e-6 {
@@ -240,7 +250,7 @@ impl TraversabilityConfig {
 
     /// Writes the `traversability`, `traversability_variance` and `traversability_source`
     /// layers of `map` from whichever of `collapsibility`, `plants`, `water`, `roughness`,
-    /// `slope` and `elevation_variance` it has (a missing layer reads as unknown).
+    /// `slope`, `step` and `elevation_variance` it has (a missing layer reads as unknown).
     pub fn update_map(
         &self,
         map: &mut GridMap,
@@ -268,10 +278,12 @@ impl TraversabilityConfig {
             let water = layer(WATER);
             let roughness = layer(ROUGHNESS);
             let slope = layer(SLOPE);
+            let step = layer(STEP);
             let elevation_variance = layer(ELEVATION_VARIANCE);
             let c_max = self.max_collapsibility as f32;
             let inv_c1 = (1.0 / self.critical_roughness_m) as f32;
             let inv_c2 = (1.0 / self.critical_slope_deg.to_radians()) as f32;
+            let c3 = self.critical_step_m as f32;
             let (w1, w2) = (self.roughness_weight as f32, self.slope_weight as f32);
             let inv_c1_sq = inv_c1 * inv_c1;
             let geo_min = self.geometry_min_variance as f32;
@@ -302,7 +314,7 @@ impl TraversabilityConfig {
                 if !(g1.is_finite() && g2.is_finite()) {
                     continue;
                 }
-                t[i] = if g1 > 1.0 || g2 > 1.0 {
+                t[i] = if g1 > 1.0 || g2 > 1.0 || step[i] > c3 {
                     0.0
                 } else {
                     (1.0 - (w1 * g1 + w2 * g2)).clamp(0.0, 1.0)
@@ -334,6 +346,7 @@ mod tests {
             semantic: None,
             roughness_m: f64::NAN,
             slope_rad: f64::NAN,
+            step_m: f64::NAN,
             elevation_variance_m2: f64::NAN,
         }
     }
@@ -466,6 +479,29 @@ mod tests {
             0.0,
             Source::Geometry,
         );
+        // A step above c3 (0.08 m) alone is enough; below it, or none judged, the formula.
+        close(
+            value(CellInputs {
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                step_m: 0.09,
+                ..inputs()
+            }),
+            0.0,
+            Source::Geometry,
+        );
+        for step_m in [0.07, f64::NAN] {
+            close(
+                value(CellInputs {
+                    roughness_m: 0.0,
+                    slope_rad: 0.0,
+                    step_m,
+                    ..inputs()
+                }),
+                1.0,
+                Source::Geometry,
+            );
+        }
         // Nothing known: nothing said.
         assert_eq!(value(inputs()), None);
         assert_eq!(
@@ -508,28 +544,6 @@ mod tests {
     fn update_map_matches_cell() {
         use crate::grid_map::{Geometry, GridMap, Index, Position};
         let cfg = TraversabilityConfig::default();
-        let g = Geometry::new(0.1, 7, 1, Position::default()).unwrap();
-        let mut map = GridMap::new(
-            g,
-            &[
-                COLLAPSIBILITY,
-                PLANTS,
-                WATER,
-                ROUGHNESS,
-                SLOPE,
-                ELEVATION_VARIANCE,
-            ],
-        )
-        .unwrap();
-        let cases: [[f32; 6]; 7] = [
-            [0.3, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4],
-            [0.9, 0.9, f32::NAN, 0.01, 0.1, 1e-4],
-            [f32::NAN, 0.9, 0.8, 0.2, 1.0, 1e-4],
-            [f32::NAN, 0.75, 0.8, 0.0, 0.0, 1e-4],
-            [f32::NAN, 0.1, 0.1, 0.02, 0.26, 1e-4],
-            [f32::NAN, f32::NAN, f32::NAN, 0.06, 0.0, f32::NAN],
-            [f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.1, 1e-4],
-        ];
         let names = [
             COLLAPSIBILITY,
             PLANTS,
@@ -537,7 +551,21 @@ mod tests {
             ROUGHNESS,
             SLOPE,
             ELEVATION_VARIANCE,
+            STEP,
         ];
+        let cases: [[f32; 7]; 9] = [
+            [0.3, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.0],
+            [0.9, 0.9, f32::NAN, 0.01, 0.1, 1e-4, 0.5],
+            [f32::NAN, 0.9, 0.8, 0.2, 1.0, 1e-4, 0.5],
+            [f32::NAN, 0.75, 0.8, 0.0, 0.0, 1e-4, f32::NAN],
+            [f32::NAN, 0.1, 0.1, 0.02, 0.26, 1e-4, 0.01],
+            [f32::NAN, f32::NAN, f32::NAN, 0.06, 0.0, f32::NAN, f32::NAN],
+            [f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.1, 1e-4, 0.0],
+            [f32::NAN, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.09],
+            [f32::NAN, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.07],
+        ];
+        let g = Geometry::new(0.1, cases.len(), 1, Position::default()).unwrap();
+        let mut map = GridMap::new(g, &names).unwrap();
         for (x, case) in cases.iter().enumerate() {
             for (name, v) in names.iter().zip(case) {
                 map.set_by_name(name, Index::new(x, 0), *v).unwrap();
@@ -551,6 +579,7 @@ mod tests {
                 roughness_m: case[3] as f64,
                 slope_rad: case[4] as f64,
                 elevation_variance_m2: case[5] as f64,
+                step_m: case[6] as f64,
             });
             let got = map.at(TRAVERSABILITY, Index::new(x, 0)).unwrap();
             match expected {
