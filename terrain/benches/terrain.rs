@@ -11,6 +11,7 @@ use terrain::grid_map::{Geometry, GridMap, Index, Position};
 use terrain::registration::{LayerFusion, register};
 use terrain::semantics::PLANTS;
 use terrain::slope::{SlopeConfig, SlopeEstimator};
+use terrain::step::StepConfig;
 use terrain::traversability::{
     COLLAPSIBILITY, TRAVERSABILITY, TRAVERSABILITY_VARIANCE, TraversabilityConfig,
 };
@@ -132,6 +133,37 @@ fn bench_features(c: &mut Criterion) {
     });
 }
 
+fn bench_step(c: &mut Criterion) {
+    let step = StepConfig::default();
+    let (w, h) = (160, 160);
+    let mut out = vec![0.0_f32; w * h];
+    let canopy = vec![false; w * h];
+    // The ramps, bumps and 0.25 m block of the map above, and the worst case: every cell
+    // 0.1 m from its neighbours at random (rough rock at the scale of a cell), so that almost
+    // every pair's difference exceeds its noise and its level ground is checked.
+    let map = filled_map();
+    let heights = map.to_row_major(map.layer_id(ELEVATION).unwrap());
+    let variances = map.to_row_major(map.layer_id(ELEVATION_VARIANCE).unwrap());
+    let mut rng = Rng(11);
+    let rough: Vec<f32> = (0..w * h).map(|_| 0.1 * rng.next_f32()).collect();
+    let tight = vec![1e-6_f32; w * h];
+    c.bench_function("features/step_160x160", |b| {
+        b.iter(|| {
+            step.compute(
+                black_box(&heights),
+                &variances,
+                &canopy,
+                [w, h],
+                0.05,
+                &mut out,
+            )
+        })
+    });
+    c.bench_function("features/step_160x160_rough", |b| {
+        b.iter(|| step.compute(black_box(&rough), &tight, &canopy, [w, h], 0.05, &mut out))
+    });
+}
+
 fn bench_registration(c: &mut Criterion) {
     let mut local = filled_map();
     SlopeEstimator::new(SlopeConfig::default())
@@ -191,6 +223,6 @@ fn bench_registration(c: &mut Criterion) {
 criterion_group!(
     name = benches;
     config = Criterion::default().sample_size(30);
-    targets = bench_elevation, bench_features, bench_registration
+    targets = bench_elevation, bench_features, bench_step, bench_registration
 );
 criterion_main!(benches);
