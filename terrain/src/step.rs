@@ -5,7 +5,8 @@
 //! block 0.12 m high reads a slope of about 20 degrees at its edge, ground a foot may take,
 //! and the simulator (like a real foot on a log) counts any touch of an obstacle as a
 //! collision. A step is judged on the elevation itself instead: a cell's step is the largest
-//! height difference to one of its eight neighbours that both estimates' noise cannot explain,
+//! height difference to a neighbour within `radius_m` (0.1 m: two cells across, since the map
+//! blurs a vertical face over one cell) that both estimates' noise cannot explain,
 //!
 //! ```text
 //! step(i) = max over neighbours j of  |z_i - z_j| - k (sigma_i + sigma_j),   at least 0
@@ -14,11 +15,10 @@
 //! counted only where the ground on both sides of the pair is level for `flat_run_m` in line
 //! with it (the foot of a block and its top): rough rock rises as steeply over 0.1 m in
 //! places, but seldom between level stretches. Algorithm 1's geometry branch makes a cell whose
-//! step exceeds `critical_step_m`
-//! untraversable, on both sides of the edge. A ramp of 30 degrees rises 0.058 m over 0.1 m,
-//! so the rule closes no ramp the slope left open. Cells under canopy take no part (their
-//! heights are the canopy's, not the soil's), nor do cells within `canopy_margin_m` of them: a patch's edge is known to a cell or two, and
-//! a canopy pixel the segmenter missed would wall every patch off with a false 0.2 m step.
+//! step exceeds `critical_step_m` untraversable, on both sides of the edge. A ramp of 30
+//! degrees rises 0.058 m over 0.1 m, so the rule closes no ramp the slope left open. Cells
+//! under canopy take no part (their heights are the canopy's, not the soil's), nor do cells
+//! within `canopy_margin_m` of them: a patch's edge is known to a cell or two, and a canopy pixel the segmenter missed would wall every patch off with a false 0.2 m step.
 
 use serde::{Deserialize, Serialize};
 
@@ -42,10 +42,6 @@ pub struct StepConfig {
     /// 0.1 m in places, but seldom between level stretches.
     pub flat_run_m: f64,
     pub flat_tolerance_m: f64,
-    /// Level ground on both sides of the step (the default), or on one only: one side finds
-    /// a block on rougher ground, and closes rough rock in many more places (seeds 1-2 of
-    /// `rock-ground`: 93 and 141 s against 55 and 33 s).
-    pub flat_both_sides: bool,
     /// Cells within this of a masked canopy cell take no part.
     pub canopy_margin_m: f64,
 }
@@ -57,7 +53,6 @@ impl Default for StepConfig {
             confidence_sigmas: 2.0,
             flat_run_m: 0.15,
             flat_tolerance_m: 0.01,
-            flat_both_sides: true,
             canopy_margin_m: 0.1,
         }
     }
@@ -65,37 +60,21 @@ impl Default for StepConfig {
 
 impl StepConfig {
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.radius_m.is_finite() && self.radius_m > 0.0 && self.radius_m <= 1.0) {
-            return Err(format!(
-                "radius_m must lie in (0, 1] m, got {}",
-                self.radius_m
-            ));
+        let within = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(format!("{name} must lie in [{lo}, {hi}], got {v}"))
+            }
+        };
+        within("radius_m", self.radius_m, 0.0, 1.0)?;
+        if self.radius_m <= 0.0 {
+            return Err(format!("radius_m must be positive, got {}", self.radius_m));
         }
-        if !(self.confidence_sigmas.is_finite() && self.confidence_sigmas >= 0.0) {
-            return Err(format!(
-                "confidence_sigmas must be a non-negative number, got {}",
-                self.confidence_sigmas
-            ));
-        }
-        if !(self.flat_run_m.is_finite() && self.flat_run_m >= 0.0 && self.flat_run_m <= 2.0) {
-            return Err(format!(
-                "flat_run_m must lie in [0, 2] m, got {}",
-                self.flat_run_m
-            ));
-        }
-        if !(self.flat_tolerance_m.is_finite() && self.flat_tolerance_m >= 0.0) {
-            return Err(format!(
-                "flat_tolerance_m must be a non-negative number, got {}",
-                self.flat_tolerance_m
-            ));
-        }
-        if !(self.canopy_margin_m.is_finite() && self.canopy_margin_m >= 0.0) {
-            return Err(format!(
-                "canopy_margin_m must be a non-negative number, got {}",
-                self.canopy_margin_m
-            ));
-        }
-        Ok(())
+        within("confidence_sigmas", self.confidence_sigmas, 0.0, 10.0)?;
+        within("flat_run_m", self.flat_run_m, 0.0, 2.0)?;
+        within("flat_tolerance_m", self.flat_tolerance_m, 0.0, 1.0)?;
+        within("canopy_margin_m", self.canopy_margin_m, 0.0, 1.0)
     }
 
     /// Steps on plain row-major slices of `[width, height]` cells: `heights` (NaN unknown),
@@ -188,18 +167,9 @@ impl StepConfig {
                         continue;
                     }
                     let jump = (zi - heights[j]).abs() - mi - margin[j];
-                    // Level ground behind this cell, or beyond the neighbour.
-                    if jump > step && {
-                        let (behind, beyond) = (
-                            || level(x, y, -dx, -dy, runs),
-                            || level(nx, ny, dx, dy, runs),
-                        );
-                        if self.flat_both_sides {
-                            behind() && beyond()
-                        } else {
-                            behind() || beyond()
-                        }
-                    } {
+                    // Level ground behind this cell and beyond the neighbour (level ground on
+                    // one side only closed rough rock in five times as many places).
+                    if jump > step && level(x, y, -dx, -dy, runs) && level(nx, ny, dx, dy, runs) {
                         step = jump;
                     }
                 }
