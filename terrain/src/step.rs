@@ -77,9 +77,34 @@ impl StepConfig {
         within("canopy_margin_m", self.canopy_margin_m, 0.0, 1.0)
     }
 
+    /// The neighbours within the radius (at least the eight adjacent cells), each as
+    /// `(dx, dy, runs)`: `runs` of its own lengths make a flat run.
+    fn offsets(&self, resolution_m: f64) -> Vec<(i64, i64, i64)> {
+        let rr = (self.radius_m / resolution_m).max(1.5);
+        let ri = rr.floor() as i64;
+        let run_cells = self.flat_run_m / resolution_m;
+        (-ri..=ri)
+            .flat_map(|dy| (-ri..=ri).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| {
+                (dx, dy) != (0, 0) && ((dx * dx + dy * dy) as f64) <= rr * rr + 1e-9
+            })
+            .map(|(dx, dy)| {
+                let len = ((dx * dx + dy * dy) as f64).sqrt();
+                (dx, dy, (run_cells / len - 1e-9).ceil().max(0.0) as i64)
+            })
+            .collect()
+    }
+
     /// Steps on plain row-major slices of `[width, height]` cells: `heights` (NaN unknown),
     /// `variances` (NaN: no margin), `canopy` (cells under canopy). Writes `out` (NaN where no
     /// step is judged).
+    ///
+    /// Computed a direction at a time over whole rows of a padded copy of the grid (no bounds
+    /// test per cell, loops the compiler vectorises): for each pair of opposite neighbours
+    /// `d` and `-d`, first whether the ground is level from each cell along `d` and along
+    /// `-d`, then each cell's jump to its neighbour at `d` (and `-d`) where the ground is level
+    /// behind it and beyond the neighbour. Equal, cell for cell, to the definition (the test
+    /// `the_padded_grid_agrees_with_the_definition`).
     pub fn compute(
         &self,
         heights: &[f32],
@@ -94,86 +119,117 @@ impl StepConfig {
             heights.len() == n && variances.len() == n && canopy.len() == n && out.len() == n,
             "slices must hold width * height values"
         );
+        let offsets = self.offsets(resolution_m);
+        let ri = offsets.iter().map(|o| o.0.abs()).max().unwrap_or(0);
+        let canopy_r = (self.canopy_margin_m / resolution_m).round() as i64;
+        // A border of unknown cells wider than any cell a pair's level runs reach from a cell
+        // or its neighbour (or the canopy margin): an unknown height fails every comparison
+        // (NaN), which is what an unknown or masked cell must do.
+        let pad = (ri
+            + offsets
+                .iter()
+                .map(|&(dx, dy, runs)| dx.abs().max(dy.abs()) * runs)
+                .max()
+                .unwrap_or(0)
+            + 2)
+        .max(canopy_r) as usize;
+        let ri = ri as usize;
+        let pw = width + 2 * pad;
+        let mut z = vec![f32::NAN; pw * (height + 2 * pad)];
         // Each height's half-interval: k sigma.
+        let mut m = vec![0.0_f32; z.len()];
         let k = self.confidence_sigmas as f32;
-        let margin: Vec<f32> = variances
-            .iter()
-            .map(|v| {
+        for y in 0..height {
+            let (row, prow) = (y * width, (y + pad) * pw + pad);
+            z[prow..prow + width].copy_from_slice(&heights[row..row + width]);
+            for (mp, v) in m[prow..prow + width]
+                .iter_mut()
+                .zip(&variances[row..row + width])
+            {
                 if v.is_finite() {
-                    k * v.max(0.0).sqrt()
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        // Cells near canopy are out, as are unknown ones.
-        let mut judged: Vec<bool> = heights.iter().map(|z| z.is_finite()).collect();
-        let r = (self.canopy_margin_m / resolution_m).round() as i64;
-        let (w, h) = (width as i64, height as i64);
-        for i in (0..n).filter(|&i| canopy[i]) {
-            let (x, y) = ((i % width) as i64, (i / width) as i64);
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if dx * dx + dy * dy <= r * r && nx >= 0 && ny >= 0 && nx < w && ny < h {
-                        judged[(ny * w + nx) as usize] = false;
-                    }
+                    *mp = k * v.max(0.0).sqrt();
                 }
             }
         }
-        // The neighbours within the radius (at least the eight adjacent cells), each with the
-        // number of its own lengths a flat run takes.
-        let rr = (self.radius_m / resolution_m).max(1.5);
-        let ri = rr.floor() as i64;
-        let run_cells = self.flat_run_m / resolution_m;
-        let offsets: Vec<(i64, i64, i64)> = (-ri..=ri)
-            .flat_map(|dy| (-ri..=ri).map(move |dx| (dx, dy)))
-            .filter(|&(dx, dy)| {
-                (dx, dy) != (0, 0) && ((dx * dx + dy * dy) as f64) <= rr * rr + 1e-9
-            })
-            .map(|(dx, dy)| {
-                let len = ((dx * dx + dy * dy) as f64).sqrt();
-                (dx, dy, (run_cells / len - 1e-9).ceil().max(0.0) as i64)
-            })
+        // Cells under canopy and near it are out, as unknown ones are.
+        let disc: Vec<isize> = (-canopy_r..=canopy_r)
+            .flat_map(|dy| (-canopy_r..=canopy_r).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| dx * dx + dy * dy <= canopy_r * canopy_r)
+            .map(|(dx, dy)| dy as isize * pw as isize + dx as isize)
             .collect();
+        for i in (0..n).filter(|&i| canopy[i]) {
+            let p = ((i / width + pad) * pw + i % width + pad) as isize;
+            for &d in &disc {
+                z[(p + d) as usize] = f32::NAN;
+            }
+        }
         let tol = self.flat_tolerance_m as f32;
-        let at = |x: i64, y: i64| -> Option<usize> {
-            (x >= 0 && y >= 0 && x < w && y < h).then(|| (y * w + x) as usize)
+        // Level runs are wanted for the cells and their neighbours: rows pad - ri - 1 to
+        // pad + height + ri + 1 of the padded grid (a row more, for the neighbours of a row's
+        // ends), `lo..hi`; steps for the cells' rows.
+        let (lo, hi) = ((pad - ri - 1) * pw, (pad + height + ri + 1) * pw);
+        let len = hi - lo;
+        let (z0, m0) = (&z[lo..hi], &m[lo..hi]);
+        // `v` shifted by `d` cells, over `lo..hi`.
+        let at = |v: &'_ [f32], d: isize| -> std::ops::Range<usize> {
+            let s = (lo as isize + d) as usize;
+            debug_assert!(s + len <= v.len());
+            s..s + len
         };
-        // Level ground from cell (x, y) on, `runs` steps of (dx, dy): every cell known, judged,
-        // within the tolerance of (x, y)'s height.
-        let level = |x: i64, y: i64, dx: i64, dy: i64, runs: i64| -> bool {
-            let Some(i) = at(x, y) else { return false };
-            (1..=runs).all(|s| match at(x + s * dx, y + s * dy) {
-                Some(j) if judged[j] => {
-                    (heights[j] - heights[i]).abs() <= tol + margin[i] + margin[j]
+        let level = |d: isize, runs: isize, out: &mut Vec<u32>| {
+            out.clear();
+            out.resize(len, 1);
+            for s in 1..=runs {
+                let r = at(&z, s * d);
+                for (((o, (&a, &ma)), &b), &mb) in out
+                    .iter_mut()
+                    .zip(z0.iter().zip(m0))
+                    .zip(&z[r.clone()])
+                    .zip(&m[r])
+                {
+                    *o &= ((b - a).abs() <= tol + ma + mb) as u32;
                 }
-                _ => false,
-            })
+            }
         };
-        for y in 0..h {
-            for x in 0..w {
-                let i = (y * w + x) as usize;
-                if !judged[i] {
-                    out[i] = f32::NAN;
-                    continue;
+        let (cells, cells_len) = ((ri + 1) * pw, height * pw);
+        let mut steps = vec![0.0_f32; cells_len];
+        let (mut along, mut against) = (Vec::new(), Vec::new());
+        for &(dx, dy, runs) in offsets.iter().filter(|o| o.1 > 0 || (o.1 == 0 && o.0 > 0)) {
+            let d = dy as isize * pw as isize + dx as isize;
+            level(d, runs as isize, &mut along);
+            level(-d, runs as isize, &mut against);
+            // The neighbour at e (d, then -d): level ground behind the cell (from it along
+            // -e) and beyond the neighbour (from it along e).
+            for (e, behind, beyond) in [(d, &against, &along), (-d, &along, &against)] {
+                let r = at(&z, e);
+                let nb = (cells as isize + e) as usize;
+                for (((((st, &a), &ma), (&b, &mb)), &lb), &ln) in steps
+                    .iter_mut()
+                    .zip(&z0[cells..cells + cells_len])
+                    .zip(&m0[cells..cells + cells_len])
+                    .zip(
+                        z[r.clone()][cells..cells + cells_len]
+                            .iter()
+                            .zip(&m[r][cells..cells + cells_len]),
+                    )
+                    .zip(&behind[cells..cells + cells_len])
+                    .zip(&beyond[nb..nb + cells_len])
+                {
+                    // NaN (an unknown neighbour) is no step: it exceeds nothing. Without a
+                    // branch, so that the loop vectorises.
+                    let jump = (a - b).abs() - ma - mb;
+                    *st = if (lb & ln) != 0 && jump > *st { jump } else { *st };
                 }
-                let (zi, mi) = (heights[i], margin[i]);
-                let mut step = 0.0_f32;
-                for &(dx, dy, runs) in &offsets {
-                    let (nx, ny) = (x + dx, y + dy);
-                    let Some(j) = at(nx, ny) else { continue };
-                    if !judged[j] {
-                        continue;
-                    }
-                    let jump = (zi - heights[j]).abs() - mi - margin[j];
-                    // Level ground behind this cell and beyond the neighbour (level ground on
-                    // one side only closed rough rock in five times as many places).
-                    if jump > step && level(x, y, -dx, -dy, runs) && level(nx, ny, dx, dy, runs) {
-                        step = jump;
-                    }
-                }
-                out[i] = step;
+            }
+        }
+        for y in 0..height {
+            let (row, srow) = (y * width, y * pw + pad);
+            for ((o, &s), &zi) in out[row..row + width]
+                .iter_mut()
+                .zip(&steps[srow..srow + width])
+                .zip(&z0[cells + srow..cells + srow + width])
+            {
+                *o = if zi.is_finite() { s } else { f32::NAN };
             }
         }
     }
@@ -232,6 +288,106 @@ mod tests {
         (0..W * ROWS)
             .map(|i| if i % W >= 12 { 0.12 } else { 0.0 })
             .collect()
+    }
+
+    /// The definition, written plainly (bounds tested at every index): the padded
+    /// [`StepConfig::compute`] must agree with it everywhere.
+    fn reference(
+        cfg: &StepConfig,
+        heights: &[f32],
+        variances: &[f32],
+        canopy: &[bool],
+        [width, height]: [usize; 2],
+        resolution_m: f64,
+        out: &mut [f32],
+    ) {
+        let n = width * height;
+        assert!(
+            heights.len() == n && variances.len() == n && canopy.len() == n && out.len() == n,
+            "slices must hold width * height values"
+        );
+        // Each height's half-interval: k sigma.
+        let k = cfg.confidence_sigmas as f32;
+        let margin: Vec<f32> = variances
+            .iter()
+            .map(|v| {
+                if v.is_finite() {
+                    k * v.max(0.0).sqrt()
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        // Cells near canopy are out, as are unknown ones.
+        let mut judged: Vec<bool> = heights.iter().map(|z| z.is_finite()).collect();
+        let r = (cfg.canopy_margin_m / resolution_m).round() as i64;
+        let (w, h) = (width as i64, height as i64);
+        for i in (0..n).filter(|&i| canopy[i]) {
+            let (x, y) = ((i % width) as i64, (i / width) as i64);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if dx * dx + dy * dy <= r * r && nx >= 0 && ny >= 0 && nx < w && ny < h {
+                        judged[(ny * w + nx) as usize] = false;
+                    }
+                }
+            }
+        }
+        // The neighbours within the radius (at least the eight adjacent cells), each with the
+        // number of its own lengths a flat run takes.
+        let rr = (cfg.radius_m / resolution_m).max(1.5);
+        let ri = rr.floor() as i64;
+        let run_cells = cfg.flat_run_m / resolution_m;
+        let offsets: Vec<(i64, i64, i64)> = (-ri..=ri)
+            .flat_map(|dy| (-ri..=ri).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| {
+                (dx, dy) != (0, 0) && ((dx * dx + dy * dy) as f64) <= rr * rr + 1e-9
+            })
+            .map(|(dx, dy)| {
+                let len = ((dx * dx + dy * dy) as f64).sqrt();
+                (dx, dy, (run_cells / len - 1e-9).ceil().max(0.0) as i64)
+            })
+            .collect();
+        let tol = cfg.flat_tolerance_m as f32;
+        let at = |x: i64, y: i64| -> Option<usize> {
+            (x >= 0 && y >= 0 && x < w && y < h).then(|| (y * w + x) as usize)
+        };
+        // Level ground from cell (x, y) on, `runs` steps of (dx, dy): every cell known, judged,
+        // within the tolerance of (x, y)'s height.
+        let level = |x: i64, y: i64, dx: i64, dy: i64, runs: i64| -> bool {
+            let Some(i) = at(x, y) else { return false };
+            (1..=runs).all(|s| match at(x + s * dx, y + s * dy) {
+                Some(j) if judged[j] => {
+                    (heights[j] - heights[i]).abs() <= tol + margin[i] + margin[j]
+                }
+                _ => false,
+            })
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * w + x) as usize;
+                if !judged[i] {
+                    out[i] = f32::NAN;
+                    continue;
+                }
+                let (zi, mi) = (heights[i], margin[i]);
+                let mut step = 0.0_f32;
+                for &(dx, dy, runs) in &offsets {
+                    let (nx, ny) = (x + dx, y + dy);
+                    let Some(j) = at(nx, ny) else { continue };
+                    if !judged[j] {
+                        continue;
+                    }
+                    let jump = (zi - heights[j]).abs() - mi - margin[j];
+                    // Level ground behind this cell and beyond the neighbour (level ground on
+                    // one side only closed rough rock in five times as many places).
+                    if jump > step && level(x, y, -dx, -dy, runs) && level(nx, ny, dx, dy, runs) {
+                        step = jump;
+                    }
+                }
+                out[i] = step;
+            }
+        }
     }
 
     #[test]
@@ -303,5 +459,75 @@ mod tests {
         let s = steps(&holes, 1e-6, &[false; W * ROWS]);
         assert!(s[12].is_nan());
         assert!(s[11] > 0.11, "the other neighbours still see the block");
+    }
+
+    #[test]
+    fn the_padded_grid_agrees_with_the_definition() {
+        // Random terraces, ramps, noise, unknown cells and canopy on a grid that is not
+        // square, under two configurations (a wider radius and canopy margin than the pad
+        // the run alone needs).
+        let mut state = 7_u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let (w, h) = (37, 23);
+        for config in [
+            StepConfig::default(),
+            StepConfig {
+                radius_m: 0.16,
+                canopy_margin_m: 0.4,
+                flat_run_m: 0.05,
+                ..StepConfig::default()
+            },
+        ] {
+            for trial in 0..20 {
+                let heights: Vec<f32> = (0..w * h)
+                    .map(|i| {
+                        let (x, y) = ((i % w) as f32, (i / w) as f32);
+                        let terrace = ((x + 0.5 * y) / 6.0).floor() * 0.1 * (trial % 3) as f32;
+                        let z = terrace + 0.01 * next() * (trial % 4) as f32;
+                        if next() < 0.03 { f32::NAN } else { z }
+                    })
+                    .collect();
+                let variances: Vec<f32> = (0..w * h)
+                    .map(|_| {
+                        if next() < 0.05 {
+                            f32::NAN
+                        } else {
+                            1e-6 + 1e-4 * next()
+                        }
+                    })
+                    .collect();
+                let canopy: Vec<bool> = (0..w * h)
+                    .map(|_| next() < 0.01 * (trial % 2) as f32)
+                    .collect();
+                let (mut fast, mut slow) = (vec![0.0; w * h], vec![0.0; w * h]);
+                config.compute(&heights, &variances, &canopy, [w, h], 0.05, &mut fast);
+                reference(
+                    &config,
+                    &heights,
+                    &variances,
+                    &canopy,
+                    [w, h],
+                    0.05,
+                    &mut slow,
+                );
+                for i in 0..w * h {
+                    assert!(
+                        fast[i] == slow[i] || (fast[i].is_nan() && slow[i].is_nan()),
+                        "trial {trial}, cell {i}: {} against {}",
+                        fast[i],
+                        slow[i]
+                    );
+                }
+                assert!(
+                    slow.iter().any(|&s| s > 0.05) || trial % 3 == 0,
+                    "trial {trial} has steps"
+                );
+            }
+        }
     }
 }
