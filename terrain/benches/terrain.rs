@@ -136,7 +136,7 @@ fn bench_features(c: &mut Criterion) {
 fn bench_step(c: &mut Criterion) {
     let step = StepConfig::default();
     let (w, h) = (160, 160);
-    let mut out = vec![0.0_f32; w * h];
+    let (mut out, mut upper) = (vec![0.0_f32; w * h], vec![0.0_f32; w * h]);
     let canopy = vec![false; w * h];
     // The ramps, bumps and 0.25 m block of the map above, and the worst case: every cell
     // 0.1 m from its neighbours at random (rough rock at the scale of a cell), so that almost
@@ -155,12 +155,21 @@ fn bench_step(c: &mut Criterion) {
                 &canopy,
                 [w, h],
                 0.05,
-                &mut out,
+                [&mut out, &mut upper],
             )
         })
     });
     c.bench_function("features/step_160x160_rough", |b| {
-        b.iter(|| step.compute(black_box(&rough), &tight, &canopy, [w, h], 0.05, &mut out))
+        b.iter(|| {
+            step.compute(
+                black_box(&rough),
+                &tight,
+                &canopy,
+                [w, h],
+                0.05,
+                [&mut out, &mut upper],
+            )
+        })
     });
 }
 

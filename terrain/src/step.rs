@@ -27,6 +27,10 @@ use crate::grid_map::{GridMap, GridMapError};
 
 /// The layer of steps (metres; NaN where the cell's height is unknown or masked).
 pub const STEP: &str = "step";
+/// The largest step the heights' noise leaves possible: the same pairs' differences with both
+/// margins added instead of taken off (metres; NaN where [`STEP`] is). Where it exceeds the
+/// critical step and [`STEP`] does not, this view cannot tell whether a step is there.
+pub const STEP_UPPER: &str = "step_upper";
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -97,7 +101,8 @@ impl StepConfig {
 
     /// Steps on plain row-major slices of `[width, height]` cells: `heights` (NaN unknown),
     /// `variances` (NaN: no margin), `canopy` (cells under canopy). Writes `out` (NaN where no
-    /// step is judged).
+    /// step is judged) and `upper`, the largest step the noise leaves possible ([`STEP_UPPER`]):
+    /// `out` is `[out, upper]`.
     ///
     /// Computed a direction at a time over whole rows of a padded copy of the grid (no bounds
     /// test per cell, loops the compiler vectorises): for each pair of opposite neighbours
@@ -112,11 +117,15 @@ impl StepConfig {
         canopy: &[bool],
         [width, height]: [usize; 2],
         resolution_m: f64,
-        out: &mut [f32],
+        [out, upper]: [&mut [f32]; 2],
     ) {
         let n = width * height;
         assert!(
-            heights.len() == n && variances.len() == n && canopy.len() == n && out.len() == n,
+            heights.len() == n
+                && variances.len() == n
+                && canopy.len() == n
+                && out.len() == n
+                && upper.len() == n,
             "slices must hold width * height values"
         );
         let offsets = self.offsets(resolution_m);
@@ -193,6 +202,7 @@ impl StepConfig {
         };
         let (cells, cells_len) = ((ri + 1) * pw, height * pw);
         let mut steps = vec![0.0_f32; cells_len];
+        let mut uppers = vec![0.0_f32; cells_len];
         let (mut along, mut against) = (Vec::new(), Vec::new());
         for &(dx, dy, runs) in offsets.iter().filter(|o| o.1 > 0 || (o.1 == 0 && o.0 > 0)) {
             let d = dy as isize * pw as isize + dx as isize;
@@ -203,8 +213,9 @@ impl StepConfig {
             for (e, behind, beyond) in [(d, &against, &along), (-d, &along, &against)] {
                 let r = at(&z, e);
                 let nb = (cells as isize + e) as usize;
-                for (((((st, &a), &ma), (&b, &mb)), &lb), &ln) in steps
+                for ((((((st, up), &a), &ma), (&b, &mb)), &lb), &ln) in steps
                     .iter_mut()
+                    .zip(uppers.iter_mut())
                     .zip(&z0[cells..cells + cells_len])
                     .zip(&m0[cells..cells + cells_len])
                     .zip(
@@ -217,24 +228,33 @@ impl StepConfig {
                 {
                     // NaN (an unknown neighbour) is no step: it exceeds nothing. Without a
                     // branch, so that the loop vectorises.
+                    let level = (lb & ln) != 0;
                     let jump = (a - b).abs() - ma - mb;
-                    *st = if (lb & ln) != 0 && jump > *st { jump } else { *st };
+                    *st = if level && jump > *st { jump } else { *st };
+                    let most = (a - b).abs() + ma + mb;
+                    *up = if level && most > *up { most } else { *up };
                 }
             }
         }
         for y in 0..height {
             let (row, srow) = (y * width, y * pw + pad);
-            for ((o, &s), &zi) in out[row..row + width]
+            for ((((o, u), &s), &us), &zi) in out[row..row + width]
                 .iter_mut()
+                .zip(&mut upper[row..row + width])
                 .zip(&steps[srow..srow + width])
+                .zip(&uppers[srow..srow + width])
                 .zip(&z0[cells + srow..cells + srow + width])
             {
-                *o = if zi.is_finite() { s } else { f32::NAN };
+                (*o, *u) = if zi.is_finite() {
+                    (s, us)
+                } else {
+                    (f32::NAN, f32::NAN)
+                };
             }
         }
     }
 
-    /// Writes the [`STEP`] layer of `map` from `heights` (row-major, the elevation with masked
+    /// Writes the [`STEP`] and [`STEP_UPPER`] layers of `map` from `heights` (row-major, the elevation with masked
     /// cells NaN) and `canopy` (row-major), with the map's `elevation_variance`.
     pub fn update_map(
         &self,
@@ -247,17 +267,19 @@ impl StepConfig {
             Some(id) => map.to_row_major(id),
             None => vec![f32::NAN; w * h],
         };
-        let mut out = vec![f32::NAN; w * h];
+        let (mut out, mut upper) = (vec![f32::NAN; w * h], vec![f32::NAN; w * h]);
         self.compute(
             heights,
             &variances,
             canopy,
             [w, h],
             map.resolution_m(),
-            &mut out,
+            [&mut out, &mut upper],
         );
         let id = map.ensure_layer(STEP);
-        map.write_row_major(id, &out)
+        map.write_row_major(id, &out)?;
+        let id = map.ensure_layer(STEP_UPPER);
+        map.write_row_major(id, &upper)
     }
 }
 
@@ -271,15 +293,22 @@ mod tests {
 
     fn steps(heights: &[f32], variance: f32, canopy: &[bool]) -> Vec<f32> {
         let n = heights.len();
-        let mut out = vec![0.0; n];
+        let (mut out, mut upper) = (vec![0.0; n], vec![0.0; n]);
         StepConfig::default().compute(
             heights,
             &vec![variance; n],
             canopy,
             [W, n / W],
             0.05,
-            &mut out,
+            [&mut out, &mut upper],
         );
+        // The upper bound lies above the step by both margins at most, never below it.
+        for (s, u) in out.iter().zip(&upper) {
+            assert!(
+                s.is_nan() == u.is_nan() && (s.is_nan() || u >= s),
+                "{s} above its bound {u}"
+            );
+        }
         out
     }
 
@@ -299,7 +328,7 @@ mod tests {
         canopy: &[bool],
         [width, height]: [usize; 2],
         resolution_m: f64,
-        out: &mut [f32],
+        [out, upper]: [&mut [f32]; 2],
     ) {
         let n = width * height;
         assert!(
@@ -368,10 +397,11 @@ mod tests {
                 let i = (y * w + x) as usize;
                 if !judged[i] {
                     out[i] = f32::NAN;
+                    upper[i] = f32::NAN;
                     continue;
                 }
                 let (zi, mi) = (heights[i], margin[i]);
-                let mut step = 0.0_f32;
+                let (mut step, mut most) = (0.0_f32, 0.0_f32);
                 for &(dx, dy, runs) in &offsets {
                     let (nx, ny) = (x + dx, y + dy);
                     let Some(j) = at(nx, ny) else { continue };
@@ -381,11 +411,17 @@ mod tests {
                     let jump = (zi - heights[j]).abs() - mi - margin[j];
                     // Level ground behind this cell and beyond the neighbour (level ground on
                     // one side only closed rough rock in five times as many places).
-                    if jump > step && level(x, y, -dx, -dy, runs) && level(nx, ny, dx, dy, runs) {
+                    let level_both = level(x, y, -dx, -dy, runs) && level(nx, ny, dx, dy, runs);
+                    if jump > step && level_both {
                         step = jump;
+                    }
+                    let bound = (zi - heights[j]).abs() + mi + margin[j];
+                    if bound > most && level_both {
+                        most = bound;
                     }
                 }
                 out[i] = step;
+                upper[i] = most;
             }
         }
     }
@@ -505,7 +541,15 @@ mod tests {
                     .map(|_| next() < 0.01 * (trial % 2) as f32)
                     .collect();
                 let (mut fast, mut slow) = (vec![0.0; w * h], vec![0.0; w * h]);
-                config.compute(&heights, &variances, &canopy, [w, h], 0.05, &mut fast);
+                let (mut fast_up, mut slow_up) = (vec![0.0; w * h], vec![0.0; w * h]);
+                config.compute(
+                    &heights,
+                    &variances,
+                    &canopy,
+                    [w, h],
+                    0.05,
+                    [&mut fast, &mut fast_up],
+                );
                 reference(
                     &config,
                     &heights,
@@ -513,9 +557,16 @@ mod tests {
                     &canopy,
                     [w, h],
                     0.05,
-                    &mut slow,
+                    [&mut slow, &mut slow_up],
                 );
+                let same = |a: f32, b: f32| a == b || (a.is_nan() && b.is_nan());
                 for i in 0..w * h {
+                    assert!(
+                        same(fast_up[i], slow_up[i]),
+                        "trial {trial}, cell {i}: bound {} against {}",
+                        fast_up[i],
+                        slow_up[i]
+                    );
                     assert!(
                         fast[i] == slow[i] || (fast[i].is_nan() && slow[i].is_nan()),
                         "trial {trial}, cell {i}: {} against {}",

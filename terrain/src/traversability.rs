@@ -19,7 +19,7 @@ use crate::elevation::ELEVATION_VARIANCE;
 use crate::grid_map::{GridMap, GridMapError};
 use crate::semantics::{PLANTS, SemanticClass, WATER};
 use crate::slope::{ROUGHNESS, SLOPE};
-use crate::step::STEP;
+use crate::step::{STEP, STEP_UPPER};
 
 pub const TRAVERSABILITY: &str = "traversability";
 pub const TRAVERSABILITY_VARIANCE: &str = "traversability_variance";
@@ -53,6 +53,13 @@ pub struct TraversabilityConfig {
     /// Geometry: the variance is the elevation variance scaled by `1 / c1^2` (the value moves by
     /// about `dz / c1` when a height moves by `dz`), never below this floor.
     pub geometry_min_variance: f64,
+    /// Geometry that passes only because the heights' noise hides whether a step above `c3`
+    /// is there (`crate::step::STEP_UPPER` above `c3`, the step itself not): a far view of a
+    /// low log. Its value is kept (the local map has nothing better), but with this variance,
+    /// so that in the global map it fills a cell nothing else spoke for and never dilutes a
+    /// nearer view that saw the step (ours; without it, a log seen at 0 from 1 m rose to
+    /// 0.06-0.2 in the global map over the views from 3 m, and the planner led along it).
+    pub undecided_step_variance: f64,
 }
 
 impl Default for TraversabilityConfig {
@@ -69,6 +76,7 @@ impl Default for TraversabilityConfig {
             probe_variance: 1e-4,
             semantic_variance: 0.05,
             geometry_min_variance: 1e-3,
+            undecided_step_variance: 1e4,
         }
     }
 }
@@ -152,6 +160,8 @@ pub struct CellInputs {
     pub slope_rad: f64,
     /// The cell's height step (`crate::step`); NaN: none judged.
     pub step_m: f64,
+    /// The largest step its heights' noise leaves possible (`crate::step::STEP_UPPER`).
+    pub step_upper_m: f64,
     pub elevation_variance_m2: f64,
 }
 
@@ -200,7 +210,9 @@ impl TraversabilityConfig {
             (1.0 - (self.roughness_weight * g1 + self.slope_weight * g2)).clamp(0.0, 1.0)
         };
         let c1 = self.critical_roughness_m;
-        let variance = if input.elevation_variance_m2.is_finite() {
+        let variance = if value > 0.0 && input.step_upper_m > self.critical_step_m {
+            self.undecided_step_variance
+        } else if input.elevation_variance_m2.is_finite() {
             (input.elevation_variance_m2 / (c1 * c1)).max(self.geometry_min_variance)
         } else {
             self.geometry_min_variance
@@ -245,12 +257,13 @@ impl TraversabilityConfig {
         positive("probe_variance", self.probe_variance)?;
         positive("semantic_variance", self.semantic_variance)?;
         positive("geometry_min_variance", self.geometry_min_variance)?;
+        positive("undecided_step_variance", self.undecided_step_variance)?;
         Ok(())
     }
 
     /// Writes the `traversability`, `traversability_variance` and `traversability_source`
     /// layers of `map` from whichever of `collapsibility`, `plants`, `water`, `roughness`,
-    /// `slope`, `step` and `elevation_variance` it has (a missing layer reads as unknown).
+    /// `slope`, `step`, `step_upper` and `elevation_variance` it has (a missing layer reads as unknown).
     pub fn update_map(
         &self,
         map: &mut GridMap,
@@ -279,6 +292,7 @@ impl TraversabilityConfig {
             let roughness = layer(ROUGHNESS);
             let slope = layer(SLOPE);
             let step = layer(STEP);
+            let step_upper = layer(STEP_UPPER);
             let elevation_variance = layer(ELEVATION_VARIANCE);
             let c_max = self.max_collapsibility as f32;
             let inv_c1 = (1.0 / self.critical_roughness_m) as f32;
@@ -287,6 +301,7 @@ impl TraversabilityConfig {
             let (w1, w2) = (self.roughness_weight as f32, self.slope_weight as f32);
             let inv_c1_sq = inv_c1 * inv_c1;
             let geo_min = self.geometry_min_variance as f32;
+            let undecided_var = self.undecided_step_variance as f32;
             let (probe_var, sem_var) = (self.probe_variance as f32, self.semantic_variance as f32);
             let (plants_score, water_score) = (self.plants_score as f32, self.water_score as f32);
             for i in 0..n {
@@ -320,7 +335,9 @@ impl TraversabilityConfig {
                     (1.0 - (w1 * g1 + w2 * g2)).clamp(0.0, 1.0)
                 };
                 let ev = elevation_variance[i];
-                var[i] = if ev.is_finite() {
+                var[i] = if t[i] > 0.0 && step_upper[i] > c3 {
+                    undecided_var
+                } else if ev.is_finite() {
                     (ev * inv_c1_sq).max(geo_min)
                 } else {
                     geo_min
@@ -347,6 +364,7 @@ mod tests {
             roughness_m: f64::NAN,
             slope_rad: f64::NAN,
             step_m: f64::NAN,
+            step_upper_m: f64::NAN,
             elevation_variance_m2: f64::NAN,
         }
     }
@@ -538,6 +556,102 @@ mod tests {
             .unwrap();
         assert!((geo.variance - 0.04).abs() < 1e-12);
         assert!(probe.variance < geo.variance && geo.variance < sem.variance);
+        // A view whose noise cannot rule out a step above c3 keeps its value, with the
+        // undecided variance; one that saw the step says 0 with its usual variance.
+        let undecided = cfg
+            .cell(&CellInputs {
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                elevation_variance_m2: 1e-4,
+                step_m: 0.02,
+                step_upper_m: 0.1,
+                ..inputs()
+            })
+            .unwrap();
+        assert_eq!(undecided.value, 1.0);
+        assert_eq!(undecided.variance, cfg.undecided_step_variance);
+        let seen = cfg
+            .cell(&CellInputs {
+                roughness_m: 0.0,
+                slope_rad: 0.0,
+                elevation_variance_m2: 1e-4,
+                step_m: 0.09,
+                step_upper_m: 0.1,
+                ..inputs()
+            })
+            .unwrap();
+        assert_eq!(seen.value, 0.0);
+        assert!((seen.variance - 0.04).abs() < 1e-12);
+    }
+
+    #[test]
+    fn far_views_that_cannot_see_a_step_do_not_dilute_a_near_view_that_did() {
+        use crate::config::TerrainConfig;
+        use crate::elevation::ELEVATION;
+        use crate::grid_map::{Geometry, GridMap, Index, Position};
+        use crate::registration::{LayerFusion, register};
+        use crate::slope::SlopeEstimator;
+        // A log 0.1 m high across a 2 x 1 m strip, seen from near (sigma 3 mm) and from far
+        // (sigma 3 cm: the step is within the noise), through the real step and slope code
+        // into a global map with the base station's fusion of traversability.
+        let terrain = TerrainConfig::default();
+        let g = Geometry::new(0.05, 40, 20, Position::default()).unwrap();
+        let view = |sigma: f32| {
+            let mut map = GridMap::new(g, &[ELEVATION, ELEVATION_VARIANCE]).unwrap();
+            let mut heights = vec![0.0_f32; 40 * 20];
+            for y in 0..20 {
+                for x in 0..40 {
+                    let z = if (20..26).contains(&x) { 0.1 } else { 0.0 };
+                    heights[y * 40 + x] = z;
+                    map.set_by_name(ELEVATION, Index::new(x, y), z).unwrap();
+                    map.set_by_name(ELEVATION_VARIANCE, Index::new(x, y), sigma * sigma)
+                        .unwrap();
+                }
+            }
+            SlopeEstimator::new(terrain.slope.clone())
+                .update(&mut map)
+                .unwrap();
+            let canopy = vec![false; 40 * 20];
+            terrain
+                .step
+                .update_map(&mut map, &heights, &canopy)
+                .unwrap();
+            terrain.traversability.update_map(&mut map, 0.7).unwrap();
+            map
+        };
+        let (near, far) = (view(0.003), view(0.03));
+        let edge = Index::new(19, 10);
+        assert_eq!(
+            near.at(TRAVERSABILITY, edge),
+            Some(0.0),
+            "the near view sees the step"
+        );
+        let far_t = far.at(TRAVERSABILITY, edge).unwrap();
+        assert!(far_t > 0.05, "the far view cannot: {far_t}");
+        let fusion = [LayerFusion {
+            layer: TRAVERSABILITY.into(),
+            variance_layer: Some(TRAVERSABILITY_VARIANCE.into()),
+            variance: terrain.traversability.semantic_variance as f32,
+            min_variance: terrain.traversability.geometry_min_variance as f32,
+        }];
+        let mut global = GridMap::new(g, &[]).unwrap();
+        // Far views first (the robot walking up), then near ones, then far ones again (the
+        // robot walking away along the log), as in the low-log scenario.
+        for map in std::iter::repeat_n(&far, 50)
+            .chain(std::iter::repeat_n(&near, 5))
+            .chain(std::iter::repeat_n(&far, 500))
+        {
+            register(&mut global, map, &fusion, 0.01).unwrap();
+        }
+        let fused = global.at(TRAVERSABILITY, edge).unwrap();
+        assert!(
+            fused < 0.01,
+            "the planner's impassable threshold is 0.05: {fused}"
+        );
+        // Where no near view ever came, the far views still fill the cell.
+        let mut far_only = GridMap::new(g, &[]).unwrap();
+        register(&mut far_only, &far, &fusion, 0.01).unwrap();
+        assert!((far_only.at(TRAVERSABILITY, edge).unwrap() - far_t).abs() < 1e-6);
     }
 
     #[test]
@@ -552,17 +666,23 @@ mod tests {
             SLOPE,
             ELEVATION_VARIANCE,
             STEP,
+            STEP_UPPER,
         ];
-        let cases: [[f32; 7]; 9] = [
-            [0.3, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.0],
-            [0.9, 0.9, f32::NAN, 0.01, 0.1, 1e-4, 0.5],
-            [f32::NAN, 0.9, 0.8, 0.2, 1.0, 1e-4, 0.5],
-            [f32::NAN, 0.75, 0.8, 0.0, 0.0, 1e-4, f32::NAN],
-            [f32::NAN, 0.1, 0.1, 0.02, 0.26, 1e-4, 0.01],
-            [f32::NAN, f32::NAN, f32::NAN, 0.06, 0.0, f32::NAN, f32::NAN],
-            [f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.1, 1e-4, 0.0],
-            [f32::NAN, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.09],
-            [f32::NAN, f32::NAN, f32::NAN, 0.01, 0.1, 1e-4, 0.07],
+        let nan = f32::NAN;
+        let cases: [[f32; 8]; 11] = [
+            [0.3, nan, nan, 0.01, 0.1, 1e-4, 0.0, 0.2],
+            [0.9, 0.9, nan, 0.01, 0.1, 1e-4, 0.5, 0.6],
+            [nan, 0.9, 0.8, 0.2, 1.0, 1e-4, 0.5, 0.6],
+            [nan, 0.75, 0.8, 0.0, 0.0, 1e-4, nan, nan],
+            [nan, 0.1, 0.1, 0.02, 0.26, 1e-4, 0.01, 0.03],
+            [nan, nan, nan, 0.06, 0.0, nan, nan, nan],
+            [nan, nan, nan, nan, 0.1, 1e-4, 0.0, 0.0],
+            [nan, nan, nan, 0.01, 0.1, 1e-4, 0.09, 0.1],
+            [nan, nan, nan, 0.01, 0.1, 1e-4, 0.07, 0.075],
+            // Undecided: the noise leaves a step above c3 possible.
+            [nan, nan, nan, 0.01, 0.1, 1e-4, 0.03, 0.12],
+            // ... but a steep slope has decided already.
+            [nan, nan, nan, 0.01, 0.6, 1e-4, 0.03, 0.12],
         ];
         let g = Geometry::new(0.1, cases.len(), 1, Position::default()).unwrap();
         let mut map = GridMap::new(g, &names).unwrap();
@@ -580,6 +700,7 @@ mod tests {
                 slope_rad: case[4] as f64,
                 elevation_variance_m2: case[5] as f64,
                 step_m: case[6] as f64,
+                step_upper_m: case[7] as f64,
             });
             let got = map.at(TRAVERSABILITY, Index::new(x, 0)).unwrap();
             match expected {
