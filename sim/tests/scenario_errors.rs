@@ -493,7 +493,11 @@ fn sensors_override_the_defaults() {
 fn every_repo_and_shared_scenario_loads() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut count = 0;
-    for dir in [root.join("scenarios"), root.join("../shared/scenarios")] {
+    for dir in [
+        root.join("scenarios"),
+        root.join("scenarios/more"),
+        root.join("../shared/scenarios"),
+    ] {
         let Ok(entries) = std::fs::read_dir(&dir) else {
             continue;
         };

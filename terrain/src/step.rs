@@ -18,7 +18,14 @@
 //! step exceeds `critical_step_m` untraversable, on both sides of the edge. A ramp of 30
 //! degrees rises 0.058 m over 0.1 m, so the rule closes no ramp the slope left open. Cells
 //! under canopy take no part (their heights are the canopy's, not the soil's), nor do cells
-//! within `canopy_margin_m` of them: a patch's edge is known to a cell or two, and a canopy pixel the segmenter missed would wall every patch off with a false 0.2 m step.
+//! within `canopy_margin_m` of them: a patch's edge is known to a cell or two, and a canopy
+//! pixel the segmenter missed would wall every patch off with a false 0.2 m step.
+//!
+//! Beside the step, [`STEP_UPPER`]: the same pairs' differences with both margins added, the
+//! largest step the noise leaves possible. Far from the camera the margins exceed a low log's
+//! height, so the step reads 0 there although a step may be; the traversability of such a cell
+//! is sent with the undecided variance (`TraversabilityConfig::undecided_step_variance`), so
+//! that the global map never lets far views dilute a near one that saw the step.
 
 use serde::{Deserialize, Serialize};
 
@@ -100,9 +107,9 @@ impl StepConfig {
     }
 
     /// Steps on plain row-major slices of `[width, height]` cells: `heights` (NaN unknown),
-    /// `variances` (NaN: no margin), `canopy` (cells under canopy). Writes `out` (NaN where no
-    /// step is judged) and `upper`, the largest step the noise leaves possible ([`STEP_UPPER`]):
-    /// `out` is `[out, upper]`.
+    /// `variances` (NaN: no margin), `canopy` (cells under canopy). Writes `[out, upper]`: the
+    /// step (NaN where none is judged) and the largest step the noise leaves possible
+    /// ([`STEP_UPPER`], NaN where the step is).
     ///
     /// Computed a direction at a time over whole rows of a padded copy of the grid (no bounds
     /// test per cell, loops the compiler vectorises): for each pair of opposite neighbours
