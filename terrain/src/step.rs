@@ -236,10 +236,10 @@ impl StepConfig {
                     // NaN (an unknown neighbour) is no step: it exceeds nothing. Without a
                     // branch, so that the loop vectorises.
                     let level = (lb & ln) != 0;
-                    let jump = (a - b).abs() - ma - mb;
-                    *st = if level && jump > *st { jump } else { *st };
-                    let most = (a - b).abs() + ma + mb;
-                    *up = if level && most > *up { most } else { *up };
+                    let diff = (a - b).abs();
+                    let (jump, most) = (diff - ma - mb, diff + ma + mb);
+                    *st = if level & (jump > *st) { jump } else { *st };
+                    *up = if level & (most > *up) { most } else { *up };
                 }
             }
         }
