@@ -458,13 +458,13 @@ pub fn analyze(cloud: &Cloud, options: &AnalyzeOptions) -> anyhow::Result<(GridM
     let mut heights = map.to_row_major(map.require_layer(ELEVATION)?);
     let mut canopy = vec![false; w * h];
     if let Some(plants) = map.layer_id(PLANTS) {
-        let evidence = map.to_row_major(plants);
-        for ((z, p), c) in heights.iter_mut().zip(&evidence).zip(canopy.iter_mut()) {
-            if *p >= 0.5 {
-                *z = f32::NAN;
-                *c = true;
-            }
-        }
+        let threshold = crate::perception::PerceptionConfig::default().canopy_mask_probability;
+        crate::perception::mask_canopy(
+            &mut heights,
+            &map.to_row_major(plants),
+            threshold,
+            &mut canopy,
+        );
     }
     options
         .terrain

@@ -265,12 +265,7 @@ impl Perception {
             let mut evidence = std::mem::take(&mut self.scratch);
             evidence.resize(w * h, f32::NAN);
             self.map.copy_row_major(plants, &mut evidence);
-            for ((z, p), c) in heights.iter_mut().zip(&evidence).zip(canopy.iter_mut()) {
-                if *p >= threshold {
-                    *z = f32::NAN;
-                    *c = true;
-                }
-            }
+            mask_canopy(&mut heights, &evidence, threshold, &mut canopy);
             self.scratch = evidence;
         }
         self.terrain
@@ -295,5 +290,17 @@ impl Perception {
         self.terrain
             .traversability
             .update_map(&mut self.map, self.terrain.semantics.known_probability)
+    }
+}
+
+/// Masks the cells under canopy: where the plants evidence reaches `threshold`, the height is
+/// the canopy's, not the support's, so it becomes unknown (NaN) and the cell is marked in
+/// `canopy`. The live pipeline and `analyze` share it (row-major slices of one size).
+pub fn mask_canopy(heights: &mut [f32], plants: &[f32], threshold: f32, canopy: &mut [bool]) {
+    for ((z, p), c) in heights.iter_mut().zip(plants).zip(canopy.iter_mut()) {
+        if *p >= threshold {
+            *z = f32::NAN;
+            *c = true;
+        }
     }
 }
