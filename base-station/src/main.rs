@@ -206,6 +206,9 @@ struct SuiteArgs {
     /// collides).
     #[arg(long)]
     strict: bool,
+    /// Leave out the scenarios the manifest marks `slow = true` (the short sweep CI runs).
+    #[arg(long)]
+    skip_slow: bool,
     /// Perturbation: scale the agent's pose, map and status rates by this.
     #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
     rate_scale: f64,
@@ -448,6 +451,7 @@ async fn suite(args: SuiteArgs) -> anyhow::Result<()> {
         baseline: !args.probing_only,
         jobs: args.jobs,
         strict: args.strict,
+        skip_slow: args.skip_slow,
         mission: std::sync::Arc::new(move |job, work| {
             let mut m = mission_args.clone();
             m.no_probing = !job.probing;

@@ -12,6 +12,9 @@
 //! file = "denied-shortcut.toml"
 //! expect = "reached_goal"
 //! approval = "deny"          # ... with every probe denied ("auto", the default, or "deny")
+//! [large-world]
+//! expect = "reached_goal"
+//! slow = true                # left out with `--skip-slow` (CI's short sweep)
 //! ```
 //!
 //! A scenario the manifest does not name is expected to reach its goal when the simulator's
@@ -65,6 +68,10 @@ pub struct Expectation {
     /// How probe requests are answered (default `auto`).
     #[serde(default)]
     pub approval: Option<PolicyMode>,
+    /// A long run (minutes of simulated time, or a large world): left out of a sweep with
+    /// `skip_slow`, as CI's short one is.
+    #[serde(default)]
+    pub slow: bool,
 }
 
 /// One run to make.
@@ -143,15 +150,16 @@ pub fn parse_seeds(text: &str) -> Result<Vec<u64>, String> {
     Ok(out)
 }
 
-/// The jobs for the scenario files of `dir`: every manifest entry and every file the manifest
-/// does not name, each over `seeds` (None: the file's own seed), with probing, and without when
-/// `baseline`.
+/// The jobs for the scenario files of `dir`: every manifest entry (but those marked `slow`
+/// when `skip_slow`) and every file the manifest does not name, each over `seeds` (None: the
+/// file's own seed), with probing, and without when `baseline`.
 pub fn jobs(
     dir: &Path,
     files: &[PathBuf],
     manifest: &BTreeMap<String, Expectation>,
     seeds: &[Option<u64>],
     baseline: bool,
+    skip_slow: bool,
 ) -> anyhow::Result<Vec<Job>> {
     let mut entries: Vec<(String, PathBuf, Option<Vec<String>>, PolicyMode)> = Vec::new();
     let mut named = std::collections::BTreeSet::new();
@@ -169,6 +177,9 @@ pub fn jobs(
             );
         }
         named.insert(file.clone());
+        if e.slow && skip_slow {
+            continue;
+        }
         entries.push((
             name.clone(),
             file,
@@ -295,6 +306,8 @@ pub struct SweepOptions {
     pub jobs: usize,
     /// Any run not as expected fails the sweep too (not only falls and collisions).
     pub strict: bool,
+    /// Leave out the manifest's entries marked `slow`.
+    pub skip_slow: bool,
     pub mission: MissionFor,
 }
 
@@ -316,7 +329,14 @@ pub async fn sweep(options: SweepOptions) -> anyhow::Result<()> {
         mission::load_scenario(path)?;
     }
     let manifest = load_manifest(dir)?;
-    let jobs = jobs(dir, &files, &manifest, &options.seeds, options.baseline)?;
+    let jobs = jobs(
+        dir,
+        &files,
+        &manifest,
+        &options.seeds,
+        options.baseline,
+        options.skip_slow,
+    )?;
     std::fs::create_dir_all(&options.out)
         .with_context(|| format!("creating {}", options.out.display()))?;
     let total = jobs.len();
@@ -534,7 +554,7 @@ mod tests {
         .unwrap();
         let manifest = load_manifest(&dir).unwrap();
         let files = vec![dir.join("a.toml"), dir.join("b.toml")];
-        let jobs = jobs(&dir, &files, &manifest, &[Some(1), Some(2)], false).unwrap();
+        let jobs = jobs(&dir, &files, &manifest, &[Some(1), Some(2)], false, false).unwrap();
         let labels: Vec<_> = jobs.iter().map(|j| (j.label.as_str(), j.seed)).collect();
         assert_eq!(
             labels,
@@ -557,9 +577,22 @@ mod tests {
         )
         .unwrap();
         let manifest = load_manifest(&dir).unwrap();
-        let either = super::jobs(&dir, &files, &manifest, &[None], false).unwrap();
+        let either = super::jobs(&dir, &files, &manifest, &[None], false, false).unwrap();
         let both = Some(vec!["no_path".to_string(), "reached_goal".to_string()]);
         assert_eq!(either[0].expect, both);
+        // A slow entry is left out with skip_slow, and its file is not run as unnamed either;
+        // without skip_slow it runs.
+        std::fs::write(
+            dir.join(MANIFEST),
+            "[a]\nexpect = \"no_path\"\nslow = true\n",
+        )
+        .unwrap();
+        let manifest = load_manifest(&dir).unwrap();
+        let short = super::jobs(&dir, &files, &manifest, &[None], false, true).unwrap();
+        let labels: Vec<_> = short.iter().map(|j| j.label.as_str()).collect();
+        assert_eq!(labels, vec!["b"]);
+        let full = super::jobs(&dir, &files, &manifest, &[None], false, false).unwrap();
+        assert_eq!(full.len(), 2);
         for bad in ["\"fine\"", "[\"no_path\", \"fell\"]", "[]"] {
             std::fs::write(dir.join(MANIFEST), format!("[a]\nexpect = {bad}\n")).unwrap();
             let e = load_manifest(&dir).unwrap_err().to_string();

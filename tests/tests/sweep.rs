@@ -1,5 +1,6 @@
-//! The short robustness sweep CI runs (issue 15): `base-station suite scenarios --probing-only`
-//! over every scenario of the repo with one seed, two runs at a time, with the real processes
+//! The short robustness sweep CI runs (issue 15): `base-station suite scenarios --probing-only
+//! --skip-slow` over every scenario of the repo but the six slowest with one seed, two runs at a
+//! time, with the real processes
 //! (each run a base station and its simulated agent over loopback Zenoh, in lockstep). The
 //! suite's own verdict is its exit status: non-zero when a run with probing fell or collided, or
 //! failed to run. The test reads `summary.json` and checks the tallies besides: no fall, no
@@ -16,7 +17,9 @@ use tests::{Proc, bin, out_dir, read_json, workspace};
 /// (stop 21); with `hemmed-in-ford` and the robot probing more, the 24 runs passed 900 s with
 /// `brush-field` (an 80 x 80 m world, about real time in a debug build) still walking. The goal
 /// of issue 15 is about 5 minutes; the simulation's speed is what stands between.
-const SWEEP_TIMEOUT: Duration = Duration::from_secs(1800);
+/// Stop 32: the 44 runs took over 1800 s on a slower day (brush-field alone 570 s wall); the
+/// six longest (`slow = true` in `scenarios/expected.toml`) are left out with `--skip-slow`.
+const SWEEP_TIMEOUT: Duration = Duration::from_secs(2400);
 /// The share of runs that must end as expected (a timeout or a false `no_path` is a failure of
 /// the mission, not of safety); a fall or a collision always fails the test.
 const MIN_AS_EXPECTED: f64 = 0.9;
@@ -37,6 +40,7 @@ fn a_short_sweep_of_every_scenario_neither_falls_nor_collides() {
             "2",
             "--seeds",
             &seed,
+            "--skip-slow",
         ])
         .arg("--out")
         .arg(&out)
