@@ -261,8 +261,9 @@ impl StepConfig {
         }
     }
 
-    /// Writes the [`STEP`] and [`STEP_UPPER`] layers of `map` from `heights` (row-major, the elevation with masked
-    /// cells NaN) and `canopy` (row-major), with the map's `elevation_variance`.
+    /// Writes the [`STEP`] and [`STEP_UPPER`] layers of `map` from `heights` (row-major, the
+    /// elevation with masked cells NaN) and `canopy` (row-major), with the map's
+    /// `elevation_variance`.
     pub fn update_map(
         &self,
         map: &mut GridMap,
