@@ -35,6 +35,13 @@ use tracing::{info, warn};
 pub struct MissionConfig {
     /// No progress toward the goal (and no probe completed) for this long: `Stuck`.
     pub stuck_after_s: f64,
+    /// Following, but blocked (no safe motion along the path) without a break for this long:
+    /// `Stuck` at once, not after `stuck_after_s`. A robot that stands still because its own
+    /// map refuses the base station's path learns nothing by waiting; as `Stuck` it tells the
+    /// base station, which closes that stretch of the path and seeks another way (or finds
+    /// none: `no_path`). Long enough for the base station to replan round what the local map
+    /// just saw (it answers every local map, 5 Hz).
+    pub blocked_stuck_after_s: f64,
     /// What counts as progress: the guidance's remaining length shrinks by this.
     pub progress_m: f64,
     /// Going to a probe pose for longer than this: the probe spot counts as unreachable.
@@ -49,6 +56,7 @@ impl Default for MissionConfig {
     fn default() -> Self {
         Self {
             stuck_after_s: 60.0,
+            blocked_stuck_after_s: 10.0,
             progress_m: 0.3,
             approach_timeout_s: 60.0,
             settle_s: 0.5,
@@ -118,6 +126,15 @@ impl Hold {
     }
 }
 
+/// The robot follows the path but no safe motion makes progress along it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Blocked {
+    /// For people (what is in the way).
+    pub why: String,
+    /// When it became blocked (the reason may change while it stays blocked).
+    pub since: Nanos,
+}
+
 /// The one state.
 #[derive(Clone, Debug, PartialEq)]
 pub enum State {
@@ -126,8 +143,8 @@ pub enum State {
     },
     Following {
         /// Why the robot cannot move on right now, if it cannot (waiting for the base's path
-        /// around what the local map shows).
-        blocked: Option<String>,
+        /// around what the local map shows), and since when.
+        blocked: Option<Blocked>,
     },
     ToProbePose {
         target: ProbeTarget,
@@ -181,7 +198,7 @@ impl State {
         match self {
             State::Holding { hold } => hold.describe(),
             State::Following { blocked: None } => "following the path".into(),
-            State::Following { blocked: Some(why) } => why.clone(),
+            State::Following { blocked: Some(b) } => b.why.clone(),
             State::ToProbePose { target, .. } => format!(
                 "going to a pose from which the arm reaches unprobed {} at ({:.2}, {:.2})",
                 target.class.name(),
@@ -545,13 +562,27 @@ fn transition(
                     }
                 }
             }
-            if now - p.since >= secs(config.stuck_after_s) {
-                let reason = format!(
+            let left = || {
+                f.path_m
+                    .map_or_else(|| "unknown distance".into(), |m| format!("{m:.1} m"))
+            };
+            let reason = match state {
+                State::Following {
+                    blocked: Some(Blocked { why, since }),
+                } if now - *since >= secs(config.blocked_stuck_after_s) => Some(format!(
+                    "blocked for {:.0} s ({}; {} left)",
+                    config.blocked_stuck_after_s,
+                    why.strip_prefix("blocked: ").unwrap_or(why),
+                    left()
+                )),
+                _ if now - p.since >= secs(config.stuck_after_s) => Some(format!(
                     "no progress toward the goal for {:.0} s ({} left)",
                     config.stuck_after_s,
-                    f.path_m
-                        .map_or_else(|| "unknown distance".into(), |m| format!("{m:.1} m"))
-                );
+                    left()
+                )),
+                _ => None,
+            };
+            if let Some(reason) = reason {
                 return (
                     Some(State::Stuck {
                         reason: reason.clone(),
@@ -572,13 +603,19 @@ fn transition(
                 Vec::new(),
                 "a way on".into(),
             ),
-            MotionReport::Blocked(why) if blocked.as_deref() != Some(why.as_str()) => (
-                Some(State::Following {
-                    blocked: Some(why.clone()),
-                }),
-                Vec::new(),
-                why.clone(),
-            ),
+            MotionReport::Blocked(why) if blocked.as_ref().map(|b| b.why.as_str()) != Some(why) => {
+                (
+                    Some(State::Following {
+                        blocked: Some(Blocked {
+                            why: why.clone(),
+                            // Blocked for another reason is still blocked: the clock runs on.
+                            since: blocked.as_ref().map_or(now, |b| b.since),
+                        }),
+                    }),
+                    Vec::new(),
+                    why.clone(),
+                )
+            }
             MotionReport::NeedProbe(target) => (
                 Some(State::ToProbePose {
                     target: *target,
@@ -904,6 +941,70 @@ mod tests {
             },
         );
         assert!(matches!(m.state(), State::Following { .. }));
+    }
+
+    /// Blocked without a break for `blocked_stuck_after_s`: `Stuck` then, long before `stuck_after_s`; a motion in between starts the count anew.
+    #[test]
+    fn a_robot_blocked_for_long_is_stuck_at_once() {
+        let config = MissionConfig::default();
+        assert!(config.blocked_stuck_after_s < config.stuck_after_s / 2.0);
+        let mut m = Mission::new(config.clone());
+        tick(&mut m, 0.0, facts());
+        let blocked = |m: &mut Mission, t: f64, why: &str| {
+            m.handle(at(t), Event::Motion(MotionReport::Blocked(why.into())));
+        };
+        blocked(&mut m, 1.0, "blocked: a wall");
+        let half = 1.0 + config.blocked_stuck_after_s / 2.0;
+        // Moving again, then blocked: the count starts at the second block.
+        let mut t = 1.0;
+        while t < half {
+            t += 0.05;
+            tick(&mut m, t, facts());
+        }
+        m.handle(at(t), Event::Motion(MotionReport::Moving));
+        let again = t;
+        blocked(&mut m, again, "blocked: a wall");
+        let mut t = again;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < again + config.stuck_after_s, "not stuck at {t} s");
+            t += 0.05;
+            tick(&mut m, t, facts());
+        }
+        let stuck_at = t;
+        assert!(
+            (stuck_at - (again + config.blocked_stuck_after_s)).abs() < 0.1,
+            "stuck at {stuck_at} s, blocked since {again} s"
+        );
+        let State::Stuck { reason, .. } = m.state() else {
+            unreachable!()
+        };
+        assert!(reason.contains("a wall"), "{reason}");
+    }
+
+    #[test]
+    fn a_change_of_reason_does_not_restart_the_blocked_clock() {
+        let config = MissionConfig::default();
+        let mut m = Mission::new(config.clone());
+        tick(&mut m, 0.0, facts());
+        let mut t = 0.0;
+        let mut k = 0;
+        while !matches!(m.state(), State::Stuck { .. }) {
+            assert!(t < config.stuck_after_s, "not stuck at {t} s");
+            t += 0.05;
+            k += 1;
+            // A new reason every second (a point on the path that moves as the map refreshes).
+            if k % 20 == 1 {
+                m.handle(
+                    at(t),
+                    Event::Motion(MotionReport::Blocked(format!("blocked: at {k}"))),
+                );
+            }
+            tick(&mut m, t, facts());
+        }
+        assert!(
+            (t - config.blocked_stuck_after_s).abs() < 0.2,
+            "stuck at {t} s"
+        );
     }
 
     /// The base station closed where the robot could not pass, and the way round it is about
