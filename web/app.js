@@ -224,6 +224,7 @@ const LAYER_VIEWS = {
   elevation: { label: 'Elevation', sources: [['elevation']], kind: 'ramp', ramp: 'viridis', unit: 'm', range: 'auto', digits: 2 },
   slope: { label: 'Slope', sources: [['slope']], kind: 'ramp', ramp: 'ylorrd', unit: '°', range: [0, 45], toDisplay: (v) => (v * 180) / Math.PI, digits: 0, note: 'c2 = 30° (untraversable above)' },
   roughness: { label: 'Roughness', sources: [['roughness']], kind: 'ramp', ramp: 'ylorrd', unit: 'cm', range: [0, 10], toDisplay: (v) => v * 100, digits: 1, note: 'c1 = 5 cm (untraversable above)' },
+  step: { label: 'Height step', sources: [['step']], kind: 'ramp', ramp: 'ylorrd', unit: 'cm', range: [0, 30], toDisplay: (v) => v * 100, digits: 1, note: 'c3 = 8 cm (untraversable above)' },
   semantics: { label: 'Semantics', sources: [['semantic_plants', 'plants'], ['semantic_water', 'water']], kind: 'semantic', unit: 'class' },
   collapsibility: { label: 'Collapsibility', sources: [['collapsibility']], kind: 'ramp', ramp: 'magma', unit: 'C, unitless', range: [0, 1], digits: 2, note: 'grey: not probed · C_max = 0.5' },
   variance: { label: 'Variance', sources: [null], kind: 'ramp', ramp: 'plasma', unit: 'log10', range: 'auto-log', digits: 1 },

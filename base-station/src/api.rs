@@ -569,11 +569,13 @@ async fn map(
 fn quantisation(layer: &str) -> Quantisation {
     use terrain::elevation::ELEVATION;
     use terrain::slope::{ROUGHNESS, SLOPE};
+    use terrain::step::STEP;
     match layer {
         l if l.ends_with("_variance") => Quantisation::VARIANCE,
         ELEVATION => Quantisation::ELEVATION,
         SLOPE => Quantisation::Linear { step: 0.001 },
         ROUGHNESS => Quantisation::Linear { step: 0.0005 },
+        STEP => Quantisation::Linear { step: 0.002 },
         _ => Quantisation::UNIT_INTERVAL,
     }
 }

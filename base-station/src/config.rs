@@ -184,6 +184,7 @@ pub fn default_fusion(terrain: &TerrainConfig) -> Vec<LayerFusion> {
     use terrain::elevation::{ELEVATION, ELEVATION_VARIANCE};
     use terrain::semantics::{PLANTS, WATER};
     use terrain::slope::{ROUGHNESS, SLOPE};
+    use terrain::step::STEP;
     use terrain::traversability::{COLLAPSIBILITY, TRAVERSABILITY, TRAVERSABILITY_VARIANCE};
     vec![
         fusion(
@@ -210,6 +211,9 @@ pub fn default_fusion(terrain: &TerrainConfig) -> Vec<LayerFusion> {
         // geometry floor lets the fused value follow the newest frames.
         fusion(SLOPE, None, 1e-3, 1e-4),
         fusion(ROUGHNESS, None, 1e-5, 1e-6),
+        // The height step too (metres, like the elevation), for the console: traversability
+        // carries its verdict already.
+        fusion(STEP, None, 1e-3, 1e-4),
     ]
 }
 

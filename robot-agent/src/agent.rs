@@ -81,6 +81,9 @@ pub struct AgentConfig {
     /// A foothold's probe spot lies this far past the foot along the motion (the verdict then
     /// covers the foot's next `2 * verdict_radius_m` or so).
     pub foothold_ahead_m: f64,
+    /// With feet only between touches: how far along a foot's way a foothold's probe is chosen
+    /// to open (and how far from the spot the way needs it the probe may go).
+    pub foothold_track_m: f64,
     pub probes: ProbingConfig,
     pub mission: MissionConfig,
     pub constraints: ConstraintConfig,
@@ -109,6 +112,7 @@ impl Default for AgentConfig {
             probe_inset_m: 0.15,
             probe_depth_m: 0.2,
             foothold_ahead_m: 0.15,
+            foothold_track_m: 0.3,
             probes: ProbingConfig::default(),
             mission: MissionConfig::default(),
             constraints: ConstraintConfig::default(),
@@ -127,9 +131,6 @@ const PROBE_SPOT_SPREAD_M: f64 = 0.6;
 
 /// ... and the spots of a foothold's probe, within this of where the foot needs it.
 const FOOTHOLD_SPOT_SPREAD_M: f64 = 0.15;
-/// With feet only between touches: how far along a foot's way a foothold's probe is chosen to
-/// open (and how far from the spot the way needs it the probe may go).
-const FOOTHOLD_TRACK_M: f64 = 0.3;
 
 /// Where the robot's way first needs a verdict: the unprobed cell it meets (`contact`), where
 /// the verdict is needed most (`near`, a little past it along the way), and whether a foot,
@@ -1659,9 +1660,9 @@ impl Agent {
     }
 
     /// With feet only between touches: the spot of the patch at `index` (within
-    /// [`FOOTHOLD_TRACK_M`] of `near`, at least `separation_m` from every spot tried) whose
+    /// `foothold_track_m` of `near`, at least `separation_m` from every spot tried) whose
     /// touch, if it held, would open the most of the foot's track (from `foot` toward `near`
-    /// and [`FOOTHOLD_TRACK_M`] on), the one nearest `near` among equals; None when no spot
+    /// and `foothold_track_m` on), the one nearest `near` among equals; None when no spot
     /// opens any of it (the first touches of a patch: the spot nearest `near` then).
     fn foothold_spot(
         &self,
@@ -1678,7 +1679,8 @@ impl Agent {
         let res = map.geometry().resolution_m;
         let (dx, dy) = (near.x - foot.x, near.y - foot.y);
         let len = dx.hypot(dy).max(1e-9);
-        let steps = (FOOTHOLD_TRACK_M / res).ceil() as usize;
+        let track_m = self.config.foothold_track_m;
+        let steps = (track_m / res).ceil() as usize;
         let track: Vec<Position> = (0..=steps)
             .map(|k| {
                 let t = k as f64 * res;
@@ -1695,7 +1697,7 @@ impl Agent {
             0.0,
             &exclude,
             separation_m,
-            FOOTHOLD_TRACK_M,
+            track_m,
         );
         let mut best: Option<(usize, Position)> = None;
         for p in candidates {

@@ -12,12 +12,12 @@
 use hardware::Odometry;
 use protocol::{LocalMap, MapLayer, Quantisation};
 use terrain::grid_map::GridMap;
-use terrain::{elevation, semantics, slope, traversability};
+use terrain::{elevation, semantics, slope, step, traversability};
 
 /// The local map's layers on the wire, each quantised as finely as its meaning needs and no
 /// finer: the noise of what is measured sets the step (depth noise is >= 1 cm at 1 m, so 5 mm
 /// steps lose nothing), and the bytes of a noisy layer grow with every bit kept below its noise.
-pub const WIRE_LAYERS: [(&str, Quantisation); 10] = [
+pub const WIRE_LAYERS: [(&str, Quantisation); 11] = [
     (elevation::ELEVATION, Quantisation::Linear { step: 0.005 }),
     (
         elevation::ELEVATION_VARIANCE,
@@ -43,12 +43,15 @@ pub const WIRE_LAYERS: [(&str, Quantisation); 10] = [
     (semantics::WATER, Quantisation::Linear { step: 0.01 }),
     (slope::SLOPE, Quantisation::Linear { step: 0.01 }),
     (slope::ROUGHNESS, Quantisation::Linear { step: 0.002 }),
+    // The height step (what traversability takes as impassable beyond `critical_step_m`), for
+    // the operator: its effect travels in traversability already.
+    (step::STEP, Quantisation::Linear { step: 0.005 }),
 ];
 
 /// Layers that travel together: a value and its variance (the base station fuses the value with
 /// the variance beside it), and traversability with its source. Indexed like [`WIRE_LAYERS`].
-const GROUP: [usize; 10] = [0, 0, 1, 1, 1, 2, 3, 4, 5, 6];
-const GROUPS: usize = 7;
+const GROUP: [usize; 11] = [0, 0, 1, 1, 1, 2, 3, 4, 5, 6, 7];
+const GROUPS: usize = 8;
 
 /// The layers as last sent, on the world lattice.
 struct Sent {
@@ -303,6 +306,32 @@ mod tests {
             return None;
         }
         Some(l.values[y as usize * msg.width as usize + x as usize])
+    }
+
+    /// The height step travels (for the console), and a step that changes alone is sent.
+    #[test]
+    fn the_height_step_goes_on_the_wire() {
+        let odom = Odometry::default();
+        let mut stream = MapStream::new(10);
+        let mut m = map();
+        let s = m.ensure_layer(step::STEP);
+        for y in 0..30 {
+            for x in 0..40 {
+                m.set(s, Index::new(x, y), 0.0);
+            }
+        }
+        let first = stream.next(&m, 1, 0.0, &odom);
+        assert_eq!(
+            value(&first, step::STEP, Position::new(1.52, 2.52)),
+            Some(0.0)
+        );
+        m.set(s, Index::new(10, 10), 0.12);
+        let delta = stream.next(&m, 2, 0.2, &odom);
+        assert_eq!((delta.width, delta.height), (1, 1), "only the changed cell");
+        assert_eq!(
+            value(&delta, step::STEP, Position::new(1.52, 2.52)),
+            Some(0.12)
+        );
     }
 
     #[test]

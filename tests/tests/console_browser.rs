@@ -165,6 +165,13 @@ fn console_in_chromium_sets_a_goal_and_approves_a_probe() {
             .is_some_and(|t| t.contains("global_map.npz")),
         "the console did not name the saved files: {summary}"
     );
+    // The height step reached the console as a layer of its own, with known cells.
+    assert!(
+        summary["step_layer"]["known_cells"]
+            .as_u64()
+            .is_some_and(|n| n > 500),
+        "the console drew no height step layer: {summary}"
+    );
     let probe_id = summary["probe_id"]
         .as_u64()
         .unwrap_or_else(|| panic!("the driver's summary names no probe: {summary}"));

@@ -152,6 +152,16 @@ try {
   if (colours < 4) throw new Error(`the map canvas shows only ${colours} colours: blank`);
   summary.map = { known_cells: drawn.knownCells, map_pixels: drawn.mapPixels, colours, layer: drawn.layer };
   log(`     ${drawn.knownCells} known cells, ${drawn.mapPixels} pixels, ${colours} colours`);
+  // The height step has a layer of its own (fused from the robot's maps like slope and
+  // roughness); then back to traversability for the rest.
+  const pick = (layer) => js(`(() => { const s = document.getElementById('layer-select'); s.value = '${layer}'; s.dispatchEvent(new Event('change')); })()`);
+  await pick('step');
+  const stepDrawn = await until(`(() => { const s = window.terraprobe.lastDrawStats(); return s.layer === 'step' && s.knownCells > 500 && !s.missingLayer ? s : null; })()`,
+    'the height step layer is drawn', 15000);
+  summary.step_layer = { known_cells: stepDrawn.knownCells, layers: stepDrawn.layerNames };
+  await shot('layer-step');
+  await pick('traversability');
+  await until(`window.terraprobe.lastDrawStats().layer === 'traversability'`, 'back on the traversability layer', 5000);
 
   // 4. A probe request of the robot shows in the queue; Approve; it leaves the queue, the robot's
   // result comes. Probe ids are per robot: the console keys its entries by (robot, probe id),

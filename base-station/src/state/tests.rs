@@ -92,7 +92,7 @@ fn registration_of_streamed_maps_matches_the_closed_form() {
             R,
             [2.0, 3.0],
             [40, 20],
-            &["traversability", "traversability_variance", WATER],
+            &["traversability", "traversability_variance", WATER, "step"],
             |layer, _, _| match layer {
                 "traversability" => z,
                 "traversability_variance" => v,
@@ -115,6 +115,8 @@ fn registration_of_streamed_maps_matches_the_closed_form() {
     assert!((var - 1.0 / w).abs() < 1e-6, "{var} vs {}", 1.0 / w);
     // Constant-variance layer (water): equal weights, so the plain mean of 0, 0.25, 0.5.
     assert!((grid.at(WATER, cell).unwrap() - 0.25).abs() < 1e-6);
+    // So is the height step (for the console: its verdict is in traversability already).
+    assert!((grid.at("step", cell).unwrap() - 0.25).abs() < 1e-6);
     // The planning layer is the fused traversability where no probe or override spoke.
     assert_eq!(
         grid.at(crate::global_map::PLANNING, cell),
