@@ -547,12 +547,15 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("a.toml"), "").unwrap();
         std::fs::write(dir.join("b.toml"), "").unwrap();
-        std::fs::write(
-            dir.join(MANIFEST),
+        // The manifest `text`, written and read back.
+        let manifest_of = |text: &str| {
+            std::fs::write(dir.join(MANIFEST), text).unwrap();
+            load_manifest(&dir)
+        };
+        let manifest = manifest_of(
             "[a]\nexpect = \"no_path\"\n[a-denied]\nfile = \"a.toml\"\nexpect = \"reached_goal\"\napproval = \"deny\"\n",
         )
         .unwrap();
-        let manifest = load_manifest(&dir).unwrap();
         let files = vec![dir.join("a.toml"), dir.join("b.toml")];
         let jobs = jobs(&dir, &files, &manifest, &[Some(1), Some(2)], false, false).unwrap();
         let labels: Vec<_> = jobs.iter().map(|j| (j.label.as_str(), j.seed)).collect();
@@ -571,31 +574,22 @@ mod tests {
         assert_eq!(jobs[4].expect, None);
         assert_eq!(jobs[0].expect, Some(vec!["no_path".to_string()]));
         // A borderline scenario accepts either outcome.
-        std::fs::write(
-            dir.join(MANIFEST),
-            "[a]\nexpect = [\"no_path\", \"reached_goal\"]\n",
-        )
-        .unwrap();
-        let manifest = load_manifest(&dir).unwrap();
+        let manifest = manifest_of("[a]\nexpect = [\"no_path\", \"reached_goal\"]\n").unwrap();
         let either = super::jobs(&dir, &files, &manifest, &[None], false, false).unwrap();
         let both = Some(vec!["no_path".to_string(), "reached_goal".to_string()]);
         assert_eq!(either[0].expect, both);
         // A slow entry is left out with skip_slow, and its file is not run as unnamed either;
         // without skip_slow it runs.
-        std::fs::write(
-            dir.join(MANIFEST),
-            "[a]\nexpect = \"no_path\"\nslow = true\n",
-        )
-        .unwrap();
-        let manifest = load_manifest(&dir).unwrap();
+        let manifest = manifest_of("[a]\nexpect = \"no_path\"\nslow = true\n").unwrap();
         let short = super::jobs(&dir, &files, &manifest, &[None], false, true).unwrap();
         let labels: Vec<_> = short.iter().map(|j| j.label.as_str()).collect();
         assert_eq!(labels, vec!["b"]);
         let full = super::jobs(&dir, &files, &manifest, &[None], false, false).unwrap();
         assert_eq!(full.len(), 2);
         for bad in ["\"fine\"", "[\"no_path\", \"fell\"]", "[]"] {
-            std::fs::write(dir.join(MANIFEST), format!("[a]\nexpect = {bad}\n")).unwrap();
-            let e = load_manifest(&dir).unwrap_err().to_string();
+            let e = manifest_of(&format!("[a]\nexpect = {bad}\n"))
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("expect must be"), "{bad}: {e}");
         }
         std::fs::remove_dir_all(&dir).unwrap();

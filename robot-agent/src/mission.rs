@@ -943,7 +943,8 @@ mod tests {
         assert!(matches!(m.state(), State::Following { .. }));
     }
 
-    /// Blocked without a break for `blocked_stuck_after_s`: `Stuck` then, long before `stuck_after_s`; a motion in between starts the count anew.
+    /// Blocked without a break for `blocked_stuck_after_s`: `Stuck` then, long before
+    /// `stuck_after_s`; a motion in between starts the count anew.
     #[test]
     fn a_robot_blocked_for_long_is_stuck_at_once() {
         let config = MissionConfig::default();
